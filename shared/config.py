@@ -1,0 +1,478 @@
+"""The scenario tree: one validated, frozen configuration loaded from TOML (DESIGN §6).
+
+Every user error raises :class:`ConfigError` naming the field, e.g.
+``channel.loss.rate: must be in [0, 1), got 1.5``. The CLI prints that one line and exits 2.
+Nothing here touches the network or a clock; reading the TOML file is the only I/O.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "ChannelCfg",
+    "ConfigError",
+    "ControlCfg",
+    "EnvironmentCfg",
+    "LiveCfg",
+    "LossCfg",
+    "OperatorCfg",
+    "RobotCfg",
+    "RunCfg",
+    "Scenario",
+    "SiteCfg",
+    "apply_overrides",
+    "load_scenario",
+    "parse_scenario",
+]
+
+ROBOT_MODELS = ("mass", "planar2r")
+OPERATOR_KINDS = ("none", "pulse", "step", "sine", "trace")
+ENVIRONMENT_KINDS = ("free", "msd", "wall")
+LOSS_MODELS = ("none", "pulse", "paper", "fourier", "fejer", "bernoulli", "gilbert-elliott")
+LOSS_APPLY = ("scale", "drop")
+ON_MISSING = ("zero", "hold")
+
+
+class ConfigError(ValueError):
+    """A scenario error, with the dotted path of the field at fault."""
+
+    def __init__(self, path: str, message: str) -> None:
+        super().__init__(f"{path}: {message}" if path else message)
+        self.path = path
+
+
+@dataclass(frozen=True)
+class RunCfg:
+    duration_s: float = 40.0
+    rate_hz: float = 1000.0
+    seed: int = 0
+
+    @property
+    def dt_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def n_ticks(self) -> int:
+        return round(self.duration_s * self.rate_hz)
+
+
+@dataclass(frozen=True)
+class RobotCfg:
+    """``mass``: M = mass (1 joint). ``planar2r``: links l1, l2 (m), masses m1, m2 (kg) at the link
+    centres, uniform-rod inertias, gravity (m/s², along −y; 0 turns it off)."""
+
+    model: str = "mass"
+    mass: float = 1.0
+    l1: float = 1.0
+    l2: float = 1.0
+    m1: float = 1.0
+    m2: float = 1.0
+    gravity: float = 0.0
+
+    @property
+    def n_joints(self) -> int:
+        return 1 if self.model == "mass" else 2
+
+    @property
+    def n_task(self) -> int:
+        return 1 if self.model == "mass" else 2
+
+
+@dataclass(frozen=True)
+class SiteCfg:
+    robot: RobotCfg
+    q0: tuple[float, ...]
+    qd0: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class ControlCfg:
+    """Wave impedance b, λ of r = q̇ + λq, coupling gains K_m, K_s (default b: no reflection)."""
+
+    b: float = 1.2
+    lam: float = 1.0
+    k_m: float = 1.2
+    k_s: float = 1.2
+
+
+@dataclass(frozen=True)
+class OperatorCfg:
+    """Force on the master in task space (one entry per task coordinate)."""
+
+    kind: str = "none"
+    amplitude: tuple[float, ...] = (1.0,)
+    start_s: float = 1.0
+    width_s: float = 1.0
+    frequency_hz: float = 0.5
+    file: str = ""
+    # The dashboard's hand: a spring–damper from the handle to the master's end effector.
+    handle_stiffness: float = 20.0
+    handle_damping: float = 2.0
+
+
+@dataclass(frozen=True)
+class EnvironmentCfg:
+    """Force on the slave. msd: F_e = k(x − position) + c ẋ + m ẍ; wall: one-sided spring–damper
+    along the first task coordinate when x > position, never pulling."""
+
+    kind: str = "free"
+    mass: float = 0.0
+    damping: float = 0.0
+    stiffness: float = 0.0
+    position: tuple[float, ...] = (0.0,)
+
+
+@dataclass(frozen=True)
+class LossCfg:
+    model: str = "none"
+    apply: str = "scale"
+    period_s: float = 10.0
+    rate: float = 0.02
+    terms: int = 20
+    phase_s: float = 0.0
+    p: float = 0.0
+    p_gb: float = 0.01
+    p_bg: float = 0.2
+    loss_good: float = 0.0
+    loss_bad: float = 1.0
+
+
+@dataclass(frozen=True)
+class ChannelCfg:
+    delay_s: float = 0.0
+    jitter_s: float = 0.0
+    on_missing: str = "zero"
+    reorder: bool = False
+    loss: LossCfg = field(default_factory=LossCfg)
+
+
+@dataclass(frozen=True)
+class LiveCfg:
+    """Settings only the live processes use (the lockstep simulator is never late)."""
+
+    grace_ticks: int = 3
+    watchdog_ms: float = 50.0
+    stats_hz: float = 100.0
+    state_every: int = 1
+
+
+@dataclass(frozen=True)
+class Scenario:
+    run: RunCfg
+    master: SiteCfg
+    slave: SiteCfg
+    control: ControlCfg
+    operator: OperatorCfg
+    environment: EnvironmentCfg
+    channel: ChannelCfg
+    live: LiveCfg
+    title: str = ""
+    description: str = ""
+    base_dir: str = "."
+
+    @property
+    def n_joints(self) -> int:
+        return self.master.robot.n_joints
+
+
+# ---------------------------------------------------------------- parsing helpers
+
+
+def _table(d: Any, path: str) -> dict[str, Any]:
+    if not isinstance(d, dict):
+        raise ConfigError(path, f"must be a table, got {type(d).__name__}")
+    return d
+
+
+def _check_keys(d: dict[str, Any], allowed: set[str], path: str) -> None:
+    for k in d:
+        if k not in allowed:
+            where = f"{path}.{k}" if path else k
+            raise ConfigError(where, f"unknown key (allowed: {', '.join(sorted(allowed))})")
+
+
+def _num(d: dict[str, Any], key: str, path: str, default: float) -> float:
+    v = d.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise ConfigError(f"{path}.{key}", f"must be a number, got {v!r}")
+    v = float(v)
+    if not math.isfinite(v):
+        raise ConfigError(f"{path}.{key}", f"must be finite, got {v!r}")
+    return v
+
+
+def _int(d: dict[str, Any], key: str, path: str, default: int) -> int:
+    v = d.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise ConfigError(f"{path}.{key}", f"must be an integer, got {v!r}")
+    return v
+
+
+def _str(d: dict[str, Any], key: str, path: str, default: str, choices: tuple[str, ...] = ()) -> str:
+    v = d.get(key, default)
+    if not isinstance(v, str):
+        raise ConfigError(f"{path}.{key}", f"must be a string, got {v!r}")
+    if choices and v not in choices:
+        raise ConfigError(f"{path}.{key}", f"must be one of {' | '.join(choices)}, got {v!r}")
+    return v
+
+
+def _bool(d: dict[str, Any], key: str, path: str, default: bool) -> bool:
+    v = d.get(key, default)
+    if not isinstance(v, bool):
+        raise ConfigError(f"{path}.{key}", f"must be true or false, got {v!r}")
+    return v
+
+
+def _vec(d: dict[str, Any], key: str, path: str, default: tuple[float, ...] | None) -> tuple[float, ...] | None:
+    if key not in d:
+        return default
+    v = d[key]
+    if isinstance(v, int | float) and not isinstance(v, bool):
+        v = [v]
+    if not isinstance(v, list) or not v:
+        raise ConfigError(f"{path}.{key}", f"must be a non-empty list of numbers, got {v!r}")
+    out = []
+    for i, x in enumerate(v):
+        if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(float(x)):
+            raise ConfigError(f"{path}.{key}[{i}]", f"must be a finite number, got {x!r}")
+        out.append(float(x))
+    return tuple(out)
+
+
+def _range(path: str, v: float, lo: float | None, hi: float | None, lo_open: bool = False,
+           hi_open: bool = False) -> None:
+    bad = (lo is not None and (v < lo or (lo_open and v == lo))) or (
+        hi is not None and (v > hi or (hi_open and v == hi))
+    )
+    if bad:
+        lb = "(" if lo_open else "["
+        rb = ")" if hi_open else "]"
+        lo_s = "-inf" if lo is None else f"{lo:g}"
+        hi_s = "inf" if hi is None else f"{hi:g}"
+        raise ConfigError(path, f"must be in {lb}{lo_s}, {hi_s}{rb}, got {v:g}")
+
+
+def _robot(d: dict[str, Any], path: str, base: RobotCfg | None) -> RobotCfg:
+    b = base or RobotCfg()
+    _check_keys(d, {f.name for f in fields(RobotCfg)}, path)
+    r = RobotCfg(
+        model=_str(d, "model", path, b.model, ROBOT_MODELS),
+        mass=_num(d, "mass", path, b.mass),
+        l1=_num(d, "l1", path, b.l1),
+        l2=_num(d, "l2", path, b.l2),
+        m1=_num(d, "m1", path, b.m1),
+        m2=_num(d, "m2", path, b.m2),
+        gravity=_num(d, "gravity", path, b.gravity),
+    )
+    for name in ("mass", "l1", "l2", "m1", "m2"):
+        _range(f"{path}.{name}", getattr(r, name), 0.0, None, lo_open=True)
+    _range(f"{path}.gravity", r.gravity, 0.0, None)
+    return r
+
+
+def _site(d: dict[str, Any], path: str, robot: RobotCfg) -> SiteCfg:
+    _check_keys(d, {"robot", "q0", "qd0"}, path)
+    if "robot" in d:
+        robot = _robot(_table(d["robot"], f"{path}.robot"), f"{path}.robot", robot)
+    n = robot.n_joints
+    q0 = _vec(d, "q0", path, (0.0,) * n)
+    qd0 = _vec(d, "qd0", path, (0.0,) * n)
+    assert q0 is not None and qd0 is not None
+    for key, v in (("q0", q0), ("qd0", qd0)):
+        if len(v) != n:
+            raise ConfigError(f"{path}.{key}", f"must have {n} entries for model {robot.model!r}, got {len(v)}")
+    return SiteCfg(robot=robot, q0=q0, qd0=qd0)
+
+
+def parse_scenario(raw: dict[str, Any], base_dir: str = ".") -> Scenario:
+    """Validate a TOML document (already parsed) into a :class:`Scenario`."""
+    sections = {"run", "robot", "master", "slave", "control", "operator", "environment", "channel", "live"}
+    _check_keys(raw, sections | {"title", "description"}, "")
+    title = _str(raw, "title", "", "")
+    description = _str(raw, "description", "", "")
+
+    d = _table(raw.get("run", {}), "run")
+    _check_keys(d, {"duration_s", "rate_hz", "seed"}, "run")
+    run = RunCfg(
+        duration_s=_num(d, "duration_s", "run", 40.0),
+        rate_hz=_num(d, "rate_hz", "run", 1000.0),
+        seed=_int(d, "seed", "run", 0),
+    )
+    _range("run.duration_s", run.duration_s, 0.0, 86400.0, lo_open=True)
+    _range("run.rate_hz", run.rate_hz, 0.0, 20000.0, lo_open=True)
+    _range("run.seed", run.seed, 0, 2**63 - 1)
+
+    robot = _robot(_table(raw.get("robot", {}), "robot"), "robot", None)
+    master = _site(_table(raw.get("master", {}), "master"), "master", robot)
+    slave = _site(_table(raw.get("slave", {}), "slave"), "slave", robot)
+    if master.robot.n_joints != slave.robot.n_joints:
+        raise ConfigError("slave.robot.model", "master and slave must have the same number of joints")
+
+    d = _table(raw.get("control", {}), "control")
+    _check_keys(d, {"b", "lam", "k_m", "k_s"}, "control")
+    b = _num(d, "b", "control", 1.2)
+    _range("control.b", b, 0.0, None, lo_open=True)
+    control = ControlCfg(
+        b=b, lam=_num(d, "lam", "control", 1.0), k_m=_num(d, "k_m", "control", b), k_s=_num(d, "k_s", "control", b)
+    )
+    _range("control.lam", control.lam, 0.0, None)
+    _range("control.k_m", control.k_m, 0.0, None, lo_open=True)
+    _range("control.k_s", control.k_s, 0.0, None, lo_open=True)
+
+    m = master.robot.n_task
+    d = _table(raw.get("operator", {}), "operator")
+    _check_keys(d, {f.name for f in fields(OperatorCfg)}, "operator")
+    amp = _vec(d, "amplitude", "operator", (1.0,))
+    assert amp is not None
+    if len(amp) == 1:
+        amp = amp * m
+    if len(amp) != m:
+        raise ConfigError("operator.amplitude", f"must have 1 or {m} entries, got {len(amp)}")
+    operator = OperatorCfg(
+        kind=_str(d, "kind", "operator", "none", OPERATOR_KINDS),
+        amplitude=amp,
+        start_s=_num(d, "start_s", "operator", 1.0),
+        width_s=_num(d, "width_s", "operator", 1.0),
+        frequency_hz=_num(d, "frequency_hz", "operator", 0.5),
+        file=_str(d, "file", "operator", ""),
+        handle_stiffness=_num(d, "handle_stiffness", "operator", 20.0),
+        handle_damping=_num(d, "handle_damping", "operator", 2.0),
+    )
+    _range("operator.width_s", operator.width_s, 0.0, None)
+    _range("operator.frequency_hz", operator.frequency_hz, 0.0, None)
+    _range("operator.handle_stiffness", operator.handle_stiffness, 0.0, None)
+    _range("operator.handle_damping", operator.handle_damping, 0.0, None)
+    if operator.kind == "trace":
+        if not operator.file:
+            raise ConfigError("operator.file", "is required for kind 'trace'")
+        p = Path(base_dir) / operator.file
+        if not p.is_file():
+            raise ConfigError("operator.file", f"no such file: {p}")
+
+    d = _table(raw.get("environment", {}), "environment")
+    _check_keys(d, {f.name for f in fields(EnvironmentCfg)}, "environment")
+    ms = slave.robot.n_task
+    pos = _vec(d, "position", "environment", (0.0,))
+    assert pos is not None
+    if len(pos) == 1:
+        pos = pos * ms
+    if len(pos) != ms:
+        raise ConfigError("environment.position", f"must have 1 or {ms} entries, got {len(pos)}")
+    environment = EnvironmentCfg(
+        kind=_str(d, "kind", "environment", "free", ENVIRONMENT_KINDS),
+        mass=_num(d, "mass", "environment", 0.0),
+        damping=_num(d, "damping", "environment", 0.0),
+        stiffness=_num(d, "stiffness", "environment", 0.0),
+        position=pos,
+    )
+    for name in ("mass", "damping", "stiffness"):
+        _range(f"environment.{name}", getattr(environment, name), 0.0, None)
+
+    d = _table(raw.get("channel", {}), "channel")
+    _check_keys(d, {"delay_s", "jitter_s", "on_missing", "reorder", "loss"}, "channel")
+    loss = parse_loss(_table(d.get("loss", {}), "channel.loss"), "channel.loss", LossCfg())
+    channel = ChannelCfg(
+        delay_s=_num(d, "delay_s", "channel", 0.0),
+        jitter_s=_num(d, "jitter_s", "channel", 0.0),
+        on_missing=_str(d, "on_missing", "channel", "zero", ON_MISSING),
+        reorder=_bool(d, "reorder", "channel", False),
+        loss=loss,
+    )
+    _range("channel.delay_s", channel.delay_s, 0.0, 60.0)
+    _range("channel.jitter_s", channel.jitter_s, 0.0, 60.0)
+
+    d = _table(raw.get("live", {}), "live")
+    _check_keys(d, {f.name for f in fields(LiveCfg)}, "live")
+    live = LiveCfg(
+        grace_ticks=_int(d, "grace_ticks", "live", 3),
+        watchdog_ms=_num(d, "watchdog_ms", "live", 50.0),
+        stats_hz=_num(d, "stats_hz", "live", 100.0),
+        state_every=_int(d, "state_every", "live", 1),
+    )
+    _range("live.grace_ticks", live.grace_ticks, 0, 10000)
+    _range("live.watchdog_ms", live.watchdog_ms, 0.0, None, lo_open=True)
+    _range("live.stats_hz", live.stats_hz, 0.0, 10000.0, lo_open=True)
+    _range("live.state_every", live.state_every, 1, 10000)
+
+    return Scenario(
+        run=run, master=master, slave=slave, control=control, operator=operator,
+        environment=environment, channel=channel, live=live, title=title, description=description,
+        base_dir=base_dir,
+    )
+
+
+def parse_loss(d: dict[str, Any], path: str, base: LossCfg) -> LossCfg:
+    """Validate a ``[channel.loss]`` table on top of ``base`` (also used for runtime changes)."""
+    _check_keys(d, {f.name for f in fields(LossCfg)}, path)
+    loss = LossCfg(
+        model=_str(d, "model", path, base.model, LOSS_MODELS),
+        apply=_str(d, "apply", path, base.apply, LOSS_APPLY),
+        period_s=_num(d, "period_s", path, base.period_s),
+        rate=_num(d, "rate", path, base.rate),
+        terms=_int(d, "terms", path, base.terms),
+        phase_s=_num(d, "phase_s", path, base.phase_s),
+        p=_num(d, "p", path, base.p),
+        p_gb=_num(d, "p_gb", path, base.p_gb),
+        p_bg=_num(d, "p_bg", path, base.p_bg),
+        loss_good=_num(d, "loss_good", path, base.loss_good),
+        loss_bad=_num(d, "loss_bad", path, base.loss_bad),
+    )
+    _range(f"{path}.period_s", loss.period_s, 0.0, None, lo_open=True)
+    _range(f"{path}.rate", loss.rate, 0.0, 1.0, hi_open=True)
+    _range(f"{path}.terms", loss.terms, 1, 10000)
+    for name in ("p", "p_gb", "p_bg", "loss_good", "loss_bad"):
+        _range(f"{path}.{name}", getattr(loss, name), 0.0, 1.0)
+    return loss
+
+
+def load_scenario(path: str | Path, overrides: list[str] | None = None) -> Scenario:
+    """Read and validate a scenario file, with optional ``KEY=VALUE`` overrides; every problem is a
+    one-line :class:`ConfigError`."""
+    raw = apply_overrides(load_raw(path), overrides or [])
+    return parse_scenario(raw, base_dir=str(Path(path).resolve().parent))
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text  # a bare word is a string: --set channel.loss.model=fejer
+
+
+def apply_overrides(raw: dict[str, Any], assignments: list[str]) -> dict[str, Any]:
+    """Apply ``section.key=value`` overrides (value in TOML syntax) to a raw TOML document."""
+    for a in assignments:
+        if "=" not in a:
+            raise ConfigError("", f"--set {a!r}: expected KEY=VALUE, e.g. channel.loss.rate=0.05")
+        key, _, value = a.partition("=")
+        parts = key.strip().split(".")
+        node = raw
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(key, "is not a table")
+        node[parts[-1]] = _parse_value(value.strip())
+    return raw
+
+
+def load_raw(path: str | Path) -> dict[str, Any]:
+    p = Path(path)
+    try:
+        return tomllib.loads(p.read_bytes().decode("utf-8"))
+    except FileNotFoundError:
+        raise ConfigError("", f"{p}: no such scenario file") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError("", f"{p}: cannot read: {e}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError("", f"{p}: not valid TOML: {e}") from None
+
+
+def with_loss(s: Scenario, loss: LossCfg, delay_s: float | None = None) -> Scenario:
+    ch = replace(s.channel, loss=loss, delay_s=s.channel.delay_s if delay_s is None else delay_s)
+    return replace(s, channel=ch)

@@ -1,0 +1,115 @@
+"""The data contract (DESIGN §5): key expressions, JSON payloads and their JSON Schemas.
+
+Every payload is one JSON object. Wave packets: ``seq``, ``t``, ``wave`` (+ ``L`` after the relay).
+States: ``t``, ``q``, ``qd``, ``r``, ``tau``, ``f_ext``, ``late_us``, ``rx_age_us``, ``rx_seq`` (+ ``seq``,
+``x`` task position, ``stored`` = ½ rᵀ M r). Channel stats: ``t``, ``L``, ``delivered``, ``dropped``,
+``energy``, ``generated`` (+ the current loss settings). The schemas avoid ``$ref`` so Foxglove reads them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any
+
+import msgspec
+
+__all__ = [
+    "SCHEMAS",
+    "WavePacket",
+    "decode_wave",
+    "encode",
+    "schema_for_topic",
+    "topics",
+]
+
+_num = {"type": "number"}
+_vec = {"type": "array", "items": {"type": "number"}}
+_int = {"type": "integer"}
+
+
+def _obj(title: str, props: dict[str, Any], required: list[str]) -> dict[str, Any]:
+    return {"title": title, "type": "object", "properties": props, "required": required}
+
+
+WAVE_SCHEMA = _obj(
+    "teleop.WavePacket",
+    {"seq": _int, "t": _num, "wave": _vec, "L": _num},
+    ["seq", "t", "wave"],
+)
+STATE_SCHEMA = _obj(
+    "teleop.SiteState",
+    {
+        "seq": _int, "t": _num, "q": _vec, "qd": _vec, "r": _vec, "tau": _vec, "f_ext": _vec, "x": _vec,
+        "stored": _num, "late_us": _num, "rx_age_us": _num, "rx_seq": _int, "peer": {"type": "string"},
+    },
+    ["t", "q", "qd", "r", "tau", "f_ext", "late_us", "rx_age_us", "rx_seq"],
+)
+STATS_SCHEMA = _obj(
+    "teleop.ChannelStats",
+    {
+        "t": _num, "L": _num, "L_to_master": _num, "delivered": _int, "dropped": _int, "energy": _num,
+        "generated": _num, "model": {"type": "string"}, "apply": {"type": "string"}, "rate": _num,
+        "period_s": _num, "delay_s": _num, "in_flight": _int,
+    },
+    ["t", "L", "delivered", "dropped", "energy", "generated"],
+)
+GENERIC_SCHEMA = {"title": "teleop.Json", "type": "object"}
+
+SCHEMAS: dict[str, dict[str, Any]] = {
+    "master/wave": WAVE_SCHEMA,
+    "slave/wave": WAVE_SCHEMA,
+    "channel/to_slave": WAVE_SCHEMA,
+    "channel/to_master": WAVE_SCHEMA,
+    "master/state": STATE_SCHEMA,
+    "slave/state": STATE_SCHEMA,
+    "channel/stats": STATS_SCHEMA,
+}
+
+
+def topics(rig: str) -> dict[str, str]:
+    """Short name → key expression for one rig (``teleop/<rig>/...``)."""
+    names = [*SCHEMAS, "channel/set", "channel/settings", "operator", "epoch", "events"]
+    return {n: f"teleop/{rig}/{n}" for n in names}
+
+
+def schema_for_topic(topic: str) -> dict[str, Any]:
+    """The JSON Schema of a key expression ``teleop/<rig>/<name>`` (generic object if unknown)."""
+    parts = topic.split("/", 2)
+    name = parts[2] if len(parts) == 3 else topic
+    return SCHEMAS.get(name, GENERIC_SCHEMA)
+
+
+_encoder = msgspec.json.Encoder()
+
+
+def encode(obj: dict[str, Any]) -> bytes:
+    return _encoder.encode(obj)
+
+
+class WavePacket(msgspec.Struct):
+    seq: int
+    t: float
+    wave: list[float]
+    L: float = 1.0
+
+
+_wave_decoder = msgspec.json.Decoder(WavePacket)
+
+
+def decode_wave(data: bytes, n: int) -> WavePacket | None:
+    """A validated wave packet with ``n`` finite components, or None for anything malformed
+    (not JSON, truncated, wrong types, wrong length, non-finite values, negative seq)."""
+    try:
+        pkt = _wave_decoder.decode(data)
+    except (msgspec.DecodeError, msgspec.ValidationError):
+        return None
+    if len(pkt.wave) != n or pkt.seq < 0 or not math.isfinite(pkt.t) or not math.isfinite(pkt.L):
+        return None
+    if not all(math.isfinite(x) for x in pkt.wave):
+        return None
+    return pkt
+
+
+def schema_bytes(topic: str) -> bytes:
+    return json.dumps(schema_for_topic(topic)).encode()

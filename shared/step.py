@@ -1,0 +1,139 @@
+"""One control tick of a site: the function the offline simulator and the live processes share.
+
+Per tick (both sites): read the newest received wave (:func:`receive`), compute the passive output
+r = q̇ + λq [6], the coupling to the channel (:mod:`shared.wave`), the preliminary feedback [4]
+
+    τ = −M λ q̇ − C λ q + g + τ̄,   τ̄_m = −F_md,  τ̄_s = +F_sd,
+
+then hold τ + Jᵀ f over the tick and integrate (:func:`shared.robots.rk4_step`). With this τ the
+closed loop is M ṙ + C r = τ_ext + τ̄ [5].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from shared.config import EnvironmentCfg
+from shared.jit import njit
+from shared.robots import coriolis, forward, gravity, jacobian, mass_matrix, matvec, rk4_step, tmatvec
+from shared.wave import master_coupling, slave_coupling
+
+__all__ = [
+    "ENV_FREE",
+    "ENV_MSD",
+    "ENV_WALL",
+    "environment_force",
+    "environment_params",
+    "receive",
+    "site_control",
+    "site_tick",
+    "stored_energy",
+]
+
+Vec = NDArray[np.float64]
+ENV_FREE, ENV_MSD, ENV_WALL = 0, 1, 2
+
+
+def environment_params(cfg: EnvironmentCfg) -> tuple[int, Vec]:
+    """(kind id, [mass, damping, stiffness, position...]) for the compiled code."""
+    kind = {"free": ENV_FREE, "msd": ENV_MSD, "wall": ENV_WALL}[cfg.kind]
+    return kind, np.array([cfg.mass, cfg.damping, cfg.stiffness, *cfg.position], dtype=np.float64)
+
+
+@njit
+def environment_force(kind: int, e: Vec, x: Vec, xd: Vec) -> Vec:
+    """F_e, the force the slave applies to the environment (the slave feels −Jᵀ F_e).
+
+    msd: F_e = k (x − x₀) + c ẋ (its mass enters the dynamics as added mass);
+    wall: along the first task coordinate, F_e = max(0, k (x − x_w) + c ẋ) while x > x_w, never pulling.
+    """
+    f = np.zeros(x.shape[0])
+    if kind == ENV_MSD:
+        f = e[2] * (x - e[3 : 3 + x.shape[0]]) + e[1] * xd
+    elif kind == ENV_WALL:
+        pen = x[0] - e[3]
+        if pen > 0.0:
+            f[0] = max(0.0, e[2] * pen + e[1] * xd[0])
+    return f
+
+
+@njit
+def receive(
+    has_new: bool,
+    new_seq: int,
+    new_wave: Vec,
+    held_seq: int,
+    held_wave: Vec,
+    ticks_since_new: int,
+    grace_ticks: int,
+    hold: bool,
+) -> tuple[int, Vec]:
+    """The receiver's rule for the wave it uses this tick; returns (seq used or −1, wave).
+
+    A new packet (newer by seq than any seen; older ones were already discarded) is used as is.
+    Without one, the last packet is kept for ``grace_ticks`` ticks (live jitter; 0 in the lockstep
+    simulator), then the ``on_missing`` policy applies: ``hold`` keeps the last wave, ``zero`` sends
+    zero (the passive choice).
+    """
+    if has_new:
+        return new_seq, new_wave
+    if held_seq >= 0 and (hold or ticks_since_new <= grace_ticks):
+        return held_seq, held_wave
+    return -1, np.zeros(held_wave.shape[0])
+
+
+@njit
+def site_control(
+    p: Vec, q: Vec, qd: Vec, rx_wave: Vec, lam: float, b: float, k: float, is_master: bool
+) -> tuple[Vec, Vec, Vec]:
+    """(τ, outgoing wave, r) of one site for this tick, given the received wave (v_m or u_s)."""
+    m = mass_matrix(p, q)
+    c = coriolis(p, q, qd)
+    r = qd + lam * q
+    if is_master:
+        wave_out, f_md, _ = master_coupling(r, rx_wave, b, k)
+        tau_bar = -f_md
+    else:
+        wave_out, f_sd, _ = slave_coupling(r, rx_wave, b, k)
+        tau_bar = f_sd
+    tau = -lam * matvec(m, qd) - lam * matvec(c, q) + gravity(p, q) + tau_bar
+    return tau, wave_out, r
+
+
+@njit
+def site_tick(
+    p: Vec,
+    q: Vec,
+    qd: Vec,
+    rx_wave: Vec,
+    f_task: Vec,
+    added_mass: float,
+    lam: float,
+    b: float,
+    k: float,
+    is_master: bool,
+    dt: float,
+) -> tuple[Vec, Vec, Vec, Vec, Vec]:
+    """Control and integrate one tick: returns (τ, outgoing wave, r, q_next, q̇_next).
+
+    ``f_task`` is the external task-space force on the robot: +F_h on the master, −F_e on the slave.
+    """
+    tau, wave_out, r = site_control(p, q, qd, rx_wave, lam, b, k, is_master)
+    tau_ext = tmatvec(jacobian(p, q), f_task)
+    q_next, qd_next = rk4_step(p, q, qd, tau + tau_ext, added_mass, dt)
+    return tau, wave_out, r, q_next, qd_next
+
+
+@njit
+def slave_env_force(kind: int, e: Vec, p: Vec, q: Vec, qd: Vec) -> Vec:
+    """F_e at the slave's current state (task space)."""
+    x = forward(p, q)
+    xd = matvec(jacobian(p, q), qd)
+    return environment_force(kind, e, x, xd)
+
+
+@njit
+def stored_energy(p: Vec, q: Vec, r: Vec) -> float:
+    """A site's stored energy ½ rᵀ M(q) r (the storage function of M ṙ + C r = τ_ext + τ̄)."""
+    return 0.5 * np.sum(r * matvec(mass_matrix(p, q), r))

@@ -1,0 +1,67 @@
+"""The run summary, computed the same way from a simulation's arrays or from any log of the contract."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["Summary", "summarize"]
+
+
+@dataclass(frozen=True)
+class Summary:
+    duration_s: float
+    ticks: int
+    rms_error: float  # RMS over time of |q_m − q_s|
+    max_error: float
+    final_error: float
+    energy_min: float  # minimum of the channel ledger E_ch
+    energy_final: float
+    generated: float
+    delivered: int
+    dropped: int
+    drop_fraction: float
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def lines(self) -> list[str]:
+        return [
+            f"duration        {self.duration_s:.3f} s ({self.ticks} ticks)",
+            f"tracking error  rms {self.rms_error:.4g}  max {self.max_error:.4g}  final {self.final_error:.4g}",
+            f"channel energy  min {self.energy_min:.4g}  final {self.energy_final:.4g}  "
+            f"({'passive' if self.energy_min >= -1e-12 else 'ACTIVE: the channel generated energy'})",
+            f"generated       {self.generated:.4g}",
+            f"packets         delivered {self.delivered}  dropped {self.dropped}  "
+            f"({100 * self.drop_fraction:.2f} % dropped)",
+        ]
+
+
+def summarize(
+    t: NDArray[np.float64],
+    q_m: NDArray[np.float64],
+    q_s: NDArray[np.float64],
+    energy: NDArray[np.float64],
+    generated: float,
+    delivered: int,
+    dropped: int,
+) -> Summary:
+    """Tracking error is the joint-space distance |q_m − q_s| at each tick."""
+    err = np.linalg.norm(np.atleast_2d(q_m) - np.atleast_2d(q_s), axis=-1) if len(t) else np.zeros(0)
+    total = delivered + dropped
+    return Summary(
+        duration_s=float(t[-1] - t[0]) if len(t) else 0.0,
+        ticks=len(t),
+        rms_error=float(np.sqrt(np.mean(err**2))) if err.size else float("nan"),
+        max_error=float(err.max()) if err.size else float("nan"),
+        final_error=float(err[-1]) if err.size else float("nan"),
+        energy_min=float(energy.min()) if energy.size else float("nan"),
+        energy_final=float(energy[-1]) if energy.size else float("nan"),
+        generated=float(generated),
+        delivered=int(delivered),
+        dropped=int(dropped),
+        drop_fraction=dropped / total if total else 0.0,
+    )

@@ -1,0 +1,53 @@
+"""``teleop``: one entry point, one subcommand per task.
+
+Each subcommand lives in its own module with ``add_arguments(parser)`` and ``run(args) -> int``;
+modules import their heavy dependencies inside ``run`` so ``teleop --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from shared.config import ConfigError
+from teleop.errors import UserError
+
+# name → (module, one-line help). The order is the order of ``teleop --help``.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "sim": ("teleop.cmd_sim", "simulate a scenario offline (lockstep) and write its MCAP log"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="teleop",
+        description="Bilateral teleoperation with wave variables under data loss "
+        "(Bakhshi et al.): offline simulator, live Zenoh rig, MCAP logs, Viser dashboard.",
+    )
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (mod, help_) in COMMANDS.items():
+        sp = sub.add_parser(name, help=help_, description=help_)
+        importlib.import_module(mod).add_arguments(sp)
+        sp.set_defaults(_module=mod)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_module", None):
+        parser.print_help()
+        return 2
+    try:
+        rc: int = importlib.import_module(args._module).run(args)
+    except (ConfigError, UserError) as e:
+        print(f"teleop {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())

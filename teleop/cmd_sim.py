@@ -1,0 +1,56 @@
+"""``teleop sim SCENARIO --log OUT.mcap``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="scenario TOML file, or the name of a shipped one (e.g. paper_loss2)")
+    p.add_argument("--log", metavar="OUT.mcap", help="write every topic of every tick to this MCAP file")
+    p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                   help="override a scenario field, e.g. --set channel.loss.rate=0.05 (repeatable)")
+    p.add_argument("--duration", type=float, metavar="S", help="override run.duration_s")
+    p.add_argument("--rig", default="sim", help="rig name used in the log's topics (default: sim)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+
+def overrides(args: argparse.Namespace) -> list[str]:
+    sets = list(args.set)
+    if getattr(args, "duration", None) is not None:
+        sets.append(f"run.duration_s={args.duration}")
+    return sets
+
+
+def run(args: argparse.Namespace) -> int:
+    from shared.config import load_scenario
+    from shared.sim import simulate
+    from shared.simlog import write_log
+    from shared.summary import summarize
+    from teleop.scenarios import path as scenario_path
+
+    s = load_scenario(scenario_path(args.scenario), overrides(args))
+    t0 = time.perf_counter()
+    res = simulate(s)
+    t_sim = time.perf_counter() - t0
+    n_msgs = 0
+    if args.log:
+        n_msgs = write_log(res, args.log, rig=args.rig, scenario_path=str(args.scenario))
+    wall = time.perf_counter() - t0
+    summ = summarize(res.t, res.q_m, res.q_s, res.energy, float(res.generated[-1]), int(res.delivered[-1]),
+                     int(res.dropped[-1]))
+    if args.json:
+        d = summ.as_dict() | {"wall_s": wall, "sim_s": t_sim, "steps_per_s": len(res.t) / t_sim,
+                              "messages": n_msgs, "energy_ports_min": float(res.energy_ports.min())}
+        print(json.dumps(d))
+        return 0
+    print(f"scenario        {args.scenario}" + (f"  ({s.title})" if s.title else ""))
+    for line in summ.lines():
+        print(line)
+    print(f"port energy     min {res.energy_ports.min():.4g} (robots' view, incl. on_missing={s.channel.on_missing})")
+    print(f"wall time       {wall:.2f} s  (simulation {t_sim:.2f} s, {len(res.t) / t_sim:,.0f} steps/s)")
+    if args.log:
+        print(f"log             {args.log}  ({n_msgs} messages)")
+    return 0
