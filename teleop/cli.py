@@ -16,6 +16,8 @@ from teleop.errors import UserError
 # name → (module, one-line help). The order is the order of ``teleop --help``.
 COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("teleop.cmd_sim", "simulate a scenario offline (lockstep) and write its MCAP log"),
+    "certs": ("teleop.cmd_certs", "make the secure bus: a CA, certificates, passwords, access control"),
+    "inspect": ("teleop.cmd_inspect", "summarise an MCAP log: topics, rates, tracking, channel energy, seq gaps"),
 }
 
 

@@ -1,0 +1,318 @@
+"""The secure bus: a CA and per-component certificates, passwords, and the router's access control.
+
+Who may do what on ``teleop/<rig>/...`` (deny by default; the router enforces it):
+
+| role | may publish (``channel`` is the relay) |
+|---|---|
+| ``master`` | ``master/wave``, ``master/state``, ``epoch`` (and answers ``epoch`` queries), ``events`` |
+| ``slave`` | ``slave/wave``, ``slave/state``, ``events`` |
+| `channel` | `channel/to_slave`, `channel/to_master`, `channel/stats`, `channel/settings`, `events` |
+| ``dashboard`` | ``channel/set``, ``operator`` |
+| ``recorder`` | nothing |
+
+Every role may subscribe to ``teleop/<rig>/**``, query ``teleop/<rig>/epoch``, declare its own liveliness
+token ``teleop/<rig>/alive/<role>`` and watch the others'. A component is identified by *both* its
+user name (zenoh ``usrpwd``) and the common name of its client certificate (mutual TLS): a stolen
+password without the key, or a key without the password, is refused.
+
+Pure data in, pure data out: the functions here build dictionaries (zenoh JSON5 configs) and PEM bytes;
+``write_bundle`` is the only one that touches the file system.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import ipaddress
+import json
+import secrets
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "ROLES",
+    "Bundle",
+    "Rights",
+    "access_control",
+    "client_config",
+    "rights",
+    "router_config",
+    "write_bundle",
+]
+
+ROLES: tuple[str, ...] = ("master", "slave", "channel", "recorder", "dashboard")
+
+# Message kinds of zenoh 1.x access control (``access_control/rules/*/messages``).
+_PUT = ["put", "delete"]
+
+
+@dataclass(frozen=True)
+class Rights:
+    """What one role may do on the bus; key expressions are relative to ``teleop/<rig>/``."""
+
+    publish: tuple[str, ...]
+    queryable: tuple[str, ...] = ()
+
+
+def rights(role: str) -> Rights:
+    """The publishing rights of one role (the table in the module docstring)."""
+    table = {
+        "master": Rights(("master/wave", "master/state", "epoch", "events"), queryable=("epoch",)),
+        "slave": Rights(("slave/wave", "slave/state", "events")),
+        "channel": Rights(
+            ("channel/to_slave", "channel/to_master", "channel/stats", "channel/settings", "events")
+        ),
+        "dashboard": Rights(("channel/set", "operator")),
+        "recorder": Rights(()),
+    }
+    if role not in table:
+        raise ValueError(f"unknown role {role!r} (one of {', '.join(ROLES)})")
+    return table[role]
+
+
+def _rule(rule_id: str, flow: str, messages: list[str], keys: Iterable[str]) -> dict[str, Any]:
+    return {
+        "id": rule_id,
+        "permission": "allow",
+        "flows": [flow],
+        "messages": messages,
+        "key_exprs": list(keys),
+    }
+
+
+def access_control(rigs: Sequence[str] = ("demo",), roles: Sequence[str] = ROLES) -> dict[str, Any]:
+    """The router's ``access_control`` section: deny by default, one subject and policy per role.
+
+    The router sees a publication from a client as *ingress* and forwards it to each subscriber as
+    *egress*: a publisher needs ingress ``put`` on its keys, a subscriber ingress ``declare_subscriber``
+    and egress ``put``. Everything not allowed here (including the admin space ``@/**``) is dropped.
+    """
+    rules: list[dict[str, Any]] = []
+    subjects: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
+    everything = [f"teleop/{rig}/**" for rig in rigs]
+    alive = [f"teleop/{rig}/alive/**" for rig in rigs]
+    epoch = [f"teleop/{rig}/epoch" for rig in rigs]
+    # Shared by every role: read the whole rig, ask for the epoch, watch liveliness.
+    rules += [
+        _rule("read-in", "ingress", ["declare_subscriber"], everything),
+        _rule("read-out", "egress", ["put", "delete"], everything),
+        _rule("query-in", "ingress", ["query"], epoch),
+        _rule("query-out", "egress", ["reply", "declare_queryable"], epoch),
+        _rule("alive-in", "ingress", ["declare_liveliness_subscriber", "liveliness_query"], alive),
+        _rule("alive-out", "egress", ["liveliness_token", "reply"], alive),
+    ]
+    for role in roles:
+        r = rights(role)
+        ids = ["read-in", "read-out", "query-in", "query-out", "alive-in", "alive-out"]
+        own = [f"teleop/{rig}/alive/{role}" for rig in rigs]
+        rules.append(_rule(f"{role}-token", "ingress", ["liveliness_token"], own))
+        ids.append(f"{role}-token")
+        if r.publish:
+            keys = [f"teleop/{rig}/{k}" for rig in rigs for k in r.publish]
+            rules.append(_rule(f"{role}-publish", "ingress", list(_PUT), keys))
+            # so the client's publishers learn that someone listens (zenoh's writer-side filtering)
+            rules.append(_rule(f"{role}-matching", "egress", ["declare_subscriber"], keys))
+            ids += [f"{role}-publish", f"{role}-matching"]
+        if r.queryable:
+            keys = [f"teleop/{rig}/{k}" for rig in rigs for k in r.queryable]
+            rules.append(_rule(f"{role}-serve-in", "ingress", ["declare_queryable", "reply"], keys))
+            rules.append(_rule(f"{role}-serve-out", "egress", ["query"], keys))
+            ids += [f"{role}-serve-in", f"{role}-serve-out"]
+        subjects.append({"id": role, "usernames": [role], "cert_common_names": [role]})
+        policies.append({"id": role, "rules": ids, "subjects": [role]})
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
+
+
+def router_config(
+    secrets_dir: str,
+    listen: Sequence[str] = ("tls/0.0.0.0:7447",),
+    rigs: Sequence[str] = ("demo",),
+) -> dict[str, Any]:
+    """A router that accepts only mutual-TLS sessions with a known user and password, and enforces
+    ``access_control(rigs)``. ``secrets_dir`` is where the router process finds the bundle's files."""
+    d = secrets_dir.rstrip("/")
+    return {
+        "mode": "router",
+        "listen": {"endpoints": list(listen)},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "transport": {
+            "link": {
+                "protocols": ["tls"],
+                "tls": {
+                    "root_ca_certificate": f"{d}/ca.pem",
+                    "listen_certificate": f"{d}/router.pem",
+                    "listen_private_key": f"{d}/router.key",
+                    "enable_mtls": True,
+                },
+            },
+            "auth": {"usrpwd": {"dictionary_file": f"{d}/passwords.txt"}},
+        },
+        "access_control": access_control(rigs),
+    }
+
+
+def client_config(role: str, password: str, secrets_dir: str) -> dict[str, Any]:
+    """The part of a component's session config that authenticates it: its certificate and key
+    (mutual TLS), the CA that signed the router's certificate, and its user name and password.
+    Endpoints stay on the command line (``--connect tls/ROUTER:7447``)."""
+    d = secrets_dir.rstrip("/")
+    return {
+        "transport": {
+            "link": {
+                "tls": {
+                    "root_ca_certificate": f"{d}/ca.pem",
+                    "connect_certificate": f"{d}/{role}.pem",
+                    "connect_private_key": f"{d}/{role}.key",
+                    "enable_mtls": True,
+                },
+            },
+            "auth": {"usrpwd": {"user": role, "password": password}},
+        },
+    }
+
+
+# --- certificates (the `cryptography` package) -------------------------------------------------
+
+
+def _key() -> Any:
+    from cryptography.hazmat.primitives.asymmetric import ec
+
+    return ec.generate_private_key(ec.SECP256R1())
+
+
+def _key_pem(key: Any) -> bytes:
+    from cryptography.hazmat.primitives import serialization
+
+    return bytes(
+        key.private_bytes(
+            serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
+        )
+    )
+
+
+def _cert(
+    subject_cn: str,
+    key: Any,
+    issuer_cn: str,
+    issuer_key: Any,
+    days: int,
+    *,
+    ca: bool = False,
+    server_names: Sequence[str] = (),
+    client: bool = False,
+) -> Any:
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+    now = dt.datetime.now(dt.UTC)
+    b = (
+        x509.CertificateBuilder()
+        .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, subject_cn)]))
+        .issuer_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, issuer_cn)]))
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - dt.timedelta(minutes=5))
+        .not_valid_after(now + dt.timedelta(days=days))
+        .add_extension(x509.BasicConstraints(ca=ca, path_length=0 if ca else None), critical=True)
+    )
+    if ca:
+        b = b.add_extension(
+            x509.KeyUsage(
+                digital_signature=True,
+                content_commitment=False,
+                key_encipherment=False,
+                data_encipherment=False,
+                key_agreement=False,
+                key_cert_sign=True,
+                crl_sign=True,
+                encipher_only=False,
+                decipher_only=False,
+            ),
+            critical=True,
+        )
+    else:
+        usages = [ExtendedKeyUsageOID.CLIENT_AUTH] if client else [ExtendedKeyUsageOID.SERVER_AUTH]
+        b = b.add_extension(x509.ExtendedKeyUsage(usages), critical=False)
+    if server_names:
+        alt: list[x509.GeneralName] = []
+        for name in server_names:
+            try:
+                alt.append(x509.IPAddress(ipaddress.ip_address(name)))
+            except ValueError:
+                alt.append(x509.DNSName(name))
+        b = b.add_extension(x509.SubjectAlternativeName(alt), critical=False)
+    return b.sign(issuer_key, hashes.SHA256())
+
+
+def _cert_pem(cert: Any) -> bytes:
+    from cryptography.hazmat.primitives import serialization
+
+    return bytes(cert.public_bytes(serialization.Encoding.PEM))
+
+
+@dataclass(frozen=True)
+class Bundle:
+    """What ``write_bundle`` wrote (paths inside ``out_dir``)."""
+
+    out_dir: Path
+    router_config: Path
+    client_configs: dict[str, Path]
+
+
+def _write(path: Path, data: bytes, mode: int = 0o600) -> None:
+    path.write_bytes(data)
+    path.chmod(mode)
+
+
+def write_bundle(
+    out_dir: str | Path,
+    *,
+    server_names: Sequence[str] = ("router", "localhost", "127.0.0.1"),
+    rigs: Sequence[str] = ("demo",),
+    listen: Sequence[str] = ("tls/0.0.0.0:7447",),
+    mount: str | None = None,
+    days: int = 365,
+    roles: Sequence[str] = ROLES,
+) -> Bundle:
+    """Generate a CA, the router's server certificate (for ``server_names``), one client certificate
+    and password per role, the router's password dictionary, and the zenoh config files.
+
+    ``mount`` is where the processes will see ``out_dir`` (``/run/secrets/teleop`` in the containers);
+    by default the absolute path of ``out_dir``. Private keys and passwords are written 0600, and the
+    directory 0700: nothing here belongs in version control."""
+    out = Path(out_dir).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    out.chmod(0o700)
+    where = mount or str(out)
+    ca_key = _key()
+    ca_cn = "teleop CA"
+    ca = _cert(ca_cn, ca_key, ca_cn, ca_key, days, ca=True)
+    _write(out / "ca.pem", _cert_pem(ca), 0o644)
+    _write(out / "ca.key", _key_pem(ca_key))
+    rkey = _key()
+    rcert = _cert("router", rkey, ca_cn, ca_key, days, server_names=server_names)
+    _write(out / "router.pem", _cert_pem(rcert), 0o644)
+    _write(out / "router.key", _key_pem(rkey))
+    passwords: dict[str, str] = {}
+    clients: dict[str, Path] = {}
+    for role in [*roles]:
+        key = _key()
+        cert = _cert(role, key, ca_cn, ca_key, days, client=True)
+        _write(out / f"{role}.pem", _cert_pem(cert), 0o644)
+        _write(out / f"{role}.key", _key_pem(key))
+        passwords[role] = secrets.token_urlsafe(24)
+        clients[role] = out / f"{role}.json5"
+        _write(clients[role], json.dumps(client_config(role, passwords[role], where), indent=2).encode())
+    _write(out / "passwords.txt", "".join(f"{u}:{p}\n" for u, p in passwords.items()).encode())
+    rconf = out / "router.json5"
+    _write(rconf, json.dumps(router_config(where, listen, rigs), indent=2).encode())
+    return Bundle(out, rconf, clients)
