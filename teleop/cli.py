@@ -17,7 +17,6 @@ from teleop.errors import UserError
 COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("teleop.cmd_sim", "simulate a scenario offline (lockstep) and write its MCAP log"),
     "certs": ("teleop.cmd_certs", "make the secure bus: a CA, certificates, passwords, access control"),
-    "inspect": ("teleop.cmd_inspect", "summarise an MCAP log: topics, rates, tracking, channel energy, seq gaps"),
 }
 
 
