@@ -245,8 +245,9 @@ def _vec(d: dict[str, Any], key: str, path: str, default: tuple[float, ...] | No
     return tuple(out)
 
 
-def _range(path: str, v: float, lo: float | None, hi: float | None, lo_open: bool = False,
-           hi_open: bool = False) -> None:
+def _range(
+    path: str, v: float, lo: float | None, hi: float | None, lo_open: bool = False, hi_open: bool = False
+) -> None:
     bad = (lo is not None and (v < lo or (lo_open and v == lo))) or (
         hi is not None and (v > hi or (hi_open and v == hi))
     )
@@ -401,8 +402,16 @@ def parse_scenario(raw: dict[str, Any], base_dir: str = ".") -> Scenario:
     _range("live.state_every", live.state_every, 1, 10000)
 
     return Scenario(
-        run=run, master=master, slave=slave, control=control, operator=operator,
-        environment=environment, channel=channel, live=live, title=title, description=description,
+        run=run,
+        master=master,
+        slave=slave,
+        control=control,
+        operator=operator,
+        environment=environment,
+        channel=channel,
+        live=live,
+        title=title,
+        description=description,
         base_dir=base_dir,
     )
 

@@ -113,8 +113,11 @@ class LossStage:
                 self._ge_seq, self._ge_bad = k - 1, False  # a restarted sender restarts the chain
             bad = self._ge_bad
             for j in range(self._ge_seq + 1, k + 1):
-                u = u_tr[j - lo] if 0 <= j - lo < u_tr.shape[0] else uniform(
-                    self.seed, self.direction, STREAM_GE_TRANSITION, j)[0]
+                u = (
+                    u_tr[j - lo]
+                    if 0 <= j - lo < u_tr.shape[0]
+                    else uniform(self.seed, self.direction, STREAM_GE_TRANSITION, j)[0]
+                )
                 bad = (u >= c.p_bg) if bad else (u < c.p_gb)
             self._ge_seq, self._ge_bad = k, bad
             out[i] = 0.0 if u_loss[i] < (c.loss_bad if bad else c.loss_good) else 1.0

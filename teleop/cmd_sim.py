@@ -10,8 +10,13 @@ import time
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file, or the name of a shipped one (e.g. paper_loss2)")
     p.add_argument("--log", metavar="OUT.mcap", help="write every topic of every tick to this MCAP file")
-    p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
-                   help="override a scenario field, e.g. --set channel.loss.rate=0.05 (repeatable)")
+    p.add_argument(
+        "--set",
+        metavar="KEY=VALUE",
+        action="append",
+        default=[],
+        help="override a scenario field, e.g. --set channel.loss.rate=0.05 (repeatable)",
+    )
     p.add_argument("--duration", type=float, metavar="S", help="override run.duration_s")
     p.add_argument("--rig", default="sim", help="rig name used in the log's topics (default: sim)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -39,11 +44,17 @@ def run(args: argparse.Namespace) -> int:
     if args.log:
         n_msgs = write_log(res, args.log, rig=args.rig, scenario_path=str(args.scenario))
     wall = time.perf_counter() - t0
-    summ = summarize(res.t, res.q_m, res.q_s, res.energy, float(res.generated[-1]), int(res.delivered[-1]),
-                     int(res.dropped[-1]))
+    summ = summarize(
+        res.t, res.q_m, res.q_s, res.energy, float(res.generated[-1]), int(res.delivered[-1]), int(res.dropped[-1])
+    )
     if args.json:
-        d = summ.as_dict() | {"wall_s": wall, "sim_s": t_sim, "steps_per_s": len(res.t) / t_sim,
-                              "messages": n_msgs, "energy_ports_min": float(res.energy_ports.min())}
+        d = summ.as_dict() | {
+            "wall_s": wall,
+            "sim_s": t_sim,
+            "steps_per_s": len(res.t) / t_sim,
+            "messages": n_msgs,
+            "energy_ports_min": float(res.energy_ports.min()),
+        }
         print(json.dumps(d))
         return 0
     print(f"scenario        {args.scenario}" + (f"  ({s.title})" if s.title else ""))
