@@ -34,7 +34,7 @@ def _http(url: str, timeout_s: float) -> bool:
         return bool(200 <= resp.status < 400)
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("role", nargs="?", help="master | slave | channel | recorder | dashboard")
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
@@ -42,6 +42,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rig", default="demo")
     p.add_argument("--http", metavar="URL")
     p.add_argument("--timeout-s", type=float, default=3.0)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = build_parser()
     args = p.parse_args(argv)
     try:
         if args.http:
