@@ -54,7 +54,9 @@ def loss_form(form: str, t: ArrayLike, period_s: float, rate: float, terms: int 
     else:
         raise ValueError(f"unknown loss form {form!r}")
     phase = np.multiply.outer(tau * (2.0 * np.pi / period_s), n)
-    out: F64 = dc + np.cos(phase) @ a_n + np.sin(phase) @ b_n
+    # Row-wise sums, not a matrix product: BLAS rounds differently for one row than for many, and the
+    # live relay (one packet per call) must get the same L as the simulator (all packets at once).
+    out: F64 = dc + np.sum(np.cos(phase) * a_n, axis=-1) + np.sum(np.sin(phase) * b_n, axis=-1)
     return out
 
 
