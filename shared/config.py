@@ -189,43 +189,47 @@ def _table(d: Any, path: str) -> dict[str, Any]:
     return d
 
 
+def _dotted(path: str, key: str) -> str:
+    """The field's dotted name; top-level keys (``title``) have no leading dot."""
+    return f"{path}.{key}" if path else key
+
+
 def _check_keys(d: dict[str, Any], allowed: set[str], path: str) -> None:
     for k in d:
         if k not in allowed:
-            where = f"{path}.{k}" if path else k
-            raise ConfigError(where, f"unknown key (allowed: {', '.join(sorted(allowed))})")
+            raise ConfigError(_dotted(path, k), f"unknown key (allowed: {', '.join(sorted(allowed))})")
 
 
 def _num(d: dict[str, Any], key: str, path: str, default: float) -> float:
     v = d.get(key, default)
     if isinstance(v, bool) or not isinstance(v, int | float):
-        raise ConfigError(f"{path}.{key}", f"must be a number, got {v!r}")
+        raise ConfigError(_dotted(path, key), f"must be a number, got {v!r}")
     v = float(v)
     if not math.isfinite(v):
-        raise ConfigError(f"{path}.{key}", f"must be finite, got {v!r}")
+        raise ConfigError(_dotted(path, key), f"must be finite, got {v!r}")
     return v
 
 
 def _int(d: dict[str, Any], key: str, path: str, default: int) -> int:
     v = d.get(key, default)
     if isinstance(v, bool) or not isinstance(v, int):
-        raise ConfigError(f"{path}.{key}", f"must be an integer, got {v!r}")
+        raise ConfigError(_dotted(path, key), f"must be an integer, got {v!r}")
     return v
 
 
 def _str(d: dict[str, Any], key: str, path: str, default: str, choices: tuple[str, ...] = ()) -> str:
     v = d.get(key, default)
     if not isinstance(v, str):
-        raise ConfigError(f"{path}.{key}", f"must be a string, got {v!r}")
+        raise ConfigError(_dotted(path, key), f"must be a string, got {v!r}")
     if choices and v not in choices:
-        raise ConfigError(f"{path}.{key}", f"must be one of {' | '.join(choices)}, got {v!r}")
+        raise ConfigError(_dotted(path, key), f"must be one of {' | '.join(choices)}, got {v!r}")
     return v
 
 
 def _bool(d: dict[str, Any], key: str, path: str, default: bool) -> bool:
     v = d.get(key, default)
     if not isinstance(v, bool):
-        raise ConfigError(f"{path}.{key}", f"must be true or false, got {v!r}")
+        raise ConfigError(_dotted(path, key), f"must be true or false, got {v!r}")
     return v
 
 
@@ -236,11 +240,11 @@ def _vec(d: dict[str, Any], key: str, path: str, default: tuple[float, ...] | No
     if isinstance(v, int | float) and not isinstance(v, bool):
         v = [v]
     if not isinstance(v, list) or not v:
-        raise ConfigError(f"{path}.{key}", f"must be a non-empty list of numbers, got {v!r}")
+        raise ConfigError(_dotted(path, key), f"must be a non-empty list of numbers, got {v!r}")
     out = []
     for i, x in enumerate(v):
         if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(float(x)):
-            raise ConfigError(f"{path}.{key}[{i}]", f"must be a finite number, got {x!r}")
+            raise ConfigError(f"{_dotted(path, key)}[{i}]", f"must be a finite number, got {x!r}")
         out.append(float(x))
     return tuple(out)
 
@@ -287,7 +291,7 @@ def _site(d: dict[str, Any], path: str, robot: RobotCfg) -> SiteCfg:
     assert q0 is not None and qd0 is not None
     for key, v in (("q0", q0), ("qd0", qd0)):
         if len(v) != n:
-            raise ConfigError(f"{path}.{key}", f"must have {n} entries for model {robot.model!r}, got {len(v)}")
+            raise ConfigError(_dotted(path, key), f"must have {n} entries for model {robot.model!r}, got {len(v)}")
     return SiteCfg(robot=robot, q0=q0, qd0=qd0)
 
 
