@@ -5,15 +5,17 @@ Who may do what on ``teleop/<rig>/...`` (deny by default; the router enforces it
 | role | may publish (``channel`` is the relay) |
 |---|---|
 | ``master`` | ``master/wave``, ``master/state``, ``epoch`` (and answers ``epoch`` queries), ``events`` |
-| ``slave`` | ``slave/wave``, ``slave/state``, ``events`` |
-| `channel` | `channel/to_slave`, `channel/to_master`, `channel/stats`, `channel/settings`, `events` |
+| ``slave`` | ``slave/wave``, ``slave/state``, ``events`` (and answers ``epoch`` queries) |
+| `channel` | `channel/to_slave`, `channel/to_master`, `channel/stats`, `channel/settings`, `events` (+ epoch) |
 | ``dashboard`` | ``channel/set``, ``operator`` |
 | ``recorder`` | nothing |
 
-Every role may subscribe to ``teleop/<rig>/**``, query ``teleop/<rig>/epoch``, declare its own liveliness
-token ``teleop/<rig>/alive/<role>`` and watch the others'. A component is identified by *both* its
-user name (zenoh ``usrpwd``) and the common name of its client certificate (mutual TLS): a stolen
-password without the key, or a key without the password, is refused.
+The slave and the relay answer ``epoch`` queries too (shared/epoch.py: followers serve the epoch, so
+a restarted master rejoins the running rig); only the master puts it. Every role may subscribe to
+``teleop/<rig>/**``, query ``teleop/<rig>/epoch``, declare its own liveliness token
+``teleop/<rig>/alive/<role>`` and watch the others'. A component is identified by *both* its user name
+(zenoh ``usrpwd``) and the common name of its client certificate (mutual TLS): a stolen password
+without the key, or a key without the password, is refused.
 
 Pure data in, pure data out: the functions here build dictionaries (zenoh JSON5 configs) and PEM bytes;
 ``write_bundle`` is the only one that touches the file system.
@@ -59,9 +61,10 @@ def rights(role: str) -> Rights:
     """The publishing rights of one role (the table in the module docstring)."""
     table = {
         "master": Rights(("master/wave", "master/state", "epoch", "events"), queryable=("epoch",)),
-        "slave": Rights(("slave/wave", "slave/state", "events")),
+        "slave": Rights(("slave/wave", "slave/state", "events"), queryable=("epoch",)),
         "channel": Rights(
-            ("channel/to_slave", "channel/to_master", "channel/stats", "channel/settings", "events")
+            ("channel/to_slave", "channel/to_master", "channel/stats", "channel/settings", "events"),
+            queryable=("epoch",),
         ),
         "dashboard": Rights(("channel/set", "operator")),
         "recorder": Rights(()),
@@ -156,6 +159,9 @@ def router_config(
             "auth": {"usrpwd": {"dictionary_file": f"{d}/passwords.txt"}},
         },
         "access_control": access_control(rigs),
+        # zenohd's REST admin API on the container's loopback only, for the compose health check
+        # (a Python router ignores plugins)
+        "plugins": {"rest": {"http_port": "127.0.0.1:8000"}},
     }
 
 
@@ -192,9 +198,7 @@ def _key_pem(key: Any) -> bytes:
     from cryptography.hazmat.primitives import serialization
 
     return bytes(
-        key.private_bytes(
-            serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
-        )
+        key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())
     )
 
 

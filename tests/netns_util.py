@@ -139,6 +139,55 @@ class Topology:
             ETC_NETNS.rmdir()
 
 
+# A Python zenoh router for a config file, for trees without ``teleop router`` (same behaviour: open the
+# session the file describes, run until SIGINT/SIGTERM, close it).
+_ROUTER_PY = """
+import signal, sys, threading, zenoh
+conf = zenoh.Config.from_file(sys.argv[1])
+conf.insert_json5("mode", '"router"')
+stop = threading.Event()
+for sig in (signal.SIGINT, signal.SIGTERM):
+    signal.signal(sig, lambda *_: stop.set())
+with zenoh.open(conf) as session:
+    print("router", session.info.zid(), flush=True)
+    stop.wait()
+"""
+
+
+def router_argv(config: str | Path, python: str | None = None) -> list[str]:
+    """The command that runs a Python router from ``config``: ``teleop router --zenoh-config`` when the
+    tree has it, else an equivalent one-file script."""
+    import sys
+
+    from teleop.cli import COMMANDS
+
+    py = python or sys.executable
+    if "router" in COMMANDS:
+        return [py, "-m", "teleop.cli", "router", "--zenoh-config", str(config)]
+    return [py, "-c", _ROUTER_PY, str(config)]
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_port(host: str, port: int, timeout: float = 20.0) -> bool:
+    import socket
+
+    def up() -> bool:
+        try:
+            with socket.create_connection((host, port), timeout=0.5):
+                return True
+        except OSError:
+            return False
+
+    return wait_for(up, timeout)
+
+
 def stop(p: subprocess.Popen[Any], sig: int = signal.SIGTERM, timeout: float = 10.0) -> int | None:
     """Signal one process by PID, wait, then kill it; returns its exit code (None if it had to be killed)."""
     if p.poll() is not None:
