@@ -1,0 +1,323 @@
+"""The live rig's bus: Zenoh configuration and session, publishers, never-blocking subscribers,
+events, liveliness, and the stop flag every process loop polls.
+
+Every component takes the same flags (``add_zenoh_arguments``): ``--rig NAME`` (key prefix
+``teleop/<rig>/``), ``--connect ENDPOINT`` and ``--listen ENDPOINT`` (repeatable), ``--mode
+peer|client|router`` and ``--zenoh-config FILE.json5``. The file is the base configuration (TLS,
+authentication, access control, anything Zenoh accepts); the flags are merged on top of it, and
+multicast scouting is always off (it does not work in containers and makes loopback tests flaky).
+
+Timestamps: every put carries an 8-byte attachment, the sender's wall clock in ns at the put
+(little-endian int64). The recorder uses it as MCAP ``publish_time``; latency is measured from it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import re
+import signal
+import socket
+import struct
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import zenoh
+
+from shared.messages import encode
+from teleop.errors import UserError
+
+__all__ = [
+    "ROLES",
+    "Bus",
+    "Events",
+    "RingSubscriber",
+    "StopFlag",
+    "add_zenoh_arguments",
+    "free_port",
+    "make_config",
+    "open_session",
+    "say",
+    "send_time_ns",
+]
+
+ROLES = ("master", "slave", "channel", "recorder", "dashboard", "router", "up")
+_RIG_RE = re.compile(r"^[A-Za-z0-9_\-]+$")
+_STAMP = struct.Struct("<q")
+
+
+def add_zenoh_arguments(p: argparse.ArgumentParser, default_mode: str = "peer") -> None:
+    """The bus flags every component shares (their names are a contract with deploy and dashboard)."""
+    g = p.add_argument_group("bus (zenoh)")
+    g.add_argument("--rig", default="demo", help="rig name: topics are teleop/<rig>/... (default: demo)")
+    g.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    g.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="zenoh endpoint to listen on, e.g. tcp/127.0.0.1:0 (repeatable)",
+    )
+    g.add_argument(
+        "--mode",
+        choices=("peer", "client", "router"),
+        default=default_mode,
+        help=f"zenoh mode (default: {default_mode})",
+    )
+    g.add_argument(
+        "--zenoh-config",
+        metavar="FILE.json5",
+        help="zenoh configuration file (TLS, auth, ...); the flags above are merged on top",
+    )
+
+
+def check_rig(rig: str) -> str:
+    if not _RIG_RE.match(rig):
+        raise UserError(f"--rig {rig!r}: use letters, digits, '_' and '-' only (it is one key chunk)")
+    return rig
+
+
+def make_config(args: argparse.Namespace) -> zenoh.Config:
+    """The session configuration: the file (if any), then mode, endpoints, multicast off."""
+    path = getattr(args, "zenoh_config", None)
+    if path:
+        if not Path(path).is_file():
+            raise UserError(f"--zenoh-config {path}: no such file")
+        try:
+            conf = zenoh.Config.from_file(path)
+        except Exception as e:  # zenoh raises ZError with the parser's message
+            raise UserError(f"--zenoh-config {path}: {e}") from None
+    else:
+        conf = zenoh.Config()
+    try:
+        conf.insert_json5("mode", json.dumps(args.mode))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        if args.connect:
+            conf.insert_json5("connect/endpoints", json.dumps(list(args.connect)))
+        if args.listen:
+            conf.insert_json5("listen/endpoints", json.dumps(list(args.listen)))
+    except Exception as e:
+        raise UserError(f"zenoh configuration: {e}") from None
+    return conf
+
+
+def open_session(args: argparse.Namespace) -> zenoh.Session:
+    """Open the session described by the bus flags; a bad endpoint or a taken port is a one-line error."""
+    check_rig(args.rig)
+    conf = make_config(args)
+    try:
+        return zenoh.open(conf)
+    except Exception as e:
+        raise UserError(f"cannot open the zenoh session: {e}") from None
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port that was free a moment ago (bind to port 0 and ask)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind((host, 0))
+        return int(sock.getsockname()[1])
+
+
+def send_time_ns(attachment: zenoh.ZBytes | None) -> int | None:
+    """The sender's wall-clock ns from a put's attachment, or None if it has none (or a bad one)."""
+    if attachment is None:
+        return None
+    b = attachment.to_bytes()
+    if len(b) != _STAMP.size:
+        return None
+    return int(_STAMP.unpack(b)[0])
+
+
+class Publisher:
+    """A declared publisher that stamps each put with the sender's wall-clock time."""
+
+    def __init__(self, session: zenoh.Session, key: str, realtime: bool = False) -> None:
+        if realtime:  # the 1 kHz data path: no batching, highest priority, drop rather than block
+            self._pub = session.declare_publisher(
+                key,
+                congestion_control=zenoh.CongestionControl.DROP,
+                priority=zenoh.Priority.REAL_TIME,
+                express=True,
+            )
+        else:
+            self._pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP)
+        self.key = key
+
+    def put(self, payload: bytes) -> None:
+        self._pub.put(payload, attachment=_STAMP.pack(time.time_ns()))
+
+    def put_obj(self, obj: dict[str, Any]) -> None:
+        self.put(encode(obj))
+
+    def undeclare(self) -> None:
+        self._pub.undeclare()
+
+
+class RingSubscriber:
+    """Keeps the newest ``capacity`` samples in a Rust-side ring; ``drain()`` never blocks and runs no
+    Python on Zenoh's threads, so a control tick can poll it (STYLE: the tick never blocks)."""
+
+    def __init__(self, session: zenoh.Session, key: str, capacity: int = 16) -> None:
+        self._sub = session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
+        self.key = key
+
+    def drain(self) -> Iterator[zenoh.Sample]:
+        while True:
+            s = self._sub.try_recv()
+            if s is None:
+                return
+            yield s
+
+    def undeclare(self) -> None:
+        self._sub.undeclare()
+
+
+class RingQueryable:
+    """A queryable whose queries are polled (``drain``) instead of answered on Zenoh's threads."""
+
+    def __init__(self, session: zenoh.Session, key: str, capacity: int = 16) -> None:
+        self._q = session.declare_queryable(key, zenoh.handlers.RingChannel(capacity))
+        self.key = key
+
+    def drain(self) -> Iterator[zenoh.Query]:
+        while True:
+            q = self._q.try_recv()
+            if q is None:
+                return
+            yield q
+
+    def undeclare(self) -> None:
+        self._q.undeclare()
+
+
+def say(role: str, msg: str) -> None:
+    """One status line on stderr (``teleop up`` shows its children's lines as they come)."""
+    print(f"[{role}] {msg}", file=sys.stderr, flush=True)
+
+
+class Events:
+    """``teleop/<rig>/events``: ``{"t", "source", "event", "detail"}``; each event is also said on stderr.
+    ``rate_limited`` events (e.g. bad packets) go out at most once per ``min_interval_s`` per name."""
+
+    def __init__(self, session: zenoh.Session, rig: str, source: str, quiet: bool = False) -> None:
+        self._pub = Publisher(session, f"teleop/{rig}/events")
+        self.source = source
+        self.quiet = quiet
+        self._last: dict[str, float] = {}
+
+    def emit(self, t: float, event: str, detail: Any = None, echo: bool = True) -> None:
+        self._pub.put_obj({"t": t, "source": self.source, "event": event, "detail": detail})
+        if echo and not self.quiet:
+            say(self.source, f"t={t:.3f} {event}" + (f": {json.dumps(detail)}" if detail is not None else ""))
+
+    def rate_limited(self, t: float, event: str, detail: Any, min_interval_s: float = 1.0) -> bool:
+        now = time.monotonic()
+        if now - self._last.get(event, -1e9) < min_interval_s:
+            return False
+        self._last[event] = now
+        self.emit(t, event, detail)
+        return True
+
+    def undeclare(self) -> None:
+        self._pub.undeclare()
+
+
+class Bus:
+    """One process's session plus everything it declared, undeclared and closed in ``close()``
+    (NOTES.md: a live callback subscriber keeps the interpreter from exiting unless the session closes)."""
+
+    def __init__(self, args: argparse.Namespace, role: str) -> None:
+        self.rig = check_rig(args.rig)
+        self.role = role
+        self.session = open_session(args)
+        self._owned: list[Any] = []
+        self.token: zenoh.LivelinessToken | None = None
+
+    def key(self, name: str) -> str:
+        return f"teleop/{self.rig}/{name}"
+
+    def publisher(self, name: str, realtime: bool = False) -> Publisher:
+        p = Publisher(self.session, self.key(name), realtime)
+        self._owned.append(p)
+        return p
+
+    def ring(self, name: str, capacity: int = 16) -> RingSubscriber:
+        s = RingSubscriber(self.session, self.key(name), capacity)
+        self._owned.append(s)
+        return s
+
+    def queryable(self, name: str, capacity: int = 16) -> RingQueryable:
+        q = RingQueryable(self.session, self.key(name), capacity)
+        self._owned.append(q)
+        return q
+
+    def subscribe(self, name: str, callback: Any) -> zenoh.Subscriber[None]:
+        """A callback subscriber on ``teleop/<rig>/<name>`` (runs on Zenoh's threads: keep it short)."""
+        sub = self.session.declare_subscriber(self.key(name), callback)
+        self._owned.append(sub)
+        return sub
+
+    def events(self, quiet: bool = False) -> Events:
+        e = Events(self.session, self.rig, self.role, quiet)
+        self._owned.append(e)
+        return e
+
+    def alive(self) -> None:
+        """Declare ``teleop/<rig>/alive/<role>`` (health checks and ``teleop up`` watch it)."""
+        if self.token is None:
+            self.token = self.session.liveliness().declare_token(self.key(f"alive/{self.role}"))
+
+    def close(self) -> None:
+        if self.token is not None:
+            self.token.undeclare()
+            self.token = None
+        for o in reversed(self._owned):
+            with contextlib.suppress(Exception):  # already gone with the session; closing must never raise
+                o.undeclare()
+        self._owned.clear()
+        self.session.close()
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class StopFlag:
+    """SIGINT/SIGTERM set a flag the loops poll, so every ``finally`` runs (sessions close, MCAP
+    files finish) and the process exits 0. A second signal while stopping exits at once (status 1)."""
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        self.signal: int | None = None
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._handler)
+
+    def _handler(self, signum: int, frame: FrameType | None) -> None:
+        if self._event.is_set():
+            raise SystemExit(1)
+        self.signal = signum
+        self._event.set()
+
+    def set(self) -> None:
+        self._event.set()
+
+    def __bool__(self) -> bool:
+        return self._event.is_set()
+
+    def wait(self, timeout_s: float) -> bool:
+        """Sleep up to ``timeout_s``; True if stopping (wakes early on a signal)."""
+        return self._event.wait(timeout_s)
