@@ -17,6 +17,13 @@ from teleop.errors import UserError
 COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("teleop.cmd_sim", "simulate a scenario offline (lockstep) and write its MCAP log"),
     "certs": ("teleop.cmd_certs", "make the secure bus: a CA, certificates, passwords, access control"),
+    "master": ("teleop.cmd_master", "live rig: the master site (operator side), one process at run.rate_hz"),
+    "slave": ("teleop.cmd_slave", "live rig: the slave site (environment side), one process at run.rate_hz"),
+    "channel": ("teleop.cmd_channel", "live rig: the relay between the sites (loss model, delay, jitter)"),
+    "record": ("teleop.cmd_record", "live rig: record every topic of a rig to MCAP"),
+    "recover": ("teleop.cmd_recover", "rebuild an MCAP log whose writer was killed"),
+    "router": ("teleop.cmd_router", "live rig: a Zenoh router for discovery"),
+    "up": ("teleop.cmd_up", "the whole live rig: router, relay, sites, recorder (and dashboard); Ctrl-C stops it"),
 }
 
 

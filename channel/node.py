@@ -1,0 +1,277 @@
+"""``teleop channel SCENARIO``: the relay process between the two sites.
+
+Subscribes to ``master/wave`` and ``slave/wave`` and publishes ``channel/to_slave`` and
+``channel/to_master`` after the scenario's loss stage (:mod:`channel.relay`), ``channel/stats`` at
+``live.stats_hz`` and ``channel/settings`` at 1 Hz and on every change.
+
+Packets are handled on arrival (a Zenoh callback): one that is due — with no delay, every packet — is
+forwarded at once; a delayed one waits in a heap and goes out at the start of its release tick, from
+the relay's own tick loop (plain sleep to absolute deadlines: ±100 µs is well inside the tick of
+slack the release time leaves). A lock keeps the callbacks and the tick apart.
+
+Runtime settings: a JSON object on ``teleop/<rig>/channel/set`` (put, or a query whose payload is the
+object; the query is answered with the resulting settings) with any of the ``[channel.loss]`` keys,
+``delay_s``, ``jitter_s`` and an optional ``id``. The change is validated exactly like the scenario file
+(the same parser, on the scenario's own TOML with the change merged in); an invalid one is rejected
+with the parser's reason and the old settings stay. Every accepted or rejected change is an event.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import threading
+from dataclasses import asdict, fields
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+from channel.relay import DIRECTIONS, RelayCore
+from shared.bus import Bus, StopFlag, say
+from shared.config import ConfigError, LossCfg, Scenario, apply_overrides, load_raw, parse_scenario
+from shared.epoch import EpochService, EpochWatch, wait_for_epoch
+from shared.loss import TO_MASTER, TO_SLAVE
+from shared.messages import encode
+from shared.ticker import Ticker, set_realtime, set_timer_slack
+
+__all__ = ["SETTABLE", "Settings", "add_arguments", "run"]
+
+SETTABLE = {f.name for f in fields(LossCfg)} | {"delay_s", "jitter_s"}
+_SOURCES = {TO_SLAVE: "master/wave", TO_MASTER: "slave/wave"}
+
+
+class Settings:
+    """The relay's scenario as raw TOML plus the validated tree; ``change()`` merges and re-validates."""
+
+    def __init__(self, raw: dict[str, Any], base_dir: str) -> None:
+        self.raw = raw
+        self.base_dir = base_dir
+        self.scenario: Scenario = parse_scenario(copy.deepcopy(raw), base_dir)
+
+    def change(self, d: Any) -> tuple[bool, str, Any]:
+        """(accepted, error, id): apply a ``channel/set`` request or reject it."""
+        if not isinstance(d, dict):
+            return False, "must be a JSON object", None
+        req_id = d.get("id")
+        keys = set(d) - {"id"}
+        unknown = keys - SETTABLE
+        if unknown:
+            return False, f"{sorted(unknown)[0]}: unknown key (allowed: {', '.join(sorted(SETTABLE))}, id)", req_id
+        if not keys:
+            return False, "nothing to change", req_id
+        raw = copy.deepcopy(self.raw)
+        ch = raw.setdefault("channel", {})
+        if not isinstance(ch, dict):
+            return False, "channel: is not a table", req_id
+        loss = ch.setdefault("loss", {})
+        for k in keys:
+            (ch if k in ("delay_s", "jitter_s") else loss)[k] = d[k]
+        try:
+            s = parse_scenario(copy.deepcopy(raw), self.base_dir)
+        except ConfigError as e:
+            return False, str(e), req_id
+        self.raw, self.scenario = raw, s
+        return True, "", req_id
+
+    def message(self, t: float, ok: bool, error: str, req_id: Any) -> dict[str, Any]:
+        ch = self.scenario.channel
+        return {
+            "t": t,
+            "ok": ok,
+            "error": error,
+            "id": req_id,
+            "loss": asdict(ch.loss),
+            "delay_s": ch.delay_s,
+            "jitter_s": ch.jitter_s,
+        }
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from shared.bus import add_zenoh_arguments
+
+    p.add_argument("scenario", help="scenario TOML file, or the name of a shipped one (e.g. paper_loss2)")
+    p.add_argument(
+        "--set",
+        metavar="KEY=VALUE",
+        action="append",
+        default=[],
+        help="override a scenario field, e.g. --set channel.loss.rate=0.05 (repeatable)",
+    )
+    p.add_argument("--duration", type=float, metavar="S", help="stop by itself at rig time S")
+    p.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        metavar="N",
+        help="SCHED_FIFO priority N for the relay if allowed (default 0: normal)",
+    )
+    p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
+    add_zenoh_arguments(p)
+
+
+def _decode(data: bytes) -> Any:
+    try:
+        return msgspec.json.decode(data)
+    except msgspec.DecodeError as e:
+        return _Invalid(f"not JSON: {e}")
+
+
+class _Invalid:
+    def __init__(self, why: str) -> None:
+        self.why = why
+
+
+def run(args: argparse.Namespace) -> int:
+    from teleop.scenarios import path as scenario_path
+
+    path = scenario_path(args.scenario)
+    settings = Settings(apply_overrides(load_raw(path), list(args.set)), str(Path(path).resolve().parent))
+    s = settings.scenario
+    stop = StopFlag()
+    quiet = bool(args.quiet)
+    n = s.n_joints
+    dt = s.run.dt_s
+    core = RelayCore(s.channel, s.run.seed, s.run.rate_hz, n)
+    _warm_up(s)
+    lock = threading.Lock()
+    set_timer_slack()
+    sched = set_realtime(args.rt_priority)
+    bus = Bus(args, "channel")
+    try:
+        pubs = {d: bus.publisher(name, realtime=True) for d, name in DIRECTIONS.items()}
+        stats_pub = bus.publisher("channel/stats")
+        settings_pub = bus.publisher("channel/settings")
+        set_sub = bus.ring("channel/set", 16)
+        set_q = bus.queryable("channel/set", 16)
+        op_sub = bus.ring("operator", 16)
+        events = bus.events(quiet=quiet)
+        bus.alive()
+        if not quiet:
+            say(
+                "channel",
+                f"ready: rig {bus.rig!r}, {s.run.rate_hz:g} Hz, loss {s.channel.loss.model}/"
+                f"{s.channel.loss.apply}, delay {s.channel.delay_s:g} s, {sched}",
+            )
+        epoch = wait_for_epoch(bus, stop, s.run.rate_hz, n, "channel")
+        if epoch is None:
+            return 0
+        service = EpochService(bus, epoch, announce=False)
+        watch = EpochWatch(bus, epoch)
+        clock = {"ticker": Ticker(epoch.epoch_ns, s.run.rate_hz, spin_us=0.0)}
+
+        def on_wave(direction: int) -> Any:
+            pub_for = pubs
+
+            def callback(sample: Any) -> None:
+                data = sample.payload.to_bytes()
+                tick = clock["ticker"].current_tick()
+                with lock:
+                    for d, payload in core.receive(direction, data, tick):
+                        pub_for[d].put(payload)
+
+            return callback
+
+        for d, name in _SOURCES.items():
+            bus.subscribe(name, on_wave(d))
+        ticker = clock["ticker"]
+        k = ticker.first_tick()
+        events.emit(k * dt, "started", {"tick": k, "epoch_ns": epoch.epoch_ns, "scheduling": sched})
+        stats_every = max(1, round(s.run.rate_hz / s.live.stats_hz))
+        settings_every = max(1, round(s.run.rate_hz))
+        reported_bad = 0
+        while not stop:
+            ticker.wait(k, stop)
+            if stop:
+                break
+            t = k * dt
+            if args.duration is not None and t >= args.duration:
+                break
+            with lock:
+                for d, payload in core.due(k):
+                    pubs[d].put(payload)
+                stats = core.stats(t) if k % stats_every == 0 else None
+                core.prefetch()
+            if stats is not None:
+                stats_pub.put(encode(stats))
+            # Settings, operator, epoch: at a tick boundary, off the packet path.
+            for smp in set_sub.drain():
+                _apply(settings, core, lock, _decode(smp.payload.to_bytes()), t, settings_pub, events)
+            for query in set_q.drain():
+                pl = query.payload
+                msg = _apply(
+                    settings, core, lock, _decode(pl.to_bytes()) if pl is not None else None, t, settings_pub, events
+                )
+                query.reply(bus.key("channel/set"), encode(msg))
+            if k % settings_every == 0:
+                settings_pub.put(encode(settings.message(t, True, "", None)))
+            for smp in op_sub.drain():
+                d_ = _decode(smp.payload.to_bytes())
+                if isinstance(d_, dict) and d_.get("kind") == "reset":
+                    with lock:
+                        core.reset_ledger()
+                    events.emit(t, "ledger reset", None)
+            service.poll()
+            new_epoch = watch.poll()
+            if new_epoch is not None:
+                events.emit(t, "epoch changed", {"epoch_ns": new_epoch.epoch_ns})
+                service.set_epoch(new_epoch)
+                with lock:
+                    core.restart()
+                    clock["ticker"] = ticker = Ticker(new_epoch.epoch_ns, s.run.rate_hz, spin_us=0.0)
+                k = ticker.first_tick()
+                continue
+            if core.bad + watch.bad != reported_bad and events.rate_limited(
+                t, "bad packets", {"count": core.bad + watch.bad, "reason": core.last_bad}
+            ):
+                reported_bad = core.bad + watch.bad
+            k, _skipped = ticker.next(k)
+        with lock:
+            core.settle()
+            summary = {
+                "delivered": core.delivered,
+                "dropped": core.dropped,
+                "bad": core.bad + watch.bad,
+                "stale": core.stale,
+                "in_flight": len(core.heap),
+                "energy": core.energy,
+            }
+        events.emit(k * dt, "stopped", summary)
+        return 0
+    finally:
+        bus.close()
+
+
+def _apply(
+    settings: Settings, core: RelayCore, lock: threading.Lock, d: Any, t: float, pub: Any, events: Any
+) -> dict[str, Any]:
+    if isinstance(d, _Invalid):
+        ok, err, rid = False, d.why, None
+    else:
+        ok, err, rid = settings.change(d)
+    if ok:
+        with lock:
+            core.reconfigure(settings.scenario.channel)
+    msg = settings.message(t, ok, err, rid)
+    pub.put(encode(msg))
+    events.emit(
+        t,
+        "settings changed" if ok else "settings rejected",
+        {
+            "request": d if not isinstance(d, _Invalid) else None,
+            "error": err,
+            "loss": msg["loss"],
+            "delay_s": msg["delay_s"],
+            "jitter_s": msg["jitter_s"],
+        },
+    )
+    return msg
+
+
+def _warm_up(s: Scenario) -> None:
+    """Run the per-packet path once on a throwaway core (numpy's first calls are slow)."""
+    core = RelayCore(s.channel, s.run.seed, s.run.rate_hz, s.n_joints)
+    pkt = encode({"seq": 0, "t": 0.0, "wave": [0.0] * s.n_joints})
+    core.receive(TO_SLAVE, pkt, 0)
+    core.prefetch()
+    core.due(10)

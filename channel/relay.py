@@ -1,0 +1,264 @@
+"""The relay's logic, free of I/O: per-packet loss decisions, delay/jitter/ordering, the release
+queue and the energy ledger — the same decisions and the same accounting as the simulator
+(:func:`shared.sim.channel_trace`, :func:`shared.sim._ledger`).
+
+Per packet made at tick k (``seq`` = k, ``t`` = k·dt) arriving from a site:
+
+- malformed, truncated, wrong-type, non-finite, t ≠ seq·dt (± dt/2) or far ahead of the rig clock:
+  counted in ``bad`` and dropped; not newer than the newest seen from that sender: ``stale``, dropped;
+- energy in: dt·|w|²/2 (:func:`shared.energy.wave_energy`), booked on receipt;
+- (factor, delivered, level) from :meth:`shared.loss.LossStage.decide` — keyed by (seed, direction,
+  seq, t) only, so exactly the simulator's decision for that packet; a dropped packet counts in ``dropped``;
+- arrival tick from :func:`shared.link.arrival_ticks` (delay + jitter), kept first-in-first-out unless
+  ``channel.reorder``; the packet is released at the start of tick arrive − 1 (rig time), so it is at
+  the receiver for tick ``arrive`` as in the simulator; energy out dt·|L w|²/2 and ``generated``
+  (:func:`shared.energy.generated_energy`) are booked at release, with ``delivered``. The energies of
+  the booked packets are summed in batches (:meth:`RelayCore.settle`, before every stats message).
+
+``LossStage.decide`` and ``arrival_ticks`` cost 15–200 µs per call for one packet (numpy overhead;
+the counter-based draws dominate), more than the whole hop should. Because they are pure functions
+of (seq, t) they are evaluated ahead of time for blocks of upcoming seqs (t = seq·dt, the value every
+sender uses, bit for bit), and a packet looks its decision up; a packet whose t is not exactly
+seq·dt is decided on its own, with the same call. ``gilbert-elliott`` carries the chain's state
+through consecutive seqs, which the blocks do in order (a seq that goes backwards restarts the chain,
+as in :class:`LossStage`).
+"""
+
+from __future__ import annotations
+
+import heapq
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from shared.config import ChannelCfg
+from shared.energy import generated_energy, wave_energy
+from shared.link import arrival_ticks
+from shared.loss import TO_MASTER, TO_SLAVE, LossStage
+from shared.messages import decode_wave, encode
+
+__all__ = ["DIRECTIONS", "Direction", "RelayCore"]
+
+F64 = NDArray[np.float64]
+DIRECTIONS = {TO_SLAVE: "channel/to_slave", TO_MASTER: "channel/to_master"}
+T_INDEPENDENT = ("none", "bernoulli", "gilbert-elliott")
+
+
+@dataclass
+class _Block:
+    seq0: int
+    factor: list[float]
+    delivered: list[bool]
+    level: list[float]
+    arrive: list[int]
+
+
+@dataclass
+class Direction:
+    """One direction of the channel: its loss stage, decision blocks, ordering state and counters."""
+
+    direction: int
+    ch: ChannelCfg
+    seed: int
+    rate_hz: float
+    block_size: int
+    stage: LossStage = field(init=False)
+    blocks: list[_Block] = field(default_factory=list)
+    last_seq: int = -1
+    last_arrive: int = -1
+    level: float = 1.0  # L of the last packet decided (for stats)
+
+    def __post_init__(self) -> None:
+        self.stage = LossStage(self.ch.loss, self.seed, self.direction)
+
+    def reconfigure(self, ch: ChannelCfg) -> None:
+        self.ch = ch
+        self.stage = LossStage(ch.loss, self.seed, self.direction)
+        self.blocks.clear()
+
+    def restart(self) -> None:
+        """A new epoch: seqs start again."""
+        self.stage = LossStage(self.ch.loss, self.seed, self.direction)
+        self.blocks.clear()
+        self.last_seq = -1
+        self.last_arrive = -1
+
+    def _compute(self, seq0: int) -> _Block:
+        seq = np.arange(seq0, seq0 + self.block_size, dtype=np.int64)
+        t = seq.astype(np.float64) * (1.0 / self.rate_hz)
+        factor, delivered, level = self.stage.decide(seq, t)
+        arrive = arrival_ticks(self.ch, self.seed, self.direction, seq, self.rate_hz)
+        return _Block(seq0, factor.tolist(), delivered.tolist(), level.tolist(), arrive.tolist())
+
+    def prefetch(self) -> None:
+        """Keep decisions ready for the next block of seqs (called from the relay's tick, off the packet path)."""
+        if self.last_seq < 0:
+            return
+        end = self.blocks[-1].seq0 + self.block_size if self.blocks else None
+        if end is None or self.last_seq + self.block_size // 2 >= end:
+            start = end if end is not None and end > self.last_seq else self.last_seq + 1
+            self.blocks.append(self._compute(start))
+        while len(self.blocks) > 1 and self.blocks[0].seq0 + self.block_size <= self.last_seq:
+            self.blocks.pop(0)
+
+    def decide(self, seq: int, t: float) -> tuple[float, bool, float, int]:
+        """(factor, delivered, level, raw arrival tick) of one packet."""
+        exact = t == seq * (1.0 / self.rate_hz) or self.ch.loss.model in T_INDEPENDENT
+        if exact:
+            for b in reversed(self.blocks):
+                i = seq - b.seq0
+                if 0 <= i < self.block_size:
+                    return b.factor[i], b.delivered[i], b.level[i], b.arrive[i]
+            if not self.blocks or seq >= self.blocks[-1].seq0:
+                b = self._compute(seq)  # first packet, or a jump ahead: decide from here on, in order
+                self.blocks = [b]
+                return b.factor[0], b.delivered[0], b.level[0], b.arrive[0]
+        # Off the grid (or a seq behind every block): decide this one packet on its own.
+        f, d, lv = self.stage.decide(seq, t)  # periodic forms: stateless
+        a = arrival_ticks(self.ch, self.seed, self.direction, np.array([seq], dtype=np.int64), self.rate_hz)
+        return float(f[0]), bool(d[0]), float(lv[0]), int(a[0])
+
+
+@dataclass(order=True)
+class _Held:
+    release: int
+    order: int
+    direction: int = field(compare=False)
+    payload: bytes = field(compare=False)
+    wave_in: list[float] = field(compare=False)
+    factor: float = field(compare=False)
+
+
+class RelayCore:
+    """Both directions, the release heap and the ledger. Not thread-safe: the caller holds a lock."""
+
+    def __init__(self, ch: ChannelCfg, seed: int, rate_hz: float, n_joints: int, block_s: float = 0.25) -> None:
+        self.dt = 1.0 / rate_hz
+        self.rate_hz = rate_hz
+        self.n = n_joints
+        self.ch = ch
+        self.max_ahead = max(10, round(rate_hz))
+        size = max(16, round(block_s * rate_hz))
+        self.dirs = {d: Direction(d, ch, seed, rate_hz, size) for d in DIRECTIONS}
+        self.heap: list[_Held] = []
+        self._order = 0
+        self.energy = 0.0
+        self.generated = 0.0
+        self.delivered = 0
+        self.dropped = 0
+        self.bad = 0
+        self.stale = 0
+        self.last_bad = ""
+        self._in: list[list[float]] = []
+        self._out_waves: list[list[float]] = []
+        self._out_factors: list[float] = []
+
+    def reconfigure(self, ch: ChannelCfg) -> None:
+        self.ch = ch
+        for d in self.dirs.values():
+            d.reconfigure(ch)
+
+    def restart(self) -> None:
+        for d in self.dirs.values():
+            d.restart()
+        self.heap.clear()
+
+    def reset_ledger(self) -> None:
+        self.settle()
+        self.energy = 0.0
+        self.generated = 0.0
+
+    def prefetch(self) -> None:
+        for d in self.dirs.values():
+            d.prefetch()
+
+    def _bad(self, why: str) -> None:
+        self.bad += 1
+        self.last_bad = why
+
+    def receive(self, direction: int, data: bytes, now_tick: int) -> list[tuple[int, bytes]]:
+        """Take one packet from a site; returns what to publish now, in order: (direction, payload) of
+        every held packet that is due, then this one if it is due too (else it waits in the queue)."""
+        pkt = decode_wave(data, self.n)
+        if pkt is None:
+            self._bad("malformed payload")
+            return []
+        if abs(pkt.t - pkt.seq * self.dt) > 0.5 * self.dt:
+            self._bad(f"t={pkt.t!r} does not match seq={pkt.seq}")
+            return []
+        if pkt.seq > now_tick + self.max_ahead:
+            self._bad(f"seq={pkt.seq} is far ahead of the rig clock (tick {now_tick})")
+            return []
+        d = self.dirs[direction]
+        if pkt.seq <= d.last_seq:
+            self.stale += 1
+            return []
+        d.last_seq = pkt.seq
+        self._in.append(pkt.wave)
+        factor, delivered, level, arrive = d.decide(pkt.seq, pkt.t)
+        d.level = level
+        if not delivered:
+            self.dropped += 1
+            return []
+        if not self.ch.reorder:
+            arrive = max(arrive, d.last_arrive)
+            d.last_arrive = arrive
+        payload = encode({"seq": pkt.seq, "t": pkt.t, "wave": [factor * x for x in pkt.wave], "L": factor})
+        release = arrive - 1
+        if release <= now_tick:
+            ready = self.due(now_tick) if self.heap else []
+            self._book(pkt.wave, factor)
+            ready.append((direction, payload))
+            return ready
+        self._order += 1
+        heapq.heappush(self.heap, _Held(release, self._order, direction, payload, pkt.wave, factor))
+        return []
+
+    def _book(self, wave_in: list[float], factor: float) -> None:
+        self._out_waves.append(wave_in)
+        self._out_factors.append(factor)
+        self.delivered += 1
+
+    def settle(self) -> None:
+        """Bring the ledger up to date: the energy of every packet received and released since the
+        last call, with the core's functions over the batch (per packet they would cost more than the hop)."""
+        if self._in:
+            self.energy += float(np.sum(wave_energy(np.array(self._in), self.dt)))
+            self._in.clear()
+        if self._out_waves:
+            w = np.array(self._out_waves)
+            f = np.array(self._out_factors)
+            self.energy -= float(np.sum(wave_energy(f[:, None] * w, self.dt)))
+            self.generated += float(np.sum(generated_energy(w, f, self.dt)))
+            self._out_waves.clear()
+            self._out_factors.clear()
+
+    def due(self, now_tick: int) -> list[tuple[int, bytes]]:
+        """(direction, payload) of every held packet whose release tick has come, in release order."""
+        out = []
+        while self.heap and self.heap[0].release <= now_tick:
+            h = heapq.heappop(self.heap)
+            self._book(h.wave_in, h.factor)
+            out.append((h.direction, h.payload))
+        return out
+
+    def stats(self, t: float) -> dict[str, Any]:
+        self.settle()
+        loss = self.ch.loss
+        return {
+            "t": t,
+            "L": self.dirs[TO_SLAVE].level,
+            "L_to_master": self.dirs[TO_MASTER].level,
+            "delivered": self.delivered,
+            "dropped": self.dropped,
+            "energy": self.energy,
+            "generated": self.generated,
+            "model": loss.model,
+            "apply": loss.apply,
+            "rate": loss.rate,
+            "period_s": loss.period_s,
+            "delay_s": self.ch.delay_s,
+            "in_flight": len(self.heap),
+        }

@@ -1,0 +1,410 @@
+"""The live site: the one control loop the master and the slave run (``teleop master|slave SCENARIO``).
+
+Tick k (rig time t = k·dt, due at the rig's absolute deadline, :mod:`shared.ticker`) does what the
+simulator's loop does for its site, with the same functions (:mod:`shared.sim` ``_loop``):
+
+1. take the newest wave packet received from the relay without blocking (:class:`Receiver`), then
+   :func:`shared.step.receive` (grace ``live.grace_ticks``, then ``channel.on_missing``);
+2. the external force: the operator's F_h on the master, −F_e from
+   :func:`shared.step.slave_env_force` on the slave;
+3. :func:`shared.step.site_tick` → τ, the outgoing wave, r, and the state at t + dt;
+4. publish the wave packet ``{seq: k, t, wave}`` first (it is on the critical path), then the state
+   (DESIGN §5 plus ``late_us``, ``rx_age_us``, ``rx_seq``, ``peer``).
+
+Receiver rules (live only): a malformed, truncated, wrong-type or non-finite payload, or one whose
+``t`` does not match its ``seq`` or lies far ahead of the rig clock, is counted and dropped; a packet not
+newer (by seq) than the newest seen is stale and dropped; a packet made at this tick or later is held
+until the next tick (a packet made at tick k is usable from tick k + 1, as in the simulator, even when
+this tick started late). After ``live.watchdog_ms`` without a valid packet the peer is "gone": the
+received wave is zero (the robot is only damped locally) until packets return, which resumes the
+coupling by itself. Both transitions are events on ``teleop/<rig>/events``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from shared import robots
+from shared.bus import Bus, StopFlag, say
+from shared.config import Scenario
+from shared.epoch import Epoch, EpochService, EpochWatch, resolve_master_epoch, wait_for_epoch
+from shared.messages import decode_wave, encode
+from shared.step import environment_params, receive, site_tick, slave_env_force, stored_energy
+from shared.ticker import Ticker, set_realtime, set_timer_slack
+
+__all__ = ["Receiver", "SiteModel", "add_site_arguments", "run_site"]
+
+F64 = NDArray[np.float64]
+NS_PER_MS = 1_000_000
+
+
+class Receiver:
+    """What a site does with the wave packets it receives (module docstring), one tick at a time."""
+
+    def __init__(
+        self, n: int, dt: float, grace_ticks: int, hold: bool, watchdog_ms: float, max_ahead_ticks: int
+    ) -> None:
+        self.n = n
+        self.dt = dt
+        self.grace = grace_ticks
+        self.hold = hold
+        self.watchdog_ns = int(watchdog_ms * NS_PER_MS)
+        self.max_ahead = max_ahead_ticks
+        self.counts = {"received": 0, "bad": 0, "stale": 0}
+        self.last_bad = ""
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every packet (a new epoch: seqs start again)."""
+        self.pending: deque[tuple[int, float, F64]] = deque()
+        self.newest_seen = -1
+        self.held_seq = -1
+        self.held_t = -1.0
+        self.held_wave: F64 = np.zeros(self.n)
+        self.since = 0
+        self.last_rx_ns: int | None = None
+        self.peer_ok = False
+
+    def offer(self, data: bytes, tick: int, now_ns: int) -> bool:
+        """Take one received payload; False if it was dropped (bad or stale)."""
+        pkt = decode_wave(data, self.n)
+        if pkt is None:
+            return self._bad("malformed payload")
+        if abs(pkt.t - pkt.seq * self.dt) > 0.5 * self.dt:
+            return self._bad(f"t={pkt.t!r} does not match seq={pkt.seq}")
+        if pkt.seq > tick + self.max_ahead:
+            return self._bad(f"seq={pkt.seq} is far ahead of the rig clock (tick {tick})")
+        if pkt.seq <= self.newest_seen:
+            self.counts["stale"] += 1
+            return False
+        self.newest_seen = pkt.seq
+        self.pending.append((pkt.seq, pkt.t, np.array(pkt.wave, dtype=np.float64)))
+        self.last_rx_ns = now_ns
+        self.counts["received"] += 1
+        return True
+
+    def _bad(self, why: str) -> bool:
+        self.counts["bad"] += 1
+        self.last_bad = why
+        return False
+
+    def take(self, tick: int, now_ns: int) -> tuple[int, float, F64, bool]:
+        """(seq used or −1, its t or −1, wave to use, peer ok) for tick ``tick``."""
+        new = None
+        while self.pending and self.pending[0][0] <= tick - 1:
+            new = self.pending.popleft()
+        has_new = new is not None
+        self.since = 0 if has_new else self.since + 1
+        if new is not None:
+            seq, t_new, w_new = new
+        else:
+            seq, t_new, w_new = -1, -1.0, self.held_wave
+        used, wave = receive(has_new, seq, w_new, self.held_seq, self.held_wave, self.since, self.grace, self.hold)
+        used_t = t_new if (has_new and used == seq) else (self.held_t if used >= 0 else -1.0)
+        if new is not None:
+            self.held_seq, self.held_t, self.held_wave = seq, t_new, w_new
+        self.peer_ok = self.last_rx_ns is not None and now_ns - self.last_rx_ns <= self.watchdog_ns
+        if not self.peer_ok:
+            # Gone: zero wave (passive), and forget the held packet so nothing stale is reused later.
+            self.held_seq, self.held_t = -1, -1.0
+            return -1, -1.0, np.zeros(self.n), False
+        return int(used), used_t, wave, True
+
+
+class SiteModel:
+    """One robot and its coupling: the state and the compiled step functions of :mod:`shared.step`."""
+
+    def __init__(self, s: Scenario, role: str) -> None:
+        self.is_master = role == "master"
+        site = s.master if self.is_master else s.slave
+        self.p = robots.params(site.robot)
+        self.q0 = np.array(site.q0, dtype=np.float64)
+        self.qd0 = np.array(site.qd0, dtype=np.float64)
+        self.q = self.q0.copy()
+        self.qd = self.qd0.copy()
+        c = s.control
+        self.lam, self.b = c.lam, c.b
+        self.k = c.k_m if self.is_master else c.k_s
+        self.dt = s.run.dt_s
+        self.env_kind, self.env_p = environment_params(s.environment)
+        self.added = s.environment.mass if (not self.is_master and s.environment.kind == "msd") else 0.0
+        self.n = site.robot.n_joints
+        self.m = site.robot.n_task
+
+    def reset(self) -> None:
+        self.q = self.q0.copy()
+        self.qd = self.qd0.copy()
+
+    def env_force(self) -> F64:
+        """F_e at the current state (slave)."""
+        f: F64 = slave_env_force(self.env_kind, self.env_p, self.p, self.q, self.qd)
+        return f
+
+    def task_state(self) -> tuple[F64, F64]:
+        x: F64 = robots.forward(self.p, self.q)
+        xd: F64 = robots.matvec(robots.jacobian(self.p, self.q), self.qd)
+        return x, xd
+
+    def step(self, rx_wave: F64, f_task: F64) -> tuple[F64, F64, F64, F64, float]:
+        """(τ, outgoing wave, r, x, stored) at the current state; then the state advances by dt."""
+        tau, wave, r, q_n, qd_n = site_tick(
+            self.p, self.q, self.qd, rx_wave, f_task, self.added, self.lam, self.b, self.k, self.is_master, self.dt
+        )
+        x = robots.forward(self.p, self.q)
+        stored = float(stored_energy(self.p, self.q, r))
+        self.q, self.qd = q_n, qd_n
+        return tau, wave, r, x, stored
+
+    def warm_up(self) -> None:
+        """Compile (or load from numba's cache) every function the tick calls, with the tick's types."""
+        q, qd = self.q.copy(), self.qd.copy()
+        z = np.zeros(self.n)
+        receive(True, 0, z, -1, z, 0, 3, False)
+        receive(False, -1, z, -1, z, 1, 3, True)
+        self.env_force()
+        self.task_state()
+        self.step(z, np.zeros(self.m))
+        self.q, self.qd = q, qd
+
+
+def add_site_arguments(p: argparse.ArgumentParser, role: str) -> None:
+    from shared.bus import add_zenoh_arguments
+
+    p.add_argument("scenario", help="scenario TOML file, or the name of a shipped one (e.g. paper_loss2)")
+    p.add_argument(
+        "--set",
+        metavar="KEY=VALUE",
+        action="append",
+        default=[],
+        help="override a scenario field, e.g. --set run.rate_hz=500 (repeatable)",
+    )
+    p.add_argument(
+        "--duration", type=float, metavar="S", help="stop by itself at rig time S (default: run until SIGINT/SIGTERM)"
+    )
+    if role == "master":
+        p.add_argument(
+            "--start-delay",
+            type=float,
+            default=1.0,
+            metavar="S",
+            help="a new rig starts S seconds after the master announces it (default 1)",
+        )
+    p.add_argument(
+        "--spin-us",
+        type=float,
+        default=200.0,
+        metavar="US",
+        help="spin this long before each deadline instead of sleeping (default 200)",
+    )
+    p.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        metavar="N",
+        help="run the loop with SCHED_FIFO priority N if allowed (default 0: normal)",
+    )
+    p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
+    add_zenoh_arguments(p)
+
+
+def load_live_scenario(args: argparse.Namespace) -> Scenario:
+    from shared.config import load_scenario
+    from teleop.scenarios import path as scenario_path
+
+    return load_scenario(scenario_path(args.scenario), list(args.set))
+
+
+class _Stats:
+    """Late-start statistics of the loop (kept for the exit summary; the log has every tick)."""
+
+    def __init__(self, size: int = 1 << 17) -> None:
+        self.late = np.zeros(size)
+        self.n = 0
+        self.misses = 0
+        self.skipped = 0
+
+    def add(self, late_us: float) -> None:
+        self.late[self.n % self.late.shape[0]] = late_us
+        self.n += 1
+        if late_us >= 1000.0:
+            self.misses += 1
+
+    def summary(self) -> dict[str, Any]:
+        a = self.late[: min(self.n, self.late.shape[0])]
+        if a.size == 0:
+            return {"ticks": 0}
+        return {
+            "ticks": self.n,
+            "late_p50_us": round(float(np.percentile(a, 50)), 1),
+            "late_p99_us": round(float(np.percentile(a, 99)), 1),
+            "misses": self.misses,
+            "skipped": self.skipped,
+        }
+
+
+def run_site(args: argparse.Namespace, role: str) -> int:
+    """The process: load, warm up, join the rig's time axis, tick until stopped."""
+    from master_site.operator import BadCommand, OperatorInput, parse_command
+
+    s = load_live_scenario(args)
+    stop = StopFlag()
+    quiet = bool(getattr(args, "quiet", False))
+    is_master = role == "master"
+    model = SiteModel(s, role)
+    model.warm_up()  # before the epoch: the first deadline must not wait for numba
+    dt = s.run.dt_s
+    n = model.n
+    opin = OperatorInput(s.operator, s.base_dir, model.m, dt) if is_master else None
+    if opin is not None:
+        opin.warm_up()
+    rx = Receiver(
+        n,
+        dt,
+        s.live.grace_ticks,
+        s.channel.on_missing == "hold",
+        s.live.watchdog_ms,
+        max_ahead_ticks=max(10, round(s.run.rate_hz)),
+    )
+    set_timer_slack()
+    sched = set_realtime(args.rt_priority)
+    bus = Bus(args, role)
+    stats = _Stats()
+    try:
+        wave_pub = bus.publisher(f"{role}/wave", realtime=True)
+        state_pub = bus.publisher(f"{role}/state")
+        rx_sub = bus.ring("channel/to_master" if is_master else "channel/to_slave", 64)
+        op_sub = bus.ring("operator", 16)
+        events = bus.events(quiet=quiet)
+        bus.alive()
+        if not quiet:
+            say(role, f"ready: rig {bus.rig!r}, {s.run.rate_hz:g} Hz, {n} joint(s), {sched}")
+        epoch: Epoch | None
+        if is_master:
+            epoch, reused = resolve_master_epoch(bus, s.run.rate_hz, n, args.start_delay)
+            if not quiet:
+                say(role, ("joined the running rig" if reused else "new rig") + f", epoch_ns {epoch.epoch_ns}")
+        else:
+            epoch = wait_for_epoch(bus, stop, s.run.rate_hz, n, role)
+            if epoch is None:
+                return 0
+        service = EpochService(bus, epoch, announce=is_master)
+        watch = None if is_master else EpochWatch(bus, epoch)
+        ticker = Ticker(epoch.epoch_ns, s.run.rate_hz, spin_us=args.spin_us)
+        k = ticker.first_tick()
+        events.emit(k * dt, "started", {"tick": k, "epoch_ns": epoch.epoch_ns, "scheduling": sched})
+        duration = args.duration
+        state_every = s.live.state_every
+        bad_seen = {"rx": 0, "operator": 0, "epoch": 0}
+        peer_was: bool | None = None
+        gc.collect()
+        gc.freeze()  # everything allocated so far is permanent: collections stay short
+        while not stop:
+            late_ns = ticker.wait(k, stop)
+            if stop:
+                break
+            now = time.monotonic_ns()
+            t = k * dt
+            if duration is not None and t >= duration:
+                break
+            late_us = late_ns / 1000.0
+            stats.add(late_us)
+            for smp in rx_sub.drain():
+                rx.offer(smp.payload.to_bytes(), k, now)
+            used, used_t, w, peer_ok = rx.take(k, now)
+            for smp in op_sub.drain():
+                try:
+                    cmd = parse_command(smp.payload.to_bytes(), model.m)
+                except BadCommand as e:
+                    bad_seen["operator"] += 1
+                    events.rate_limited(t, "bad operator message", {"count": bad_seen["operator"], "reason": str(e)})
+                    continue
+                if cmd["kind"] == "reset":
+                    model.reset()
+                if opin is not None:
+                    opin.apply(cmd, t)
+                    events.emit(
+                        t, "operator", {k_: (v.tolist() if isinstance(v, np.ndarray) else v) for k_, v in cmd.items()}
+                    )
+                elif cmd["kind"] == "reset":
+                    events.emit(t, "operator", {"kind": "reset"})
+            if is_master:
+                assert opin is not None
+                if opin.needs_task_state:
+                    x0, xd0 = model.task_state()
+                    f_ext = opin.force(k, t, x0, xd0)
+                else:
+                    f_ext = opin.force(k, t)
+                f_task = f_ext
+            else:
+                f_ext = model.env_force()
+                f_task = -f_ext
+            q, qd = model.q, model.qd
+            tau, wave, r, x, stored = model.step(w, f_task)
+            wave_pub.put(encode({"seq": k, "t": t, "wave": wave.tolist()}))
+            if k % state_every == 0:
+                state_pub.put(
+                    encode(
+                        {
+                            "seq": k,
+                            "t": t,
+                            "q": q.tolist(),
+                            "qd": qd.tolist(),
+                            "r": r.tolist(),
+                            "tau": tau.tolist(),
+                            "f_ext": f_ext.tolist(),
+                            "x": x.tolist(),
+                            "stored": stored,
+                            "late_us": late_us,
+                            "rx_age_us": (t - used_t) * 1e6 if used >= 0 else -1.0,
+                            "rx_seq": used,
+                            "peer": "ok" if peer_ok else "gone",
+                        }
+                    )
+                )
+            # Housekeeping after the time-critical part.
+            service.poll()
+            if peer_ok != peer_was:
+                if peer_ok:
+                    events.emit(t, "peer ok" if peer_was is None else "peer resumed", {"rx_seq": rx.newest_seen})
+                elif peer_was is not None:
+                    events.emit(t, "peer gone", {"last_rx_seq": rx.newest_seen, "watchdog_ms": s.live.watchdog_ms})
+                if peer_ok or peer_was is not None:
+                    peer_was = peer_ok
+            if rx.counts["bad"] != bad_seen["rx"] and events.rate_limited(
+                t, "bad packets", {"key": rx_sub.key, "count": rx.counts["bad"], "reason": rx.last_bad}
+            ):
+                bad_seen["rx"] = rx.counts["bad"]
+            if watch is not None:
+                new_epoch = watch.poll()
+                if watch.bad != bad_seen["epoch"] and events.rate_limited(
+                    t, "bad epoch messages", {"count": watch.bad}
+                ):
+                    bad_seen["epoch"] = watch.bad
+                if new_epoch is not None:
+                    events.emit(t, "epoch changed", {"epoch_ns": new_epoch.epoch_ns})
+                    service.set_epoch(new_epoch)
+                    ticker = Ticker(new_epoch.epoch_ns, s.run.rate_hz, spin_us=args.spin_us)
+                    rx.reset()
+                    peer_was = None
+                    k = ticker.first_tick()
+                    continue
+            k, skipped = ticker.next(k)
+            if skipped:
+                stats.skipped += skipped
+                events.emit(t, "skipped ticks", {"count": skipped, "resume_tick": k})
+        summary = stats.summary() | {
+            "rx": dict(rx.counts),
+            "bad_operator": bad_seen["operator"],
+            "bad_epoch": watch.bad if watch is not None else 0,
+        }
+        events.emit(k * dt, "stopped", summary)
+        return 0
+    finally:
+        bus.close()

@@ -1,0 +1,80 @@
+"""``teleop record --log PATH``: write every message of one rig (``teleop/<rig>/**``) to MCAP."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from shared.bus import add_zenoh_arguments
+
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--log", metavar="PATH", help="the MCAP file to write")
+    g.add_argument("--out", metavar="DIR", help="write DIR/<rig>-<YYYYmmdd-HHMMSS>.mcap (default DIR: runs)")
+    p.add_argument(
+        "--flush-s",
+        type=float,
+        default=0.5,
+        metavar="S",
+        help="close and write the open chunk at least this often (default 0.5)",
+    )
+    p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
+    add_zenoh_arguments(p)
+
+
+def log_path(args: argparse.Namespace) -> Path:
+    if args.log:
+        return Path(args.log)
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return Path(args.out or "runs") / f"{args.rig}-{stamp}.mcap"
+
+
+def run(args: argparse.Namespace) -> int:
+    from shared.bus import Bus, StopFlag, check_rig, say
+    from teleop.errors import UserError
+    from teleop.recorder import Recorder
+
+    check_rig(args.rig)
+    if not 0 < args.flush_s <= 1.0:
+        raise UserError(f"--flush-s {args.flush_s}: must be in (0, 1]")
+    path = log_path(args)
+    stop = StopFlag()
+    try:
+        rec = Recorder(
+            path,
+            metadata={"source": "teleop record", "rig": args.rig, "started_ns": str(time.time_ns())},
+            flush_s=args.flush_s,
+        )
+    except OSError as e:
+        raise UserError(f"cannot write {path}: {e}") from None
+    bus = Bus(args, "recorder")
+    try:
+        sub = bus.subscribe("**", rec.on_sample)
+        events = bus.events(quiet=args.quiet)
+        bus.alive()
+        if not args.quiet:
+            say("recorder", f"recording teleop/{args.rig}/** to {path}")
+        reported = 0
+        while not stop.wait(0.02):
+            rec.pump()
+            n_bad = sum(rec.bad.values())
+            if n_bad != reported and events.rate_limited(
+                0.0, "bad payloads", {"count": n_bad, "topics": dict(rec.bad)}
+            ):
+                reported = n_bad
+        sub.undeclare()
+    finally:
+        try:
+            rec.close()
+        finally:
+            bus.close()
+    total = sum(rec.counts.values())
+    if not args.quiet:
+        say(
+            "recorder",
+            f"wrote {total} messages on {len(rec.counts)} topics to {path}"
+            + (f"; dropped {sum(rec.bad.values())} non-JSON payloads" if rec.bad else ""),
+        )
+    return 0

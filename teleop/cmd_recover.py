@@ -1,0 +1,31 @@
+"""``teleop recover BROKEN.mcap -o FIXED.mcap``: rebuild a log whose writer was killed."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("broken", metavar="BROKEN.mcap", help="an MCAP file, possibly without summary or footer")
+    p.add_argument("-o", "--out", metavar="FIXED.mcap", required=True, help="the complete file to write")
+
+
+def run(args: argparse.Namespace) -> int:
+    from teleop.errors import UserError
+    from teleop.recorder import recover
+
+    src, dst = Path(args.broken), Path(args.out)
+    if not src.is_file():
+        raise UserError(f"{src}: no such file")
+    if src.resolve() == dst.resolve():
+        raise UserError("the output must be a different file")
+    with open(src, "rb") as f:
+        if f.read(8) != b"\x89MCAP0\r\n":
+            raise UserError(f"{src}: not an MCAP file")
+    rep = recover(src, dst)
+    state = "complete (nothing was lost)" if rep.complete else f"truncated ({rep.stopped_at})"
+    print(f"source          {src}: {state}")
+    print(f"recovered       {rep.messages} messages on {rep.channels} channels from {rep.chunks} chunks")
+    print(f"written         {dst}")
+    return 0

@@ -1,0 +1,34 @@
+"""``teleop router --listen ENDPOINT``: a Zenoh router for discovery (a Python router session).
+
+Sites and relay find each other through it and then talk peer to peer on their own ``--listen``
+endpoints (gossip); it also brokers for peers that cannot reach each other directly, and is the one
+endpoint clients (``--mode client``) connect to. Containers use the official ``eclipse/zenoh`` image
+instead; the flags are the same as every component's.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from shared.bus import add_zenoh_arguments
+
+    p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
+    add_zenoh_arguments(p, default_mode="router")
+
+
+def run(args: argparse.Namespace) -> int:
+    from shared.bus import StopFlag, open_session, say
+
+    stop = StopFlag()
+    session = open_session(args)
+    try:
+        if not args.quiet:
+            where = ", ".join(args.listen) if args.listen else "zenoh's default endpoint (tcp/[::]:7447)"
+            say("router", f"{args.mode} listening on {where}; zid {session.zid()}")
+        while not stop.wait(0.5):
+            pass
+        return 0
+    finally:
+        session.close()

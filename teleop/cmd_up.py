@@ -1,0 +1,352 @@
+"""``teleop up [SCENARIO] [--duration S] [--log PATH] [--no-dashboard] [--port N]``: the whole live rig.
+
+Starts a router, the recorder, the relay, the slave, the dashboard (when ``teleop dashboard`` exists)
+and then the master, each as its own OS process in its own session, on 127.0.0.1 with free ports.
+Every process listens on its own endpoint and connects to the router (discovery) and to the relay
+directly, so the 1 kHz data path is peer to peer and the router stays out of it.
+
+The master is started last, once the others are alive on the bus (their liveliness tokens), so the
+rig's t = 0 (announced by the master, :mod:`shared.epoch`) finds everyone ticking. With
+``--duration`` the sites and the relay stop themselves at rig time S; Ctrl-C (SIGINT) or SIGTERM
+stops everything: sites, relay and dashboard first, then the recorder (its file is finished), then
+the router. The exit status is 0 if every child exited 0, 1 if one failed (it is named).
+
+Without arguments: the paper's 2 % loss demo (``paper_loss2``) until Ctrl-C, logged under ``runs/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import importlib
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+STOP_ORDER = (("master", "slave", "channel", "dashboard"), ("recorder",), ("router",))
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "scenario",
+        nargs="?",
+        default="paper_loss2",
+        help="scenario TOML file or shipped name (default: paper_loss2, the paper's 2 %% loss demo)",
+    )
+    p.add_argument("--duration", type=float, metavar="S", help="run for S seconds of rig time (default: until Ctrl-C)")
+    p.add_argument("--log", metavar="PATH", help="MCAP log to write (default: runs/<rig>-<YYYYmmdd-HHMMSS>.mcap)")
+    p.add_argument("--no-dashboard", action="store_true", help="do not start the dashboard")
+    p.add_argument("--port", type=int, default=8080, help="the dashboard's HTTP port (default: 8080)")
+    p.add_argument("--rig", default="demo", help="rig name: topics are teleop/<rig>/... (default: demo)")
+    p.add_argument(
+        "--set",
+        metavar="KEY=VALUE",
+        action="append",
+        default=[],
+        help="override a scenario field in every process, e.g. --set channel.loss.rate=0.05",
+    )
+    p.add_argument(
+        "--router", metavar="ENDPOINT", help="use this running router (e.g. another rig's) instead of starting one"
+    )
+    p.add_argument(
+        "--router-listen",
+        metavar="ENDPOINT",
+        help="endpoint of the router it starts (default: tcp/127.0.0.1:<free port>)",
+    )
+    p.add_argument("--zenoh-config", metavar="FILE.json5", help="zenoh configuration passed to every process")
+    p.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        metavar="N",
+        help="SCHED_FIFO priority for the sites and the relay, if allowed (default 0: normal)",
+    )
+    p.add_argument(
+        "--start-timeout",
+        type=float,
+        default=90.0,
+        metavar="S",
+        help="how long the processes may take to come up (default 90: a cold numba cache)",
+    )
+
+
+def free_endpoint() -> str:
+    from shared.bus import free_port
+
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+@dataclass
+class Child:
+    role: str
+    argv: list[str]
+    proc: subprocess.Popen[bytes] | None = None
+    expected_exit: bool = False  # it was told to stop (or to stop by itself at --duration)
+    rc: int | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def start(self) -> None:
+        self.proc = subprocess.Popen(self.argv, start_new_session=True, stdin=subprocess.DEVNULL)
+
+    def poll(self) -> int | None:
+        if self.proc is not None and self.rc is None:
+            self.rc = self.proc.poll()
+        return self.rc
+
+    def signal(self, sig: int) -> None:
+        if self.proc is not None and self.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                self.proc.send_signal(sig)
+
+
+def _wait_port(endpoint: str, timeout_s: float, child: Child) -> bool:
+    import socket
+
+    host, _, port = endpoint.split("/", 1)[1].rpartition(":")
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if child.poll() is not None:
+            return False
+        try:
+            with socket.create_connection((host.strip("[]"), int(port)), timeout=0.2):
+                return True
+        except OSError:
+            time.sleep(0.05)
+    return False
+
+
+def _dashboard_takes(option: str) -> bool:
+    """Whether ``teleop dashboard`` accepts ``option VALUE`` (its flags are its author's to change)."""
+    from teleop.cli import COMMANDS
+
+    mod = importlib.import_module(COMMANDS["dashboard"][0])
+    p = argparse.ArgumentParser(add_help=False)
+    mod.add_arguments(p)
+    _known, unknown = p.parse_known_args([option, "x"])
+    return not unknown
+
+
+def run(args: argparse.Namespace) -> int:
+    from shared.bus import StopFlag, check_rig, say
+    from shared.config import load_scenario
+    from teleop.cli import COMMANDS
+    from teleop.errors import UserError
+    from teleop.scenarios import path as scenario_path
+
+    rig = check_rig(args.rig)
+    scen = scenario_path(args.scenario)
+    s = load_scenario(scen, list(args.set))  # validate once here: a bad file is one line, exit 2
+    if args.duration is not None and args.duration <= 0:
+        raise UserError(f"--duration {args.duration}: must be > 0")
+    log = Path(args.log) if args.log else Path("runs") / f"{rig}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
+    dashboard = not args.no_dashboard and "dashboard" in COMMANDS
+    stop = StopFlag()
+
+    py = [sys.executable, "-m", "teleop.cli"]
+    common = ["--rig", rig] + (["--zenoh-config", args.zenoh_config] if args.zenoh_config else [])
+    sets = [f"--set={x}" for x in args.set]
+    router_ep = args.router or args.router_listen or free_endpoint()
+    ep = {r: free_endpoint() for r in ("channel", "slave", "master", "recorder")}
+    dur = ["--duration", repr(args.duration)] if args.duration is not None else []
+    rt = ["--rt-priority", str(args.rt_priority)] if args.rt_priority else []
+
+    children: dict[str, Child] = {}
+    if not args.router:
+        children["router"] = Child("router", [*py, "router", "--listen", router_ep, *common])
+    children["recorder"] = Child(
+        "recorder",
+        [
+            *py,
+            "record",
+            "--log",
+            str(log),
+            *common,
+            "--listen",
+            ep["recorder"],
+            "--connect",
+            router_ep,
+            "--connect",
+            ep["channel"],
+            "--connect",
+            ep["slave"],
+            "--connect",
+            ep["master"],
+        ],
+    )
+    children["channel"] = Child(
+        "channel",
+        [*py, "channel", str(scen), *sets, *dur, *rt, *common, "--listen", ep["channel"], "--connect", router_ep],
+    )
+    children["slave"] = Child(
+        "slave",
+        [
+            *py,
+            "slave",
+            str(scen),
+            *sets,
+            *dur,
+            *rt,
+            *common,
+            "--listen",
+            ep["slave"],
+            "--connect",
+            router_ep,
+            "--connect",
+            ep["channel"],
+        ],
+    )
+    if dashboard:
+        argv = [*py, "dashboard", "--port", str(args.port), *common, "--connect", router_ep]
+        if _dashboard_takes("--scenario"):
+            argv += ["--scenario", str(scen)]
+        children["dashboard"] = Child("dashboard", argv)
+    children["master"] = Child(
+        "master",
+        [
+            *py,
+            "master",
+            str(scen),
+            *sets,
+            *dur,
+            *rt,
+            *common,
+            "--listen",
+            ep["master"],
+            "--connect",
+            router_ep,
+            "--connect",
+            ep["channel"],
+        ],
+    )
+
+    say(
+        "up",
+        f"rig {rig!r}: {args.scenario} at {s.run.rate_hz:g} Hz"
+        + (f" for {args.duration:g} s" if args.duration else " until Ctrl-C")
+        + f"; log {log}",
+    )
+    failed: list[str] = []
+    session = None
+    try:
+        if "router" in children:
+            r = children["router"]
+            r.start()
+            if not _wait_port(router_ep, 15.0, r):
+                failed.append("router")
+                raise _Abort(f"the router did not come up on {router_ep}")
+        say("up", f"router {router_ep} (connect other tools here, e.g. teleop dashboard --connect {router_ep})")
+        session, alive = _watch(router_ep, rig, args.zenoh_config)
+        for role in ("recorder", "channel", "slave", "dashboard"):
+            if role in children:
+                children[role].start()
+        _wait_alive(children, alive, ("recorder", "channel", "slave"), args.start_timeout, stop, failed)
+        if stop:
+            raise _Abort("")
+        children["master"].start()
+        _wait_alive(children, alive, ("master",), args.start_timeout, stop, failed)
+        say(
+            "up",
+            "all processes are up: "
+            + ", ".join(f"{c.role} (pid {c.proc.pid})" for c in children.values() if c.proc is not None),
+        )
+        last_status = time.monotonic()
+        while not stop:
+            if stop.wait(0.2):
+                break
+            for c in children.values():
+                if c.poll() is not None and not c.expected_exit:
+                    if args.duration is not None and c.role in ("master", "slave", "channel") and c.rc == 0:
+                        c.expected_exit = True  # stopped by itself at --duration
+                        continue
+                    failed.append(c.role)
+                    raise _Abort(f"{c.role} exited with status {c.rc}")
+            sites = [children[r] for r in ("master", "slave", "channel")]
+            if args.duration is not None and all(c.rc is not None for c in sites):
+                break
+            if time.monotonic() - last_status >= 10.0:
+                last_status = time.monotonic()
+                say("up", "alive: " + " ".join(f"{r}{'+' if r in alive else '-'}" for r in children if r != "router"))
+    except _Abort as e:
+        if str(e):
+            say("up", f"error: {e}")
+    finally:
+        if session is not None:
+            session.close()
+        _stop_all(children, say)
+    for c in children.values():
+        if c.rc not in (0, None) and c.role not in failed:
+            failed.append(c.role)
+    if failed:
+        say("up", "failed: " + ", ".join(f"{r} (status {children[r].rc})" for r in failed))
+        return 1
+    say("up", f"done; log {log}")
+    return 0
+
+
+class _Abort(Exception):
+    pass
+
+
+def _watch(router_ep: str, rig: str, zenoh_config: str | None) -> tuple[Any, set[str]]:
+    """A client session that tracks the rig's liveliness tokens (``teleop/<rig>/alive/<role>``)."""
+    import zenoh
+
+    from shared.bus import make_config
+
+    ns = argparse.Namespace(mode="client", connect=[router_ep], listen=[], zenoh_config=zenoh_config)
+    session = zenoh.open(make_config(ns))
+    alive: set[str] = set()
+
+    def on_token(sample: Any) -> None:
+        role = str(sample.key_expr).rsplit("/", 1)[-1]
+        if sample.kind == zenoh.SampleKind.PUT:
+            alive.add(role)
+        else:
+            alive.discard(role)
+
+    session.liveliness().declare_subscriber(f"teleop/{rig}/alive/*", on_token, history=True)
+    return session, alive
+
+
+def _wait_alive(
+    children: dict[str, Child], alive: set[str], roles: tuple[str, ...], timeout_s: float, stop: Any, failed: list[str]
+) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not stop:
+        if all(r in alive for r in roles):
+            return
+        for r in roles:
+            if children[r].poll() is not None:
+                failed.append(r)
+                raise _Abort(f"{r} exited with status {children[r].rc} while starting")
+        if time.monotonic() > deadline:
+            missing = [r for r in roles if r not in alive]
+            failed.extend(missing)
+            raise _Abort(f"not up after {timeout_s:g} s: {', '.join(missing)}")
+        stop.wait(0.1)
+
+
+def _stop_all(children: dict[str, Child], say: Any, grace_s: float = 15.0) -> None:
+    """SIGINT in order (sites first, recorder, router), escalating to SIGTERM, then SIGKILL."""
+    for group in STOP_ORDER:
+        members = [children[r] for r in group if r in children and children[r].proc is not None]
+        for c in members:
+            c.expected_exit = True
+            c.signal(signal.SIGINT)
+        for c in members:
+            assert c.proc is not None
+            for sig, wait_s in ((None, grace_s), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
+                if sig is not None and c.poll() is None:
+                    say("up", f"{c.role} did not stop; sending {signal.Signals(sig).name}")
+                    c.signal(sig)
+                try:
+                    c.rc = c.proc.wait(wait_s)
+                    break
+                except subprocess.TimeoutExpired:
+                    continue
+            if c.rc is not None and c.rc < 0:
+                c.rc = 128 - c.rc
