@@ -332,12 +332,15 @@ def container_paths(path: str | Path, service: Mapping[str, Any], named: Mapping
 
 
 def host_argv(argv: Sequence[str], paths: Mapping[str, str]) -> list[str]:
-    """Rewrite container paths in arguments (``/scenarios/x.toml`` → the mounted host file)."""
+    """Rewrite container paths in arguments (``/scenarios/x.toml``, ``--out=/runs``) to the host paths
+    mounted there."""
     out = []
     for a in argv:
+        flag, eq, val = a.partition("=") if a.startswith("--") else ("", "", a)
         for cpath in sorted(paths, key=len, reverse=True):
-            if a == cpath or a.startswith(cpath.rstrip("/") + "/"):
-                a = paths[cpath] + a[len(cpath.rstrip("/")) :]
+            c = cpath.rstrip("/")
+            if val == c or val.startswith(c + "/"):
+                val = paths[cpath] + val[len(c) :]
                 break
-        out.append(a)
+        out.append(f"{flag}{eq}{val}")
     return out

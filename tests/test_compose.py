@@ -23,7 +23,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from netns_util import container_paths, host_argv, load_compose
+
+from tests.netns_util import container_paths, host_argv, load_compose
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCKER = ROOT / "docker"

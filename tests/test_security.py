@@ -21,11 +21,11 @@ from typing import Any
 
 import pytest
 import zenoh
-from netns_util import free_port, router_argv, stop, wait_port
 
 from shared.bus import make_config
 from shared.messages import topics
 from teleop.security import ROLES, Bundle, rights, write_bundle
+from tests.netns_util import free_port, router_argv, stop, wait_port
 
 pytestmark = pytest.mark.live
 RIG = "demo"

@@ -1,0 +1,194 @@
+"""The compose topology on one machine without Docker: one network namespace per service.
+
+Each service of docker/docker-compose.yml gets its own namespace and address on a private bridge
+(tests/netns_util.py), and runs the very command its container runs (`teleop <command>`, with the
+container paths mapped to the files compose would mount), one at a time, each started only once the
+compose health check of the previous one passes, run inside its namespace. The router container's
+zenohd is replaced by a Python router reading the same docker/zenoh/router.json5. Every component
+reaches the others only through `tcp/router:7447`.
+
+Needs root and `ip netns` (skipped with the reason otherwise); CI runs it as root.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from tests.netns_util import (
+    Topology,
+    compose_services,
+    container_paths,
+    host_argv,
+    netns_unavailable,
+    router_argv,
+    stop,
+    wait_for,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+COMPOSE = ROOT / "docker" / "docker-compose.yml"
+BIN = Path(sys.executable).parent
+TELEOP = str(BIN / "teleop")
+HEALTHCHECK = "/usr/local/lib/teleop/healthcheck.py"  # its path in the image; here the repo's copy
+DURATION_S = 6.0
+RIG = "demo"
+# Chosen the way a user chooses one: TELEOP_SCENARIO_DIR is mounted at /scenarios and TELEOP_SCENARIO
+# names the file in it. Free motion, so the slave visibly follows the master (DESIGN §3 item 1): from
+# 0.5 to about 1.2 after the operator's pulse (offline simulator); uncoupled it would decay towards 0.
+# 500 Hz rather than 1 kHz: this test is about the topology, and it must hold on a loaded 2-core host.
+SCENARIO = """\
+[run]
+duration_s = 40.0
+rate_hz = 500
+[robot]
+model = "mass"
+mass = 1.0
+[master]
+q0 = [0.0]
+[slave]
+q0 = [0.5]
+[control]
+b = 1.2
+lam = 1.0
+[operator]
+kind = "pulse"
+amplitude = 2.0
+start_s = 1.0
+width_s = 1.0
+[environment]
+kind = "free"
+[channel.loss]
+model = "pulse"
+period_s = 10.0
+rate = 0.02
+"""
+
+_why = netns_unavailable()
+pytestmark = [
+    pytest.mark.netns,
+    pytest.mark.live,
+    pytest.mark.skipif(_why is not None, reason=f"network namespaces unavailable: {_why}"),
+]
+
+
+def _healthcheck_argv(service: dict[str, Any]) -> list[str]:
+    """The service's compose health check, as a command for this machine."""
+    test = [str(t) for t in service["healthcheck"]["test"]]
+    assert test[0] == "CMD" and test[1] == "python" and test[2] == HEALTHCHECK, test
+    return [sys.executable, str(ROOT / "docker" / "healthcheck.py"), *test[3:]]
+
+
+def _tcp_up(topo: Topology, frm: str, host: str, port: int) -> bool:
+    probe = f"import socket; socket.create_connection(({host!r}, {port}), timeout=1).close()"
+    return topo.run(frm, [sys.executable, "-c", probe], timeout=10).returncode == 0
+
+
+def _log_file(runs: Path) -> Path:
+    files = sorted(runs.glob("*.mcap"))
+    assert len(files) == 1, files
+    return files[0]
+
+
+def test_rig_across_namespaces(tmp_path: Path) -> None:
+    from shared.config import load_scenario
+    from shared.mcaplog import read_topics
+
+    scenarios = tmp_path / "scenarios"
+    scenarios.mkdir()
+    (scenarios / "follow.toml").write_text(SCENARIO)
+    env = {"TELEOP_SCENARIO_DIR": str(scenarios), "TELEOP_SCENARIO": "/scenarios/follow.toml", "TELEOP_RIG": RIG}
+    services = compose_services(COMPOSE, env=env)
+    assert services["master"]["command"][1] == "/scenarios/follow.toml"
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    order = ["recorder", "channel", "slave", "master"]
+    # the sites and the relay end the run themselves; the recorder is stopped as `docker compose down` does
+    extra = {"channel": ["--duration", str(DURATION_S)], "slave": ["--duration", str(DURATION_S)]}
+    extra["master"] = ["--duration", str(DURATION_S)]
+    procs: dict[str, Any] = {}
+    with Topology(["router", *order]) as topo:
+        router_conf = container_paths(COMPOSE, services["router"], {})["/etc/zenoh/router.json5"]
+        procs["router"] = topo.popen(
+            "router", router_argv(router_conf), stdout=(logs / "router.out").open("wb"), stderr=subprocess_stdout()
+        )
+        assert wait_for(lambda: _tcp_up(topo, "master", "router", 7447), 20), "router not reachable as router:7447"
+        for name in order:
+            svc = services[name]
+            paths = container_paths(COMPOSE, svc, {"runs": str(runs)})
+            argv = [TELEOP, *host_argv([str(a) for a in svc["command"]], paths), *extra.get(name, [])]
+            stray = [a for a in argv if any(p in a for p in ("=/runs", "=/scenarios", "=/run/")) or a[:2] == "/r"]
+            assert not stray, f"{name}: container paths left unmapped: {stray}"
+            procs[name] = topo.popen(name, argv, stdout=(logs / f"{name}.out").open("wb"), stderr=subprocess_stdout())
+            check = _healthcheck_argv(svc)
+            healthy = wait_for(lambda c=check, n=name: topo.run(n, c, timeout=15).returncode == 0, 40, interval=0.5)
+            assert healthy, f"{name} never passed its compose health check; {_tail(logs / f'{name}.out')}"
+        for name in ("master", "slave", "channel"):
+            try:
+                rc = procs[name].wait(timeout=DURATION_S + 30)
+            except Exception:
+                rc = None
+            assert rc == 0, f"{name} exited {rc}; {_tail(logs / f'{name}.out')}"
+        assert stop(procs["recorder"], signal.SIGINT, timeout=30) == 0, _tail(logs / "recorder.out")
+        assert stop(procs["router"]) == 0
+        # nothing was on the host's loopback: each service saw only its own address and the bridge
+        assert len(set(topo.addr.values())) == len(topo.addr)
+
+    log = read_topics(_log_file(runs))
+    s = load_scenario(scenarios / "follow.toml", [f"run.duration_s={DURATION_S}"])
+    rate_hz = s.run.rate_hz
+    states = {site: log[f"teleop/{RIG}/{site}/state"] for site in ("master", "slave")}
+    for site, msgs in states.items():
+        t = np.array([m["t"] for m in msgs])
+        seq = np.array([m["seq"] for m in msgs])
+        span = t.max() - t.min()
+        assert span > DURATION_S - 1.0, (site, span)
+        # full rate: one state per tick (1/rate_hz apart), each once, and (nearly) every state the site
+        # says it published is in the log. On an idle host that is all of them; on a 2-core host
+        # overloaded by other work, the DROP congestion control of the data path sheds some at a queue
+        # (counted here, never waited for), and a late site skips ticks (it counts them).
+        assert np.median(np.diff(t)) == pytest.approx(1.0 / rate_hz), site
+        assert len(np.unique(seq)) == len(msgs), site
+        published = _exit_summary(logs / f"{site}.out")["ticks"]
+        assert len(msgs) <= published
+        assert len(msgs) >= 0.85 * published, (site, len(msgs), published)
+        assert len(msgs) >= 0.8 * span * rate_hz, (site, len(msgs), span)
+    # the slave tracks the master. (Not compared tick by tick with the simulator: on an overloaded host
+    # lost packets and late ticks change the free-motion trajectory itself, though not the tracking.)
+    qm = np.array([m["q"][0] for m in states["master"]])
+    ts = np.array([m["t"] for m in states["slave"]])
+    qs = np.array([m["q"][0] for m in states["slave"]])
+    rise = qs[ts > 2.0].max() - np.interp(2.0, ts, qs)
+    assert rise > 0.15, rise  # pulled up after the master's pulse (uncoupled it only decays: rise 0)
+    err_end = abs(qm[-1] - qs[-1])
+    assert err_end < 0.25, (qm[-1], qs[-1])  # from 0.5 apart at t = 0 (sim: 0.06 at t = 6 s)
+
+
+def _exit_summary(path: Path) -> dict[str, Any]:
+    """The ``stopped: {...}`` line a site prints when it ends (ticks published, lateness, rx counts)."""
+    found = re.findall(r"stopped: (\{.*\})", path.read_text(errors="replace"))
+    assert found, f"no exit summary in {path.name}: {_tail(path)}"
+    summary: dict[str, Any] = json.loads(found[-1])
+    return summary
+
+
+def subprocess_stdout() -> int:
+    import subprocess
+
+    return subprocess.STDOUT
+
+
+def _tail(path: Path, n: int = 1500) -> str:
+    try:
+        return path.read_text(errors="replace")[-n:]
+    except OSError:
+        return ""
