@@ -13,12 +13,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
+import signal
 import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import zenoh
 
@@ -195,3 +199,127 @@ def test_mixed_credentials_can_do_nothing(secure: tuple[Bundle, Router], tmp_pat
         chimera.close()
         reader.close()
     assert got == []
+
+
+# --- the live rig over TLS, with an intruder --------------------------------------------------------
+
+TELEOP = str(Path(sys.executable).parent / "teleop")
+RATE_HZ = 500  # this test is about who may talk to whom; a 500 Hz rig holds on a loaded 2-core host
+DT = 1.0 / RATE_HZ
+AHEAD = 3  # the intruder's packets claim the tick 3 ahead, so the slave would use them first
+OFFSET = 0.4 * DT  # ...and carry t = seq·dt + 0.4·dt (inside the slave's ±dt/2 check): a fingerprint
+ATTACK_WAVE = 30.0  # a wave that would throw the 1 kg slave metres away in a second
+
+
+def _intrude(b: Bundle, endpoint: str, until: Any) -> dict[int, float]:
+    """Authenticated as the dashboard, read the slave's ticks and publish wave packets on
+    channel/to_slave that the slave would accept and prefer; returns {seq: t} of what was sent."""
+    sent: dict[int, float] = {}
+    s = _session(b, "dashboard", endpoint)
+    try:
+        ring = s.declare_subscriber(f"teleop/{RIG}/slave/state", zenoh.handlers.RingChannel(4))
+        pub = s.declare_publisher(f"teleop/{RIG}/channel/to_slave", express=True)
+        while not until():
+            newest = None
+            while (sample := ring.try_recv()) is not None:
+                newest = sample
+            if newest is not None:
+                k = json.loads(newest.payload.to_bytes())["seq"]
+                if k * DT > 1.0 and (k + AHEAD) not in sent:  # from rig time 1 s on
+                    seq = k + AHEAD
+                    sent[seq] = seq * DT + OFFSET
+                    pub.put(json.dumps({"seq": seq, "t": sent[seq], "wave": [ATTACK_WAVE]}))
+            time.sleep(DT / 4)
+    finally:
+        s.close()
+    return sent
+
+
+def _exit_summary(text: str) -> dict[str, Any]:
+    found = re.findall(r"stopped: (\{.*\})", text)
+    assert found, text[-1500:]
+    out: dict[str, Any] = json.loads(found[-1])
+    return out
+
+
+def _attacked_rig(tmp: Path, acl: bool, duration_s: float) -> tuple[list[dict[str, Any]], dict[int, float], Any]:
+    """The whole rig over TLS (router, recorder, relay, slave, master as processes, each with its own
+    credentials), attacked from t = 1 s. Returns the slave's logged states, what the intruder sent, and
+    the slave's exit summary."""
+    from shared.mcaplog import read_topics
+
+    port = free_port()
+    b = _bundle(tmp / "certs", port, acl=acl)
+    r = Router(b.router_config, port)
+    bus = ["--mode=client", f"--connect={r.endpoint}"]
+    common = ["paper_loss2", f"--set=run.rate_hz={RATE_HZ}", f"--duration={duration_s}", "--rig", RIG]
+    log = tmp / "rig.mcap"
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    outs = {n: (tmp / f"{n}.out") for n in ("recorder", "channel", "slave", "master")}
+    try:
+        procs["recorder"] = subprocess.Popen(
+            [TELEOP, "record", f"--log={log}", "--rig", RIG, *bus, f"--zenoh-config={b.client_configs['recorder']}"],
+            start_new_session=True,
+            stdout=outs["recorder"].open("wb"),
+            stderr=subprocess.STDOUT,
+        )
+        for role in ("channel", "slave", "master"):
+            procs[role] = subprocess.Popen(
+                [TELEOP, role, *common, *bus, f"--zenoh-config={b.client_configs[role]}"],
+                start_new_session=True,
+                stdout=outs[role].open("wb"),
+                stderr=subprocess.STDOUT,
+            )
+        sent = _intrude(b, r.endpoint, lambda: procs["slave"].poll() is not None)
+        for role in ("master", "slave", "channel"):
+            assert procs[role].wait(timeout=30) == 0, outs[role].read_text()[-1500:]
+        assert stop(procs["recorder"], signal.SIGINT, timeout=30) == 0, outs["recorder"].read_text()[-1500:]
+    finally:
+        for p in procs.values():
+            stop(p)
+        assert r.close() == 0
+    states = read_topics(log)[f"teleop/{RIG}/slave/state"]
+    return states, sent, _exit_summary(outs["slave"].read_text())
+
+
+def _used_intruders(states: list[dict[str, Any]], sent: dict[int, float]) -> list[int]:
+    """Ticks at which the slave used one of the intruder's packets: the packet it used (rx_seq) had the
+    intruder's t (the state's t minus rx_age_us), not the relay's seq·dt."""
+    used = []
+    for m in states:
+        seq = m["rx_seq"]
+        if seq >= 0 and seq in sent:
+            t_used = m["t"] - m["rx_age_us"] * 1e-6
+            if abs(t_used - sent[seq]) < 0.1 * DT:
+                used.append(m["seq"])
+    return used
+
+
+def test_intruder_cannot_drive_the_slave(tmp_path: Path) -> None:
+    states, sent, summary = _attacked_rig(tmp_path, acl=True, duration_s=5.0)
+    assert len(sent) > 100  # the intruder kept publishing from t = 1 s to the end (as fast as it could)
+    # never used: no state of the slave shows one of its packets, and none even reached it
+    assert _used_intruders(states, sent) == []
+    assert summary["rx"]["bad"] == 0 and summary["rx"]["stale"] == 0, summary
+    # unaffected: the slave moves as in the offline simulator of the same scenario, far from thrown away
+    from shared.config import load_scenario
+    from shared.sim import simulate
+    from teleop.scenarios import path as scenario_path
+
+    sim = simulate(load_scenario(scenario_path("paper_loss2"), [f"run.rate_hz={RATE_HZ}", "run.duration_s=5"]))
+    t = np.array([m["t"] for m in states])
+    q = np.array([m["q"][0] for m in states])
+    assert np.max(np.abs(q - np.interp(t, sim.t, sim.q_s[:, 0]))) < 0.1
+    # and the legitimate rig works: coupled through the relay, states logged over TLS at the rig's rate
+    assert np.mean(np.array([m["rx_seq"] for m in states]) >= 0) > 0.5
+    assert len(states) >= 0.8 * RATE_HZ * 5
+
+
+def test_without_access_control_the_intruder_drives_the_slave(tmp_path: Path) -> None:
+    """The same attack with access control off (TLS and passwords still on): the probes above see it."""
+    states, sent, summary = _attacked_rig(tmp_path, acl=False, duration_s=3.0)
+    during = [m for m in states if m["t"] > 1.2]
+    # (exactly 0 with access control; here a large share, as fast as a loaded host lets the intruder send)
+    assert len(_used_intruders(during, sent)) > 0.2 * len(during)
+    assert summary["rx"]["stale"] > 0  # the relay's packets were superseded by the intruder's
+    assert max(abs(m["q"][0]) for m in states) > 2.0  # thrown far off (it stays within ±0.5 otherwise)
