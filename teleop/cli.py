@@ -17,6 +17,9 @@ from teleop.errors import UserError
 COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("teleop.cmd_sim", "simulate a scenario offline (lockstep) and write its MCAP log"),
     "certs": ("teleop.cmd_certs", "make the secure bus: a CA, certificates, passwords, access control"),
+    "inspect": ("teleop.cmd_inspect", "summarise an MCAP log: topics, rates, tracking, channel energy, seq gaps"),
+    "plot": ("teleop.cmd_plot", "plot an MCAP log: positions, tracking error, waves, L(t), channel energy"),
+    "figures": ("teleop.cmd_figures", "regenerate the paper's simulation figures (and the L(t) forms) as PNGs"),
     "master": ("teleop.cmd_master", "live rig: the master site (operator side), one process at run.rate_hz"),
     "slave": ("teleop.cmd_slave", "live rig: the slave site (environment side), one process at run.rate_hz"),
     "channel": ("teleop.cmd_channel", "live rig: the relay between the sites (loss model, delay, jitter)"),

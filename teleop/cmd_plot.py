@@ -1,0 +1,43 @@
+"""``teleop plot LOG.mcap -o FIG.png [--rig RIG]``: one overview figure of a log.
+
+Positions q_m/q_s per joint, tracking error, the waves before and after the channel (u_m vs u_s,
+v_s vs v_m), L(t), and the channel's energy E_ch with what the loss stage generated
+(:func:`teleop.plotting.log_overview`). Rendered with Agg: no display needed.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from teleop.errors import UserError
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("log", metavar="LOG.mcap", help="an MCAP log written by teleop sim or the live recorder")
+    p.add_argument("-o", "--out", required=True, metavar="FIG.png", help="the PNG to write")
+    p.add_argument("--rig", help="which rig to plot (needed only if the log holds several)")
+    p.add_argument("--dpi", type=int, default=110, help="PNG resolution (default 110)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from teleop.logdata import CONTRACT_TOPICS, load_log
+    from teleop.plotting import log_overview, save
+
+    log = load_log(args.log)
+    rigs = log.select_rigs(args.rig)
+    if not rigs:
+        raise UserError(f"{args.log}: no topic of the data contract (teleop/<rig>/...) in this log")
+    if len(rigs) > 1:
+        raise UserError(f"{args.log}: several rigs ({', '.join(r.name for r in rigs)}); choose one with --rig")
+    rig = rigs[0]
+    present = [n for n in CONTRACT_TOPICS if rig.get(n) is not None]
+    meta = log.metadata.get("teleop", {})
+    scenario = f", scenario {meta['scenario']}" if meta.get("scenario") else ""
+    fig = log_overview(rig, title=f"{log.path.name} — rig {rig.name}{scenario}")
+    try:
+        out = save(fig, args.out, dpi=args.dpi)
+    except OSError as e:
+        raise UserError(f"-o {args.out}: cannot write: {e.strerror or e}") from None
+    missing = [n for n in CONTRACT_TOPICS if n not in present]
+    print(f"{out}  (rig {rig.name}" + (f"; not in the log: {', '.join(missing)}" if missing else "") + ")")
+    return 0

@@ -1,0 +1,292 @@
+"""Load an MCAP log of the data contract (docs/contract.md) into numpy arrays.
+
+One :class:`Stream` per topic: the messages in log-time order, each JSON field a column — numbers
+become a 1-D array (a missing value is NaN), lists of numbers of one length a 2-D array (one row per
+message), anything else an object array. Topics ``teleop/<rig>/<name>`` are grouped by rig
+(:meth:`LogData.rig`), so any rig name works: ``sim`` for the simulator, ``demo`` or others live.
+
+Every problem reading the file (missing, not MCAP, truncated, corrupt chunk) is one
+:class:`teleop.errors.UserError`.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import numpy as np
+from numpy.typing import NDArray
+
+from teleop.errors import UserError
+
+__all__ = [
+    "CONTRACT_TOPICS",
+    "WAVE_TOPICS",
+    "LogData",
+    "RigLog",
+    "Stream",
+    "aligned_positions",
+    "load_log",
+    "split_topic",
+]
+
+F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
+
+WAVE_TOPICS = ("master/wave", "slave/wave", "channel/to_slave", "channel/to_master")
+STATE_TOPICS = ("master/state", "slave/state")
+CONTRACT_TOPICS = (*WAVE_TOPICS, *STATE_TOPICS, "channel/stats")
+RUNTIME_TOPICS = ("epoch", "channel/set", "channel/settings", "operator", "events")
+_KNOWN = (*CONTRACT_TOPICS, *RUNTIME_TOPICS)
+
+
+def split_topic(topic: str) -> tuple[str, str] | None:
+    """``teleop/<rig>/<name>`` → (rig, name) for the names of the contract, else None."""
+    parts = topic.split("/", 2)
+    if len(parts) != 3 or parts[0] != "teleop" or not parts[1]:
+        return None
+    if parts[2] in _KNOWN or parts[2].startswith("alive/"):
+        return parts[1], parts[2]
+    return None
+
+
+@dataclass(frozen=True)
+class Stream:
+    """The messages of one topic, in log-time order, as columns."""
+
+    topic: str
+    log_time_ns: I64
+    publish_time_ns: I64
+    columns: dict[str, NDArray[Any]]
+    bad: int = 0  # messages that were not a JSON object
+
+    def __len__(self) -> int:
+        return int(self.log_time_ns.shape[0])
+
+    def has(self, name: str) -> bool:
+        return name in self.columns
+
+    def __getitem__(self, name: str) -> NDArray[Any]:
+        return self.columns[name]
+
+    def num(self, name: str) -> F64:
+        """A numeric column as float (NaN where missing); KeyError if the field never occurs."""
+        return np.asarray(self.columns[name], dtype=np.float64)
+
+    def vec(self, name: str) -> F64:
+        """A vector column as a 2-D float array (one row per message)."""
+        a = np.asarray(self.columns[name], dtype=np.float64)
+        return a[:, None] if a.ndim == 1 else a
+
+    @property
+    def t(self) -> F64:
+        """Rig time of each message (the payload's ``t``), seconds."""
+        return self.num("t")
+
+    @property
+    def log_time_s(self) -> F64:
+        return self.log_time_ns.astype(np.float64) * 1e-9
+
+
+@dataclass(frozen=True)
+class RigLog:
+    """The contract topics of one rig, by short name (``master/state``...)."""
+
+    name: str
+    streams: dict[str, Stream]
+
+    def get(self, short: str) -> Stream | None:
+        s = self.streams.get(short)
+        return s if s is not None and len(s) else None
+
+
+@dataclass(frozen=True)
+class LogData:
+    path: Path
+    size_bytes: int
+    metadata: dict[str, dict[str, str]]
+    streams: dict[str, Stream]  # every topic read, by full topic name
+    message_counts: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def rigs(self) -> list[str]:
+        """Rig names that have at least one topic of the data contract, sorted."""
+        out = {r[0] for r in map(split_topic, self.streams) if r is not None and r[1] in CONTRACT_TOPICS}
+        return sorted(out)
+
+    def rig(self, name: str) -> RigLog:
+        streams = {}
+        for topic, s in self.streams.items():
+            sp = split_topic(topic)
+            if sp is not None and sp[0] == name:
+                streams[sp[1]] = s
+        return RigLog(name=name, streams=streams)
+
+    def select_rigs(self, rig: str | None) -> list[RigLog]:
+        """All rigs, or the one asked for (UserError naming the ones present if it is not there)."""
+        names = self.rigs
+        if rig is None:
+            return [self.rig(n) for n in names]
+        if rig not in names:
+            have = ", ".join(names) if names else "none"
+            raise UserError(f"{self.path}: no rig {rig!r} in this log (rigs: {have})")
+        return [self.rig(rig)]
+
+    @property
+    def span_ns(self) -> tuple[int, int] | None:
+        """(first, last) log time over all topics, or None for an empty log."""
+        firsts = [int(s.log_time_ns[0]) for s in self.streams.values() if len(s)]
+        lasts = [int(s.log_time_ns[-1]) for s in self.streams.values() if len(s)]
+        return (min(firsts), max(lasts)) if firsts else None
+
+
+def _mcap_errors() -> tuple[type[BaseException], ...]:
+    from mcap.exceptions import McapError
+
+    errs: list[type[BaseException]] = [
+        McapError,
+        struct.error,
+        EOFError,
+        ValueError,
+        KeyError,
+        IndexError,
+        OverflowError,
+        UnicodeDecodeError,
+    ]
+    try:
+        import zstandard
+
+        errs.append(zstandard.ZstdError)
+    except ImportError:  # pragma: no cover - zstandard is a dependency
+        pass
+    return tuple(errs)
+
+
+def load_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:
+    """Read a log (all topics, or only ``topics``) into columns; UserError for any unreadable file."""
+    from mcap.reader import make_reader
+
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"{p}: no such file")
+    wanted = list(topics) if topics is not None else None
+    raw: dict[str, tuple[list[int], list[int], list[bytes]]] = {}
+    meta: dict[str, dict[str, str]] = {}
+    counts: dict[str, int] = {}
+    try:
+        with open(p, "rb") as f:
+            reader = make_reader(f, validate_crcs=True)
+            # File order, not a merged log-time order: twice as fast; each topic is sorted below.
+            for _schema, channel, message in reader.iter_messages(topics=wanted, log_time_order=False):
+                lt, pt, data = raw.setdefault(channel.topic, ([], [], []))
+                lt.append(message.log_time)
+                pt.append(message.publish_time)
+                data.append(message.data)
+            summary = reader.get_summary()
+            if summary is not None:
+                by_id = {cid: ch.topic for cid, ch in summary.channels.items()}
+                for ch_topic in by_id.values():  # a topic with no messages is still listed
+                    if wanted is None or ch_topic in wanted:
+                        raw.setdefault(ch_topic, ([], [], []))
+                if summary.statistics is not None:
+                    for cid, n in summary.statistics.channel_message_counts.items():
+                        if cid in by_id:
+                            counts[by_id[cid]] = n
+            for m in reader.iter_metadata():
+                meta[m.name] = dict(m.metadata)
+    except OSError as e:
+        raise UserError(f"{p}: cannot read: {e.strerror or e}") from None
+    except _mcap_errors() as e:
+        reason = str(e) or type(e).__name__
+        raise UserError(f"{p}: not a readable MCAP file (truncated or corrupt): {reason}") from None
+    streams = {topic: _columns(topic, *v) for topic, v in raw.items()}
+    return LogData(path=p, size_bytes=p.stat().st_size, metadata=meta, streams=streams, message_counts=counts)
+
+
+_decoder = msgspec.json.Decoder()
+
+
+def _columns(topic: str, log_time: list[int], publish_time: list[int], data: list[bytes]) -> Stream:
+    lt = np.asarray(log_time, dtype=np.int64)
+    order = np.argsort(lt, kind="stable")
+    ordered = [data[i] for i in order.tolist()]
+    try:  # one decode call for the whole topic; message by message only if some payload is bad
+        decoded: list[Any] = _decoder.decode(b"[" + b",".join(ordered) + b"]") if ordered else []
+        if len(decoded) != len(ordered):  # a payload holding "1,2" would split into two
+            raise msgspec.DecodeError("payload count mismatch")
+    except msgspec.DecodeError:
+        decoded = [_decode_one(d) for d in ordered]
+    bad = sum(1 for m in decoded if not isinstance(m, dict))
+    msgs: list[dict[str, Any]] = [m if isinstance(m, dict) else {} for m in decoded] if bad else decoded
+    keys: dict[str, None] = {}
+    for m in msgs[:1] + msgs[-1:]:
+        keys.update(dict.fromkeys(m))
+    if len(msgs) > 2:  # a field may be absent at both ends; look everywhere only if the ends disagree
+        first = set(msgs[0])
+        if any(set(m) != first for m in msgs):
+            for m in msgs:
+                keys.update(dict.fromkeys(m))
+    cols = {k: _column([m.get(k) for m in msgs]) for k in keys}
+    return Stream(
+        topic=topic,
+        log_time_ns=lt[order],
+        publish_time_ns=np.asarray(publish_time, dtype=np.int64)[order],
+        columns=cols,
+        bad=bad,
+    )
+
+
+def _decode_one(data: bytes) -> Any:
+    try:
+        return _decoder.decode(data)
+    except msgspec.DecodeError:
+        return None
+
+
+def _column(values: list[Any]) -> NDArray[Any]:
+    """int64 if every value is an int, float for numbers (NaN where missing) and equal-length number
+    lists (2-D), object otherwise. numpy infers the type in C; only odd columns take the slow path."""
+    try:
+        arr = np.asarray(values)
+    except (ValueError, TypeError):  # ragged lists
+        arr = None
+    if arr is not None:
+        kind = arr.dtype.kind
+        if kind in "iu" and arr.ndim == 1:
+            return arr.astype(np.int64)
+        if kind in "iuf" and arr.ndim in (1, 2):
+            return arr.astype(np.float64)
+        if (
+            kind == "O"
+            and arr.ndim == 1
+            and all(v is None or (isinstance(v, int | float) and not isinstance(v, bool)) for v in values)
+        ):
+            return np.asarray([np.nan if v is None else v for v in values], dtype=np.float64)
+    out = np.empty(len(values), dtype=object)
+    out[:] = values
+    return out
+
+
+def aligned_positions(rig: RigLog) -> tuple[F64, F64, F64] | None:
+    """(t, q_m, q_s) on the master's state times; the slave's q is linearly interpolated where the
+    two sites' ticks differ (a live rig) and taken as is where they coincide (the simulator).
+    Only the span both sites cover is kept. None if either state topic is missing."""
+    ms, ss = rig.get("master/state"), rig.get("slave/state")
+    if ms is None or ss is None or not (ms.has("q") and ss.has("q") and ms.has("t") and ss.has("t")):
+        return None
+    t_m, q_m = ms.t, ms.vec("q")
+    t_s, q_s = ss.t, ss.vec("q")
+    if q_m.shape[1] != q_s.shape[1]:
+        return None
+    if t_m.shape == t_s.shape and np.array_equal(t_m, t_s):
+        return t_m, q_m, q_s
+    keep = (t_m >= t_s.min(initial=np.inf)) & (t_m <= t_s.max(initial=-np.inf))
+    order = np.argsort(t_s, kind="stable")
+    t_s, q_s = t_s[order], q_s[order]
+    t = t_m[keep]
+    q_s_on_m = np.stack([np.interp(t, t_s, q_s[:, j]) for j in range(q_s.shape[1])], axis=-1)
+    return t, q_m[keep], q_s_on_m.reshape(t.shape[0], q_s.shape[1])

@@ -1,0 +1,186 @@
+"""``teleop figures``: the real command writes every figure as a non-trivial PNG, and the shipped
+figure scenarios are what docs/figures.md says they are and behave as it says (DESIGN §3)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from shared.config import load_raw, load_scenario
+from shared.loss import loss_form
+from shared.sim import SimResult, simulate
+from teleop.cmd_figures import FIGURES
+from teleop.scenarios import DIR
+
+ROOT = Path(__file__).resolve().parents[1]
+TELEOP = str(ROOT / ".venv" / "bin" / "teleop")
+ALL = ["sim1", "sim2", "sim3", "sim4", "sim5", "sim6", "sim7", "forms"]
+
+
+def teleop(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess[str]:
+    p = subprocess.Popen(
+        [TELEOP, *args],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        out, err = p.communicate(timeout=timeout)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+    return subprocess.CompletedProcess(p.args, p.returncode, out, err)
+
+
+def assert_real_png(path: Path) -> None:
+    from matplotlib.image import imread
+
+    assert path.is_file() and path.stat().st_size > 20_000, path
+    img = imread(path)[..., :3]
+    assert img.shape[0] > 400 and img.shape[1] > 600
+    assert float(img.std()) > 0.05
+    ink = np.any(img < 0.85, axis=-1).mean()
+    assert 0.02 < ink < 0.6, (path, ink)
+
+
+def test_every_figure_quick(tmp_path: Path) -> None:
+    """The default set (no --only) is all eight; --quick only shortens the runs."""
+    r = teleop("figures", "--out", str(tmp_path / "figs"), "--quick")
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in (tmp_path / "figs").iterdir()) == sorted(f"{n}.png" for n in ALL)
+    for n in ALL:
+        assert_real_png(tmp_path / "figs" / f"{n}.png")
+        assert f"{n}.png" in r.stdout
+    assert [f.name for f in FIGURES] == ALL
+
+
+def test_one_full_figure_and_bad_names(tmp_path: Path) -> None:
+    r = teleop("figures", "--out", str(tmp_path), "--only", "sim4")
+    assert r.returncode == 0, r.stderr
+    assert [p.name for p in tmp_path.iterdir()] == ["sim4.png"]
+    assert_real_png(tmp_path / "sim4.png")
+    r = teleop("figures", "--out", str(tmp_path), "--only", "sim4,sim9")
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == [
+        "teleop figures: error: --only: unknown figure sim9 (figures: " + ", ".join(ALL) + ")"
+    ]
+
+
+# ---------------------------------------------------------------- the scenario files
+
+
+def _strip(raw: dict[str, Any], *paths: str) -> dict[str, Any]:
+    """The document without its prose and without the given dotted keys."""
+    out = {k: v for k, v in raw.items() if k not in ("title", "description")}
+    for p in paths:
+        *parents, last = p.split(".")
+        node = out
+        for part in parents:
+            node[part] = dict(node[part])
+            node = node[part]
+        node.pop(last)
+    return out
+
+
+def test_figure_scenarios_exist_and_name_their_choices() -> None:
+    names = {n for f in FIGURES for n in f.scenarios}
+    assert names == {"sim_pulse", "sim_offset", "sim_loss2", "sim_loss5", "sim_waves"} | {
+        f"forms_{f}" for f in ("pulse", "paper", "fourier", "fejer")
+    }
+    for n in names:
+        s = load_scenario(DIR / f"{n}.toml")
+        assert s.title and "Our choices" in s.description, n
+        assert (s.control.b, s.master.robot.mass, s.channel.loss.period_s) == (1.2, 1.0, 10.0)  # the paper's
+        assert s.environment.kind == "msd" and s.environment.mass > 0  # a mass-spring-damper
+    assert load_scenario(DIR / "sim_pulse.toml").master.q0 == load_scenario(DIR / "sim_pulse.toml").slave.q0
+
+
+def test_tracking_scenarios_differ_only_in_the_loss_rate() -> None:
+    raws = {n: load_raw(DIR / f"{n}.toml") for n in ("sim_offset", "sim_loss2", "sim_loss5")}
+    assert [r["channel"]["loss"]["rate"] for r in raws.values()] == [0.0, 0.02, 0.05]
+    base = _strip(raws["sim_offset"], "channel.loss.rate")
+    assert all(_strip(r, "channel.loss.rate") == base for r in raws.values())
+
+
+def test_forms_scenarios_differ_only_in_the_model() -> None:
+    forms = ("pulse", "paper", "fourier", "fejer")
+    raws = {f: load_raw(DIR / f"forms_{f}.toml") for f in forms}
+    assert [r["channel"]["loss"]["model"] for r in raws.values()] == list(forms)
+    base = _strip(raws["pulse"], "channel.loss.model")
+    assert all(_strip(r, "channel.loss.model") == base for r in raws.values())
+    # ... and are the waves scenario at α/T = 0.02.
+    waves = _strip(load_raw(DIR / "sim_waves.toml"), "channel.loss.model", "channel.loss.rate")
+    assert _strip(raws["pulse"], "channel.loss.model", "channel.loss.rate") == waves
+    assert raws["pulse"]["channel"]["loss"]["rate"] == 0.02
+
+
+# ---------------------------------------------------------------- what docs/figures.md says they show
+
+
+@pytest.fixture(scope="module")
+def runs() -> dict[str, SimResult]:
+    names = ["sim_pulse", "sim_offset", "sim_loss2", "sim_loss5", "sim_waves"]
+    names += [f"forms_{f}" for f in ("pulse", "paper", "fourier", "fejer")]
+    return {n: simulate(load_scenario(DIR / f"{n}.toml")) for n in names}
+
+
+def test_pulse_every_signal_damps_out(runs: dict[str, SimResult]) -> None:
+    r = runs["sim_pulse"]
+    for sig in (r.q_m, r.q_s, r.qd_m, r.qd_s, r.u_m, r.v_s, r.f_e):
+        peak = np.abs(sig).max()
+        assert peak > 0.01 and np.abs(sig[-1]).max() < 0.03 * peak
+    stored = r.stored_m + r.stored_s
+    assert stored[-1] < 1e-3 * stored.max()
+    assert r.energy.min() >= -1e-12 and r.generated[-1] == 0.0
+    # The loss window (2.0–2.2 s) meets the robots in motion: the channel absorbs energy there.
+    w = (r.t >= 2.001) & (r.t < 2.2)  # the first tick still uses the packet sent just before
+    assert np.all(r.u_s[w] == 0.0) and np.abs(r.u_m[w]).min() > 0.1
+
+
+def test_tracking_worse_with_more_loss_and_recovers(runs: dict[str, SimResult]) -> None:
+    rms = []
+    for n in ("sim_offset", "sim_loss2", "sim_loss5"):
+        r = runs[n]
+        e = np.abs(r.q_m - r.q_s)[:, 0]
+        rms.append(float(np.sqrt(np.mean(e**2))))
+        assert e[0] == 0.5 and e[-1] < 0.01
+        assert r.energy.min() >= -1e-12
+    assert rms[0] < rms[1] < rms[2]
+    assert rms == pytest.approx([0.109, 0.114, 0.118], abs=5e-4)  # the numbers in the scenario descriptions
+
+
+def test_waves_cut_in_every_window(runs: dict[str, SimResult]) -> None:
+    r = runs["sim_waves"]
+    for k in range(4):
+        w = (r.t >= 10.0 * k + 0.001) & (r.t < 10.0 * k + 0.5)
+        assert np.all(r.u_s[w] == 0.0) and np.all(r.v_m[w] == 0.0)
+        if k:
+            assert np.abs(r.u_m[w]).max() > 0.1  # something was there to cut
+    # Outside the windows the slave uses the master's wave of the tick before, unchanged (L = 1).
+    sent_outside = np.mod(r.t[:-1], 10.0) > 0.5 + 1e-9
+    assert np.array_equal(r.u_s[1:][sent_outside], r.u_m[:-1][sent_outside])
+
+
+def test_forms_energy(runs: dict[str, SimResult]) -> None:
+    res = {f: runs[f"forms_{f}"] for f in ("pulse", "paper", "fourier", "fejer")}
+    for f, r in res.items():
+        assert r.energy.min() >= -1e-12, f  # every run stays passive overall
+        assert (r.generated[-1] > 0.01) == (f == "fourier"), f
+    tau = np.linspace(0, 10, 20001)
+    paper = loss_form("paper", tau, 10.0, 0.02, 20)
+    assert abs(paper.mean()) < 0.01 and np.abs(paper).max() < 1  # passes nothing on average
+    assert loss_form("fourier", tau, 10.0, 0.02, 20).max() > 1.1
+    fejer = loss_form("fejer", tau, 10.0, 0.02, 20)
+    assert fejer.min() >= 0 and fejer.max() <= 1
+    err = {f: float(np.sqrt(np.mean((r.q_m - r.q_s) ** 2))) for f, r in res.items()}
+    assert err["paper"] > 1.3 * err["pulse"]  # the printed series destroys transparency
+    assert res["paper"].energy[-1] > 10 * res["pulse"].energy[-1]  # ... by absorbing what it should pass

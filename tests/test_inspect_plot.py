@@ -1,0 +1,309 @@
+"""``teleop inspect`` and ``teleop plot`` on real MCAP files: logs written by ``teleop sim`` (whose own
+summary is the reference), a two-rig log, a hand-made "live" log, and broken files."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from shared.mcaplog import LogWriter
+from shared.messages import encode, topics
+
+ROOT = Path(__file__).resolve().parents[1]
+TELEOP = str(ROOT / ".venv" / "bin" / "teleop")
+SUMMARY_KEYS = (
+    "duration_s",
+    "ticks",
+    "rms_error",
+    "max_error",
+    "final_error",
+    "energy_min",
+    "energy_final",
+    "generated",
+    "delivered",
+    "dropped",
+    "drop_fraction",
+)
+
+
+def teleop(*args: str, timeout: float = 120.0, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    """Run the real CLI in its own session; killed by PID if it outlives the timeout."""
+    p = subprocess.Popen(
+        [TELEOP, *args],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        out, err = p.communicate(timeout=timeout)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+    return subprocess.CompletedProcess(p.args, p.returncode, out, err)
+
+
+def ok(*args: str, env: dict[str, str] | None = None) -> str:
+    r = teleop(*args, env=env)
+    assert r.returncode == 0, r.stderr
+    return r.stdout
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """Two sim logs: fourier loss (energy generated) on rig "sim", and pulse loss in drop mode with the
+    window mid-run (dropped packets, seq gaps) on a rig named "lab7"."""
+    d = tmp_path_factory.mktemp("logs")
+    runs = {
+        "fourier": ["forms_fourier", "--duration", "2", "--set", "channel.loss.phase_s=1.0"],
+        "drop": [
+            "paper_loss2",
+            "--duration",
+            "1.5",
+            "--rig",
+            "lab7",
+            "--set",
+            "channel.loss.apply=drop",
+            "--set",
+            "channel.loss.phase_s=1.0",
+        ],
+    }
+    out: dict[str, Any] = {"dir": d}
+    for name, args in runs.items():
+        path = d / f"{name}.mcap"
+        out[name] = (path, json.loads(ok("sim", *args, "--log", str(path), "--json")), args)
+    return out
+
+
+def inspect_json(path: Path, *extra: str) -> dict[str, Any]:
+    return json.loads(ok("inspect", str(path), "--json", *extra))
+
+
+@pytest.mark.parametrize("name,rig", [("fourier", "sim"), ("drop", "lab7")])
+def test_inspect_summary_equals_sim(logs: dict[str, Any], name: str, rig: str) -> None:
+    path, sim, _args = logs[name]
+    rep = inspect_json(path)
+    assert list(rep["rigs"]) == [rig]
+    got = rep["rigs"][rig]["summary"]
+    for k in SUMMARY_KEYS:
+        assert got[k] == pytest.approx(sim[k], rel=1e-12, abs=1e-15), k
+    # The runs are not trivial: something was generated or dropped.
+    assert (sim["generated"] > 0) if name == "fourier" else (sim["dropped"] > 0)
+
+
+def test_inspect_topics_rates_and_seq_gaps(logs: dict[str, Any]) -> None:
+    path, sim, _args = logs["drop"]
+    rep = inspect_json(path, "--rig", "lab7")
+    n = sim["ticks"]
+    for short in ("master/wave", "slave/wave", "master/state", "slave/state", "channel/stats"):
+        t = rep["topics"][f"teleop/lab7/{short}"]
+        assert t["messages"] == n
+        assert t["rate_hz"] == pytest.approx(1000.0, rel=1e-9)
+    assert rep["duration_s"] == pytest.approx(sim["duration_s"])
+    seq = rep["rigs"]["lab7"]["seq"]
+    for sender in ("master/wave", "slave/wave"):
+        assert seq[sender] | {"messages": 0} == {
+            "messages": 0,
+            "first": 0,
+            "last": n - 1,
+            "gaps": 0,
+            "missing": 0,
+            "reordered": 0,
+            "duplicates": 0,
+        }
+    # The loss window [1.0, 1.2) s drops about 200 packets each way (201: the window's edge falls on a
+    # tick within rounding): one gap per direction, holding every dropped packet.
+    for relay in ("channel/to_slave", "channel/to_master"):
+        assert seq[relay]["gaps"] == 1
+        assert 199 <= seq[relay]["missing"] <= 201
+    assert seq["channel/to_slave"]["missing"] + seq["channel/to_master"]["missing"] == sim["dropped"]
+    timing = rep["rigs"]["lab7"]["timing"]["master/state"]
+    assert timing["late_us_p50"] == 0.0 and timing["late_us_p99"] == 0.0  # the lockstep simulator
+
+
+def test_inspect_text_prints_the_sim_summary(logs: dict[str, Any]) -> None:
+    path, _sim, args = logs["fourier"]
+    sim_lines = ok("sim", *args).splitlines()[1:6]  # the Summary.lines() block of `teleop sim`
+    text = ok("inspect", str(path))
+    got = [line.strip() for line in text.splitlines()]
+    for line in sim_lines:
+        assert line.strip() in got
+    assert "rig sim" in got
+    assert any(line.startswith("teleop/sim/channel/stats") for line in got)
+
+
+def _copy(src: Path, w: LogWriter, rename: tuple[str, str] | None = None) -> None:
+    from mcap.reader import make_reader
+
+    with open(src, "rb") as f:
+        for _s, ch, m in make_reader(f).iter_messages():
+            topic = ch.topic.replace(*rename) if rename else ch.topic
+            w.write(topic, m.data, m.log_time, m.publish_time)
+
+
+def test_two_rigs_in_one_log(logs: dict[str, Any], tmp_path: Path) -> None:
+    both = tmp_path / "both.mcap"
+    with LogWriter(both) as w:
+        _copy(logs["fourier"][0], w)
+        _copy(logs["drop"][0], w)
+    rep = inspect_json(both)
+    assert sorted(rep["rigs"]) == ["lab7", "sim"]
+    for name, rig in (("fourier", "sim"), ("drop", "lab7")):
+        assert rep["rigs"][rig]["summary"]["rms_error"] == pytest.approx(logs[name][1]["rms_error"], rel=1e-12)
+    r = teleop("inspect", str(both), "--rig", "nope")
+    assert r.returncode == 2 and "no rig 'nope'" in r.stderr and "lab7, sim" in r.stderr
+    r = teleop("plot", str(both), "-o", str(tmp_path / "x.png"))
+    assert r.returncode == 2 and "--rig" in r.stderr
+    png = tmp_path / "lab7.png"
+    ok("plot", str(both), "--rig", "lab7", "-o", str(png))
+    assert_real_png(png)
+
+
+def live_log(path: Path) -> None:
+    """A log shaped like the live rig's: rig "demo", the two sites tick half a period apart, late_us
+    0..99 µs, the master's sender skips seqs 10..14 and repeats 30, and there is no channel/stats."""
+    n, dt = 400, 1e-3
+    top = topics("demo")
+    with LogWriter(path) as w:
+        for k in range(n):
+            t_m, t_s = k * dt, (k + 0.5) * dt
+            ns = 1_700_000_000_000_000_000 + round(t_m * 1e9)  # wall-clock epoch ns, as the recorder writes
+            state = {
+                "seq": k,
+                "qd": [1.0],
+                "r": [0.0],
+                "tau": [0.0],
+                "f_ext": [0.0],
+                "x": [0.0],
+                "stored": 0.0,
+                "rx_seq": k - 1,
+                "peer": "ok",
+            }
+            w.write(
+                top["master/state"],
+                encode(state | {"t": t_m, "q": [t_m], "late_us": float(k % 100), "rx_age_us": 1500.0}),
+                ns,
+                ns,
+            )
+            w.write(
+                top["slave/state"],
+                encode(state | {"t": t_s, "q": [t_s - 0.1], "late_us": 3.0, "rx_age_us": -1.0 if k == 0 else 1200.0}),
+                ns + 500_000,
+                ns + 500_000,
+            )
+            if not 10 <= k < 15:
+                w.write(top["master/wave"], encode({"seq": k, "t": t_m, "wave": [0.1]}), ns, ns)
+            if k == 30:
+                w.write(top["master/wave"], encode({"seq": k, "t": t_m, "wave": [0.1]}), ns + 1, ns + 1)
+        w.write(top["events"], encode({"t": 0.2, "source": "master", "event": "hello", "detail": ""}), ns, ns)
+
+
+def test_inspect_live_shaped_log(tmp_path: Path) -> None:
+    path = tmp_path / "live.mcap"
+    live_log(path)
+    rep = inspect_json(path)
+    assert list(rep["rigs"]) == ["demo"]
+    r = rep["rigs"]["demo"]
+    s = r["summary"]
+    # q_s(t) = t − 0.1 sampled half a tick late, interpolated onto the master's ticks: error 0.1 exactly
+    # (over the span both sites cover: the master's first tick precedes the slave's first).
+    assert s["ticks"] == 399
+    for k in ("rms_error", "max_error", "final_error"):
+        assert s[k] == pytest.approx(0.1, abs=1e-12)
+    assert s["energy_min"] is None and s["generated"] is None  # no channel/stats in this log
+    assert r["has_stats"] is False
+    lat = r["timing"]["master/state"]
+    assert lat["late_us_p50"] == pytest.approx(49.5) and lat["late_us_p99"] == pytest.approx(98.01)
+    assert r["timing"]["slave/state"]["no_packet"] == 1
+    assert r["timing"]["slave/state"]["rx_age_us_p50"] == 1200.0
+    assert r["seq"]["master/wave"] == {
+        "messages": 396,
+        "first": 0,
+        "last": 399,
+        "gaps": 1,
+        "missing": 5,
+        "reordered": 0,
+        "duplicates": 1,
+    }
+    assert rep["topics"]["teleop/demo/events"]["messages"] == 1
+    assert rep["topics"]["teleop/demo/master/state"]["rate_hz"] == pytest.approx(1000.0)
+    text = ok("inspect", str(path))
+    assert "late_us p50 50 p99 98" in text  # rounded to µs
+    assert "channel         n/a (no channel/stats)" in text
+    png = tmp_path / "live.png"
+    ok("plot", str(path), "-o", str(png))
+    assert_real_png(png)
+
+
+def test_broken_files_are_one_line_errors(logs: dict[str, Any], tmp_path: Path) -> None:
+    good = logs["fourier"][0].read_bytes()
+    cases = {
+        "missing": None,
+        "empty": b"",
+        "garbage": bytes(range(256)) * 8,
+        "truncated": good[: len(good) // 2],
+        "header-only": good[:40],
+    }
+    for name, data in cases.items():
+        p = tmp_path / f"{name}.mcap"
+        if data is not None:
+            p.write_bytes(data)
+        cmds = [["inspect", str(p)]]
+        if name in ("missing", "truncated"):
+            cmds += [["inspect", str(p), "--json"], ["plot", str(p), "-o", str(tmp_path / "o.png")]]
+        for cmd in cmds:
+            r = teleop(*cmd)
+            assert r.returncode == 2, (name, cmd, r.stderr)
+            lines = r.stderr.strip().splitlines()
+            assert len(lines) == 1 and lines[0].startswith(f"teleop {cmd[0]}: error: "), (name, r.stderr)
+            assert "Traceback" not in r.stderr
+            assert r.stdout == ""
+        assert not (tmp_path / "o.png").exists()
+
+
+def assert_real_png(path: Path) -> None:
+    """A PNG with content: decodes, is a sensible size, and is not a blank or near-blank canvas."""
+    from matplotlib.image import imread
+
+    assert path.is_file() and path.stat().st_size > 20_000
+    img = imread(path)[..., :3]
+    h, w = img.shape[:2]
+    assert h > 400 and w > 600
+    assert float(img.std()) > 0.05
+    ink = np.any(img < 0.85, axis=-1).mean()  # share of pixels that are not (near) white
+    assert 0.02 < ink < 0.6
+
+
+def test_plot_sim_log_without_display(logs: dict[str, Any], tmp_path: Path) -> None:
+    """Agg only: plotting works with no DISPLAY even when an interactive backend is asked for."""
+    env = {k: v for k, v in os.environ.items() if k != "DISPLAY"} | {"MPLBACKEND": "TkAgg"}
+    png = tmp_path / "sub" / "fig.png"
+    out = ok("plot", str(logs["drop"][0]), "-o", str(png), env=env)
+    assert str(png) in out
+    assert_real_png(png)
+
+
+def test_logdata_columns(logs: dict[str, Any]) -> None:
+    """The loader's arrays agree with what the sim wrote (shapes, dtypes, log-time order)."""
+    from teleop.logdata import load_log
+
+    path, sim, _ = logs["drop"]
+    log = load_log(path)
+    rig = log.rig("lab7")
+    st = rig.get("master/state")
+    assert st is not None and len(st) == sim["ticks"]
+    assert st["seq"].dtype == np.int64 and st.vec("q").shape == (sim["ticks"], 1)
+    assert np.all(np.diff(st.log_time_ns) >= 0)
+    ts = rig.get("channel/to_slave")
+    assert ts is not None and math.isclose(float(ts.num("L").min()), 1.0)  # drop mode: delivered unscaled
