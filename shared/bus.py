@@ -50,6 +50,7 @@ __all__ = [
 ROLES = ("master", "slave", "channel", "recorder", "dashboard", "router", "up")
 _RIG_RE = re.compile(r"^[A-Za-z0-9_\-]+$")
 _STAMP = struct.Struct("<q")
+TX_QUEUE_BATCHES = 16
 
 
 def add_zenoh_arguments(p: argparse.ArgumentParser, default_mode: str = "peer") -> None:
@@ -108,6 +109,12 @@ def make_config(args: argparse.Namespace) -> zenoh.Config:
             conf.insert_json5("connect/endpoints", json.dumps(list(args.connect)))
         if args.listen:
             conf.insert_json5("listen/endpoints", json.dumps(list(args.listen)))
+        # Zenoh queues 2 batches per priority and link; an express (unbatched) 1 kHz stream on a busy
+        # machine overflows that and DROP discards packets. Deeper queues, unless the file says otherwise.
+        for prio in ("real_time", "data"):
+            key = f"transport/link/tx/queue/size/{prio}"
+            if json.loads(conf.get_json(key)) == 2:
+                conf.insert_json5(key, str(TX_QUEUE_BATCHES))
     except Exception as e:
         raise UserError(f"zenoh configuration: {e}") from None
     return conf

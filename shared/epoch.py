@@ -18,8 +18,9 @@ Protocol on ``teleop/<rig>/epoch`` (payload ``{"epoch_ns", "rate_hz", "n_joints"
   "waiting for master" every few seconds), then join at the current tick (tick 0 if they were waiting
   before t = 0). Because followers serve the epoch too, a restarted relay or slave picks it up even while
   the master is down.
-- A follower that sees a different epoch later (the whole rig restarted, or a master came back after
-  everyone forgot the old one) re-bases onto it and says so on ``teleop/<rig>/events``.
+- A follower that hears a different epoch announced twice (the whole rig restarted, or a master came
+  back after everyone forgot the old one) re-bases onto it and says so on ``teleop/<rig>/events``.
+  Epochs more than 30 days old or more than 60 s ahead are ignored.
 - A rate or joint count that differs from the process's own scenario is an error (exit 2): two
   scenarios on one rig cannot share ticks.
 """
@@ -54,6 +55,11 @@ class Epoch:
         """Rig time now (s) by this host's wall clock."""
         return (time.time_ns() - self.epoch_ns) / 1e9
 
+    def plausible(self, now_ns: int | None = None) -> bool:
+        """Within 30 days before now and 60 s after it (an epoch from 1970 is a forgery or a bug)."""
+        now = time.time_ns() if now_ns is None else now_ns
+        return now - 30 * 86400 * 10**9 < self.epoch_ns < now + 60 * 10**9
+
     def check(self, rate_hz: float, n_joints: int, rig: str) -> None:
         if abs(self.rate_hz - rate_hz) > 1e-9 * rate_hz or self.n_joints != n_joints:
             raise UserError(
@@ -85,7 +91,7 @@ def _query(bus: Bus, timeout_s: float) -> list[Epoch]:
     for reply in bus.session.get(bus.key("epoch"), timeout=timeout_s):
         if reply.ok is not None:
             ep = parse_epoch(reply.ok.payload.to_bytes())
-            if ep is not None:
+            if ep is not None and ep.plausible():
                 out.append(ep)
     return out
 
@@ -118,7 +124,7 @@ def wait_for_epoch(
         while not stop:
             for s in sub.drain():
                 ep = parse_epoch(s.payload.to_bytes())
-                if ep is not None:
+                if ep is not None and ep.plausible():
                     ep.check(rate_hz, n_joints, bus.rig)
                     return ep
             found = _query(bus, 0.5)
@@ -167,22 +173,31 @@ class EpochService:
 
 
 class EpochWatch:
-    """A follower's view of announcements while it runs: ``poll()`` returns a new, different epoch
-    (same rate and joints), and counts malformed or mismatching announcements in ``bad``."""
+    """A follower's view of announcements while it runs: ``poll()`` returns a new epoch once it has been
+    announced twice (a single stray message does not re-base a running rig); malformed, implausible or
+    mismatching (rate, joints) announcements are counted in ``bad``."""
 
     def __init__(self, bus: Bus, epoch: Epoch) -> None:
         self.epoch = epoch
         self.bad = 0
+        self._candidate: Epoch | None = None
         self._sub = bus.ring("epoch", 4)
 
     def poll(self) -> Epoch | None:
-        new = None
         for s in self._sub.drain():
             ep = parse_epoch(s.payload.to_bytes())
-            if ep is None or ep.n_joints != self.epoch.n_joints or ep.rate_hz != self.epoch.rate_hz:
+            if (
+                ep is None
+                or not ep.plausible()
+                or ep.n_joints != self.epoch.n_joints
+                or ep.rate_hz != self.epoch.rate_hz
+            ):
                 self.bad += 1
-            elif ep != self.epoch:
-                new = ep
-        if new is not None:
-            self.epoch = new
-        return new
+            elif ep == self.epoch:
+                self._candidate = None
+            elif ep == self._candidate:
+                self.epoch, self._candidate = ep, None
+                return ep
+            else:
+                self._candidate = ep
+        return None

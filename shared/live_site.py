@@ -246,6 +246,7 @@ class _Stats:
             "late_p99_us": round(float(np.percentile(a, 99)), 1),
             "misses": self.misses,
             "skipped": self.skipped,
+            "cpu_s": round(time.process_time(), 3),
         }
 
 

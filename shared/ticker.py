@@ -5,9 +5,10 @@ Tick k is due at ``epoch_ns + k·period`` (wall clock, shared by every process o
 a run does not move the deadlines. Waiting sleeps until ``spin_us`` before the deadline and then
 spins: on these machines a plain sleep starts ~60–100 µs late, sleep + 200 µs of spin ≈ 1 µs (NOTES.md).
 
-A tick is never skipped while the process is less than ``max_behind_s`` behind: late ticks run back
-to back (so senders' ``seq`` has no gaps and the integration stays on the simulator's grid); further
-behind (a suspended process), the ticker jumps to the current tick and reports how many it skipped.
+A tick is never skipped while the process is less than ``max_behind_s`` (1 s) behind: late ticks run
+back to back (so senders' ``seq`` has no gaps and the simulated robot stays on the simulator's grid);
+further behind (a suspended or starved process), the ticker jumps to the current tick and reports how
+many it skipped.
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ def set_realtime(priority: int) -> str:
 class Ticker:
     """Deadlines of tick k on the rig axis; ``wait(k)`` returns how late tick k started, in ns."""
 
-    def __init__(self, epoch_ns: int, rate_hz: float, spin_us: float = 200.0, max_behind_s: float = 0.1) -> None:
+    def __init__(self, epoch_ns: int, rate_hz: float, spin_us: float = 200.0, max_behind_s: float = 1.0) -> None:
         self.epoch_ns = epoch_ns
         self.rate_hz = rate_hz
         self.period_ns = 1e9 / rate_hz

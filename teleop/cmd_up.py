@@ -2,8 +2,8 @@
 
 Starts a router, the recorder, the relay, the slave, the dashboard (when ``teleop dashboard`` exists)
 and then the master, each as its own OS process in its own session, on 127.0.0.1 with free ports.
-Every process listens on its own endpoint and connects to the router (discovery) and to the relay
-directly, so the 1 kHz data path is peer to peer and the router stays out of it.
+Every process listens on its own endpoint and connects to the router (discovery) and to every other
+process directly, so the 1 kHz data path is peer to peer and the router stays out of it.
 
 The master is started last, once the others are alive on the bus (their liveliness tokens), so the
 rig's t = 0 (announced by the master, :mod:`shared.epoch`) finds everyone ticking. With
@@ -97,7 +97,7 @@ class Child:
             self.rc = self.proc.poll()
         return self.rc
 
-    def signal(self, sig: int) -> None:
+    def send_signal(self, sig: int) -> None:
         if self.proc is not None and self.poll() is None:
             with contextlib.suppress(ProcessLookupError):
                 self.proc.send_signal(sig)
@@ -154,74 +154,27 @@ def run(args: argparse.Namespace) -> int:
     dur = ["--duration", repr(args.duration)] if args.duration is not None else []
     rt = ["--rt-priority", str(args.rt_priority)] if args.rt_priority else []
 
+    def bus(role: str) -> list[str]:
+        """Listen on its own endpoint; connect to the router and to every other process (a full mesh:
+        each pair is linked as soon as the second of the two opens, so no link appears mid-run)."""
+        out = ["--listen", ep[role], "--connect", router_ep]
+        for other, e in ep.items():
+            if other != role:
+                out += ["--connect", e]
+        return out
+
     children: dict[str, Child] = {}
     if not args.router:
         children["router"] = Child("router", [*py, "router", "--listen", router_ep, *common])
-    children["recorder"] = Child(
-        "recorder",
-        [
-            *py,
-            "record",
-            "--log",
-            str(log),
-            *common,
-            "--listen",
-            ep["recorder"],
-            "--connect",
-            router_ep,
-            "--connect",
-            ep["channel"],
-            "--connect",
-            ep["slave"],
-            "--connect",
-            ep["master"],
-        ],
-    )
-    children["channel"] = Child(
-        "channel",
-        [*py, "channel", str(scen), *sets, *dur, *rt, *common, "--listen", ep["channel"], "--connect", router_ep],
-    )
-    children["slave"] = Child(
-        "slave",
-        [
-            *py,
-            "slave",
-            str(scen),
-            *sets,
-            *dur,
-            *rt,
-            *common,
-            "--listen",
-            ep["slave"],
-            "--connect",
-            router_ep,
-            "--connect",
-            ep["channel"],
-        ],
-    )
+    children["recorder"] = Child("recorder", [*py, "record", "--log", str(log), *common, *bus("recorder")])
+    children["channel"] = Child("channel", [*py, "channel", str(scen), *sets, *dur, *rt, *common, *bus("channel")])
+    children["slave"] = Child("slave", [*py, "slave", str(scen), *sets, *dur, *rt, *common, *bus("slave")])
     if dashboard:
         argv = [*py, "dashboard", "--port", str(args.port), *common, "--connect", router_ep]
         if _dashboard_takes("--scenario"):
             argv += ["--scenario", str(scen)]
         children["dashboard"] = Child("dashboard", argv)
-    children["master"] = Child(
-        "master",
-        [
-            *py,
-            "master",
-            str(scen),
-            *sets,
-            *dur,
-            *rt,
-            *common,
-            "--listen",
-            ep["master"],
-            "--connect",
-            router_ep,
-            "--connect",
-            ep["channel"],
-        ],
-    )
+    children["master"] = Child("master", [*py, "master", str(scen), *sets, *dur, *rt, *common, *bus("master")])
 
     say(
         "up",
@@ -336,13 +289,13 @@ def _stop_all(children: dict[str, Child], say: Any, grace_s: float = 15.0) -> No
         members = [children[r] for r in group if r in children and children[r].proc is not None]
         for c in members:
             c.expected_exit = True
-            c.signal(signal.SIGINT)
+            c.send_signal(signal.SIGINT)
         for c in members:
             assert c.proc is not None
             for sig, wait_s in ((None, grace_s), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
                 if sig is not None and c.poll() is None:
                     say("up", f"{c.role} did not stop; sending {signal.Signals(sig).name}")
-                    c.signal(sig)
+                    c.send_signal(sig)
                 try:
                     c.rc = c.proc.wait(wait_s)
                     break

@@ -1,0 +1,165 @@
+"""Helpers for the live-rig tests: real processes on 127.0.0.1 with free ports, started in their own
+session and always ended by PID; logs read back with the project's MCAP reader."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager, suppress
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from shared.bus import free_port
+from shared.mcaplog import iter_json
+
+REPO = Path(__file__).resolve().parents[1]
+TELEOP = [sys.executable, "-m", "teleop.cli"]
+
+
+def endpoint() -> str:
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+def rig_name(prefix: str = "t") -> str:
+    return f"{prefix}{uuid.uuid4().hex[:8]}"
+
+
+class Proc:
+    """One teleop subcommand as a child process (own session, stderr to a file)."""
+
+    def __init__(self, name: str, argv: list[str], log_dir: Path) -> None:
+        self.name = name
+        self.argv = argv
+        self.err_path = log_dir / f"{name}.{uuid.uuid4().hex[:4]}.stderr"
+        self._err = open(self.err_path, "wb")  # noqa: SIM115 - closed in wait()
+        self.p = subprocess.Popen(
+            argv, cwd=REPO, stdin=subprocess.DEVNULL, stdout=self._err, stderr=self._err, start_new_session=True
+        )
+        self.pid = self.p.pid
+
+    def alive(self) -> bool:
+        return self.p.poll() is None
+
+    def send_signal(self, sig: int) -> None:
+        if self.p.poll() is None:
+            os.kill(self.pid, sig)
+
+    def wait(self, timeout_s: float) -> int:
+        try:
+            return self.p.wait(timeout_s)
+        finally:
+            if self.p.poll() is not None:
+                self._err.close()
+
+    def stop(self, sig: int = signal.SIGINT, timeout_s: float = 30.0) -> int:
+        self.send_signal(sig)
+        return self.wait(timeout_s)
+
+    def stderr(self) -> str:
+        self._err.flush()
+        return self.err_path.read_text(errors="replace")
+
+    def kill_group(self) -> None:
+        """Last resort: SIGKILL the child's whole session (it is its own process group)."""
+        if self.p.poll() is None:
+            with suppress(ProcessLookupError):
+                os.killpg(self.pid, signal.SIGKILL)
+            self.p.wait(10)
+        self._err.close()
+
+
+class Rig:
+    """Starts processes and guarantees they are gone at the end (by PID, then by process group)."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.procs: list[Proc] = []
+
+    def start(self, name: str, *args: str) -> Proc:
+        p = Proc(name, [*TELEOP, *args], self.log_dir)
+        self.procs.append(p)
+        return p
+
+    def close(self) -> None:
+        for p in self.procs:
+            if p.alive():
+                p.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + 15
+        for p in self.procs:
+            with suppress(subprocess.TimeoutExpired):
+                p.wait(max(0.1, deadline - time.monotonic()))
+            p.kill_group()
+
+    def stderr(self) -> str:
+        return "\n".join(f"--- {p.name} (rc {p.p.returncode}) ---\n{p.stderr()}" for p in self.procs)
+
+
+@contextmanager
+def rig(log_dir: Path) -> Iterator[Rig]:
+    r = Rig(log_dir)
+    try:
+        yield r
+    finally:
+        r.close()
+
+
+def wait_until(cond: Callable[[], bool], timeout_s: float, what: str, poll_s: float = 0.1) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return
+        time.sleep(poll_s)
+    raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+
+
+def alive_roles(router: str, rig: str) -> set[str]:
+    """Roles whose liveliness token ``teleop/<rig>/alive/<role>`` is visible through ``router``."""
+    import json
+
+    import zenoh
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", json.dumps([router]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    with zenoh.open(conf) as s:
+        return {
+            str(r.ok.key_expr).rsplit("/", 1)[-1]
+            for r in s.liveliness().get(f"teleop/{rig}/alive/*", timeout=2.0)
+            if r.ok
+        }
+
+
+def read_log(path: Path) -> dict[str, list[tuple[int, int, dict[str, Any]]]]:
+    """topic → [(log_time_ns, publish_time_ns, payload)] in log order."""
+    out: dict[str, list[tuple[int, int, dict[str, Any]]]] = {}
+    for topic, lt, pt, msg in iter_json(path):
+        out.setdefault(topic, []).append((lt, pt, msg))
+    return out
+
+
+def payloads(log: dict[str, list[tuple[int, int, dict[str, Any]]]], topic: str) -> list[dict[str, Any]]:
+    return [m for _lt, _pt, m in log.get(topic, [])]
+
+
+def seq_gaps(msgs: list[dict[str, Any]]) -> int:
+    """Missing seqs between the first and last of a sender's messages."""
+    seq = np.array(sorted(m["seq"] for m in msgs))
+    return int(np.sum(np.diff(seq) - 1)) if seq.size > 1 else 0
+
+
+def events(
+    log: dict[str, list[tuple[int, int, dict[str, Any]]]], rig: str, source: str | None = None, event: str | None = None
+) -> list[dict[str, Any]]:
+    return [
+        m
+        for m in payloads(log, f"teleop/{rig}/events")
+        if (source is None or m.get("source") == source) and (event is None or m.get("event") == event)
+    ]

@@ -1,0 +1,193 @@
+"""The live processes' logic without processes: the relay core against the simulator's channel (same
+decisions, same release ticks, same ledger), the receiver rules, runtime settings, operator commands
+and the epoch message. Fast and exact; the timing-dependent parts are in the other test_live_* files."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from channel.node import Settings
+from channel.relay import DIRECTIONS, RelayCore
+from master_site.operator import BadCommand, OperatorInput, parse_command
+from shared.config import apply_overrides, load_raw, load_scenario
+from shared.epoch import Epoch, parse_epoch
+from shared.live_site import Receiver
+from shared.loss import TO_MASTER, TO_SLAVE
+from shared.messages import decode_wave, encode
+from shared.sim import simulate
+from teleop.scenarios import path as scenario_path
+
+CASES = {
+    "demo (pulse, scale)": [],
+    "fejer scale, delay": ["channel.loss.model='fejer'", "channel.delay_s=0.005"],
+    "bernoulli drop, jitter fifo": [
+        "channel.loss.model='bernoulli'",
+        "channel.loss.apply='drop'",
+        "channel.loss.p=0.2",
+        "channel.jitter_s=0.004",
+    ],
+    "gilbert-elliott, jitter, reorder": [
+        "channel.loss.model='gilbert-elliott'",
+        "channel.jitter_s=0.006",
+        "channel.reorder=true",
+        "channel.delay_s=0.002",
+    ],
+    "fourier (|L| > 1)": ["channel.loss.model='fourier'", "channel.loss.period_s=1.0", "channel.loss.rate=0.1"],
+}
+
+
+@pytest.mark.parametrize("sets", CASES.values(), ids=CASES.keys())
+def test_relay_core_is_the_simulators_channel(sets: list[str]) -> None:
+    """Feed the relay the simulator's own packets, one per tick as the sites would: it forwards exactly
+    the packets the simulator delivers, with the same factor, at arrive − 1, and its ledger is E_ch."""
+    s = load_scenario(scenario_path("paper_loss2"), [*sets, "run.duration_s=3.0"])
+    res = simulate(s)
+    n = res.t.shape[0]
+    core = RelayCore(s.channel, s.run.seed, s.run.rate_hz, s.n_joints, block_s=0.1)
+    sent = {TO_SLAVE: res.u_m, TO_MASTER: res.v_s}
+    released: dict[int, list[tuple[int, int, float, list[float]]]] = {TO_SLAVE: [], TO_MASTER: []}
+
+    def take(tick: int, out: list[tuple[int, bytes]]) -> None:
+        for d, payload in out:
+            pkt = decode_wave(payload, s.n_joints)
+            assert pkt is not None
+            released[d].append((pkt.seq, tick, pkt.L, pkt.wave))
+
+    for j in range(n):
+        take(j, core.due(j))  # the relay's tick: what is due goes out first
+        for d in DIRECTIONS:
+            take(j, core.receive(d, encode({"seq": j, "t": float(res.t[j]), "wave": sent[d][j].tolist()}), j))
+        core.prefetch()
+    core.settle()
+    for d, tr in ((TO_SLAVE, res.to_slave), (TO_MASTER, res.to_master)):
+        want = [(int(k), int(tr.arrive[k] - 1)) for k in np.flatnonzero(tr.delivered) if tr.arrive[k] - 1 < n]
+        got = [(k, tick) for k, tick, _f, _w in released[d]]
+        assert sorted(got) == sorted(want)
+        for k, _tick, f, w in released[d]:
+            assert f == tr.factor[k]
+            assert w == (tr.factor[k] * sent[d][k]).tolist()
+    assert core.delivered == int(res.delivered[-1]) and core.dropped == int(res.dropped[-1])
+    assert core.energy == pytest.approx(float(res.energy[-1]), rel=1e-9, abs=1e-12)
+    assert core.generated == pytest.approx(float(res.generated[-1]), rel=1e-9, abs=1e-12)
+    if "fourier" in " ".join(sets):
+        assert core.generated > 0  # the active form is reported, not hidden
+
+
+def test_relay_core_rejects_and_counts() -> None:
+    s = load_scenario(scenario_path("paper_loss2"))
+    core = RelayCore(s.channel, 0, 1000.0, 1)
+    good = encode({"seq": 10, "t": 0.01, "wave": [0.5]})
+    assert core.receive(TO_SLAVE, good, 10)
+    for bad in (
+        b"",
+        b"{",
+        b'{"seq": 11, "t": 0.011, "wave": [NaN]}',
+        b'{"seq": 11, "t": 7.0, "wave": [1]}',
+        b'{"seq": 99999999, "t": 99999.999, "wave": [1]}',
+        b'{"seq": 11, "t": 0.011, "wave": [1, 2]}',
+    ):
+        assert core.receive(TO_SLAVE, bad, 11) == []
+    assert core.bad == 6
+    assert core.receive(TO_SLAVE, good, 11) == [] and core.stale == 1
+
+
+def _rx(grace: int = 3, hold: bool = False) -> Receiver:
+    return Receiver(1, 0.001, grace, hold, watchdog_ms=50.0, max_ahead_ticks=1000)
+
+
+def _pkt(k: int, w: float = 1.0) -> bytes:
+    return encode({"seq": k, "t": k * 0.001, "wave": [w]})
+
+
+def test_receiver_uses_last_ticks_packet_and_holds_early_ones() -> None:
+    rx = _rx()
+    ms = 1_000_000
+    assert rx.offer(_pkt(4), 5, 5 * ms)
+    assert rx.offer(_pkt(5), 5, 5 * ms)  # made at this very tick (the receiver started late): not yet
+    seq, t, w, ok = rx.take(5, 5 * ms)
+    assert (seq, ok) == (4, True) and t == pytest.approx(0.004) and w.tolist() == [1.0]
+    seq, _t, _w, _ok = rx.take(6, 6 * ms)
+    assert seq == 5
+    assert not rx.offer(_pkt(3), 6, 6 * ms) and rx.counts["stale"] == 1
+
+
+@pytest.mark.parametrize("hold", [False, True])
+def test_receiver_grace_then_on_missing_then_watchdog(hold: bool) -> None:
+    rx = _rx(grace=3, hold=hold)
+    ms = 1_000_000
+    rx.offer(_pkt(0, 2.0), 0, 0)
+    seqs = [rx.take(k, k * ms)[0] for k in range(1, 8)]
+    # new at 1, held through the grace (ticks 2..4), then on_missing
+    assert seqs[:4] == [0, 0, 0, 0]
+    assert seqs[4:] == ([0, 0, 0] if hold else [-1, -1, -1])
+    seq, _t, w, ok = rx.take(60, 60 * ms)  # 60 ms without packets > watchdog 50 ms
+    assert (seq, ok, w.tolist()) == (-1, False, [0.0])
+    rx.offer(_pkt(60, 3.0), 60, 60 * ms)
+    seq, _t, w, ok = rx.take(61, 61 * ms)
+    assert (seq, ok, w.tolist()) == (60, True, [3.0])  # resumes by itself
+
+
+def test_runtime_settings_validated_like_the_file() -> None:
+    p = scenario_path("paper_loss2")
+    st = Settings(apply_overrides(load_raw(p), []), str(p.parent))
+    ok, err, rid = st.change({"model": "fejer", "rate": 0.05, "delay_s": 0.01, "id": "a1"})
+    assert (ok, err, rid) == (True, "", "a1")
+    assert st.scenario.channel.loss.model == "fejer" and st.scenario.channel.delay_s == 0.01
+    for bad, why in (
+        ({"rate": 1.5}, "channel.loss.rate: must be in [0, 1)"),
+        ({"model": "x"}, "channel.loss.model"),
+        ({"delay_s": -1}, "channel.delay_s"),
+        ({"terms": 2.5}, "must be an integer"),
+        ({"on_missing": "hold"}, "unknown key"),
+        ({}, "nothing to change"),
+        ([1], "JSON object"),
+    ):
+        ok, err, _ = st.change(bad)
+        assert not ok and why in err, (bad, err)
+    assert st.scenario.channel.loss.model == "fejer" and st.scenario.channel.loss.rate == 0.05  # kept
+    msg = st.message(1.0, True, "", None)
+    assert msg["loss"]["rate"] == 0.05 and msg["delay_s"] == 0.01
+
+
+def test_operator_commands() -> None:
+    s = load_scenario(scenario_path("paper_loss2"))
+    op = OperatorInput(replace(s.operator, kind="none"), s.base_dir, 1, 0.001)
+    op.apply(parse_command(b'{"kind": "pulse", "amplitude": [2.0], "width_s": 0.5}', 1), 1.0)
+    assert op.force(1100, 1.1).tolist() == [2.0] and op.force(1600, 1.6).tolist() == [0.0]
+    op.apply(parse_command(b'{"kind": "handle", "target": [1.0], "active": true}', 1), 2.0)
+    f = op.force(2000, 2.0, np.array([0.5]), np.array([0.1]))
+    assert f.tolist() == [pytest.approx(20.0 * 0.5 - 2.0 * 0.1)]
+    op.apply(parse_command(b'{"kind": "handle", "active": false}', 1), 2.1)
+    assert op.force(2100, 2.1).tolist() == [0.0]
+    for bad in (
+        b"x",
+        b"[]",
+        b'{"kind": "boom"}',
+        b'{"kind": "pulse", "amplitude": [1, 2]}',
+        b'{"kind": "pulse", "width_s": -1}',
+        b'{"kind": "handle", "target": [1e999]}',
+    ):
+        with pytest.raises(BadCommand):
+            parse_command(bad, 1)
+    # The scripted part is the simulator's F_h on the same grid.
+    op2 = OperatorInput(s.operator, s.base_dir, 1, s.run.dt_s)
+    res = simulate(replace(s, run=replace(s.run, duration_s=2.5)))
+    assert all(op2.force(k, k * s.run.dt_s)[0] == res.f_h[k, 0] for k in range(0, 2500, 7))
+
+
+def test_epoch_message() -> None:
+    e = Epoch(1_700_000_000_000_000_000, 1000.0, 1)
+    assert parse_epoch(e.to_bytes()) == e
+    for bad in (
+        b"",
+        b"{}",
+        b'{"epoch_ns": "1", "rate_hz": 1000, "n_joints": 1}',
+        b'{"epoch_ns": 1, "rate_hz": -1, "n_joints": 1}',
+        b'{"epoch_ns": 1, "rate_hz": 1000, "n_joints": 0}',
+        b'{"epoch_ns": true, "rate_hz": 1000, "n_joints": 1}',
+    ):
+        assert parse_epoch(bad) is None
+    assert not Epoch(5, 1000.0, 1).plausible() and Epoch(e.epoch_ns, 1000.0, 1).plausible(e.epoch_ns + 10**9)
