@@ -89,7 +89,11 @@ def access_control(rigs: Sequence[str] = ("demo",), roles: Sequence[str] = ROLES
 
     The router sees a publication from a client as *ingress* and forwards it to each subscriber as
     *egress*: a publisher needs ingress ``put`` on its keys, a subscriber ingress ``declare_subscriber``
-    and egress ``put``. Everything not allowed here (including the admin space ``@/**``) is dropped.
+    and egress ``put``. A publisher must also hear of the subscribers (egress ``declare_subscriber``),
+    or zenoh's writer-side filtering drops its puts before they leave; a subscription to
+    ``teleop/<rig>/**`` (the recorder's) only matches a rule on that same key expression, not one on a
+    key inside it, so every role hears of every subscription in the rig. Everything not allowed here
+    (including the admin space ``@/**``) is dropped.
     """
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
@@ -100,7 +104,7 @@ def access_control(rigs: Sequence[str] = ("demo",), roles: Sequence[str] = ROLES
     # Shared by every role: read the whole rig, ask for the epoch, watch liveliness.
     rules += [
         _rule("read-in", "ingress", ["declare_subscriber"], everything),
-        _rule("read-out", "egress", ["put", "delete"], everything),
+        _rule("read-out", "egress", ["put", "delete", "declare_subscriber"], everything),
         _rule("query-in", "ingress", ["query"], epoch),
         _rule("query-out", "egress", ["reply", "declare_queryable"], epoch),
         _rule("alive-in", "ingress", ["declare_liveliness_subscriber", "liveliness_query"], alive),
@@ -115,9 +119,7 @@ def access_control(rigs: Sequence[str] = ("demo",), roles: Sequence[str] = ROLES
         if r.publish:
             keys = [f"teleop/{rig}/{k}" for rig in rigs for k in r.publish]
             rules.append(_rule(f"{role}-publish", "ingress", list(_PUT), keys))
-            # so the client's publishers learn that someone listens (zenoh's writer-side filtering)
-            rules.append(_rule(f"{role}-matching", "egress", ["declare_subscriber"], keys))
-            ids += [f"{role}-publish", f"{role}-matching"]
+            ids.append(f"{role}-publish")
         if r.queryable:
             keys = [f"teleop/{rig}/{k}" for rig in rigs for k in r.queryable]
             rules.append(_rule(f"{role}-serve-in", "ingress", ["declare_queryable", "reply"], keys))

@@ -35,6 +35,7 @@ from tests.netns_util import (
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = ROOT / "docker" / "docker-compose.yml"
+SECURE = ROOT / "docker" / "secure" / "compose.yml"
 BIN = Path(sys.executable).parent
 TELEOP = str(BIN / "teleop")
 HEALTHCHECK = "/usr/local/lib/teleop/healthcheck.py"  # its path in the image; here the repo's copy
@@ -79,11 +80,21 @@ pytestmark = [
 ]
 
 
-def _healthcheck_argv(service: dict[str, Any]) -> list[str]:
+def _service_paths(files: list[Path], svc: dict[str, Any], runs: Path, secrets: Path | None) -> dict[str, str]:
+    """Container path → host path: compose's bind mounts and named volumes, and its secrets (each at
+    /run/secrets/<name>) taken from the bundle directory."""
+    paths = container_paths(files[0], svc, {"runs": str(runs)})
+    for name in svc.get("secrets", []):
+        assert secrets is not None
+        paths[f"/run/secrets/{name}"] = str(secrets / name)
+    return paths
+
+
+def _healthcheck_argv(svc: dict[str, Any], paths: dict[str, str]) -> list[str]:
     """The service's compose health check, as a command for this machine."""
-    test = [str(t) for t in service["healthcheck"]["test"]]
+    test = [str(t) for t in svc["healthcheck"]["test"]]
     assert test[0] == "CMD" and test[1] == "python" and test[2] == HEALTHCHECK, test
-    return [sys.executable, str(ROOT / "docker" / "healthcheck.py"), *test[3:]]
+    return [sys.executable, str(ROOT / "docker" / "healthcheck.py"), *host_argv(test[3:], paths)]
 
 
 def _tcp_up(topo: Topology, frm: str, host: str, port: int) -> bool:
@@ -97,15 +108,34 @@ def _log_file(runs: Path) -> Path:
     return files[0]
 
 
-def test_rig_across_namespaces(tmp_path: Path) -> None:
-    from shared.config import load_scenario
+# A stranger on the rig's network: reaches the router's port, has no certificate or password.
+STRANGER = """
+import sys, zenoh
+c = zenoh.Config()
+c.insert_json5("mode", '"client"')
+c.insert_json5("connect/endpoints", '["tls/router:7447"]')
+c.insert_json5("connect/timeout_ms", "2000")
+c.insert_json5("scouting/multicast/enabled", "false")
+if len(sys.argv) > 1:
+    c.insert_json5("transport/link/tls/root_ca_certificate", '"%s"' % sys.argv[1])
+try:
+    zenoh.open(c).close()
+except zenoh.ZError:
+    sys.exit(3)
+"""
+
+
+def _run_topology(tmp_path: Path, files: list[Path], secrets: Path | None) -> tuple[dict[str, Any], Path]:
+    """Every service of the compose files in its own namespace, started one at a time behind its health
+    check; the sites and relay run DURATION_S of rig time; then the recorder is stopped the way
+    `docker compose down` stops it. Returns the recorder's log (topic → payloads) and the output dir."""
     from shared.mcaplog import read_topics
 
     scenarios = tmp_path / "scenarios"
     scenarios.mkdir()
     (scenarios / "follow.toml").write_text(SCENARIO)
     env = {"TELEOP_SCENARIO_DIR": str(scenarios), "TELEOP_SCENARIO": "/scenarios/follow.toml", "TELEOP_RIG": RIG}
-    services = compose_services(COMPOSE, env=env)
+    services = compose_services(files, env=env)
     assert services["master"]["command"][1] == "/scenarios/follow.toml"
     runs = tmp_path / "runs"
     runs.mkdir()
@@ -113,25 +143,31 @@ def test_rig_across_namespaces(tmp_path: Path) -> None:
     logs.mkdir()
     order = ["recorder", "channel", "slave", "master"]
     # the sites and the relay end the run themselves; the recorder is stopped as `docker compose down` does
-    extra = {"channel": ["--duration", str(DURATION_S)], "slave": ["--duration", str(DURATION_S)]}
-    extra["master"] = ["--duration", str(DURATION_S)]
+    extra = {name: ["--duration", str(DURATION_S)] for name in ("channel", "slave", "master")}
     procs: dict[str, Any] = {}
-    with Topology(["router", *order]) as topo:
-        router_conf = container_paths(COMPOSE, services["router"], {})["/etc/zenoh/router.json5"]
+    with Topology(["router", *order, "stranger"]) as topo:
+        # the router container runs zenohd -c CONFIG; here a Python router reads the same file
+        rcmd = [str(a) for a in services["router"]["command"]]
+        router_conf = host_argv([rcmd[rcmd.index("-c") + 1]], _service_paths(files, services["router"], runs, secrets))
         procs["router"] = topo.popen(
-            "router", router_argv(router_conf), stdout=(logs / "router.out").open("wb"), stderr=subprocess_stdout()
+            "router", router_argv(router_conf[0]), stdout=(logs / "router.out").open("wb"), stderr=subprocess_stdout()
         )
         assert wait_for(lambda: _tcp_up(topo, "master", "router", 7447), 20), "router not reachable as router:7447"
         for name in order:
             svc = services[name]
-            paths = container_paths(COMPOSE, svc, {"runs": str(runs)})
+            paths = _service_paths(files, svc, runs, secrets)
             argv = [TELEOP, *host_argv([str(a) for a in svc["command"]], paths), *extra.get(name, [])]
             stray = [a for a in argv if any(p in a for p in ("=/runs", "=/scenarios", "=/run/")) or a[:2] == "/r"]
             assert not stray, f"{name}: container paths left unmapped: {stray}"
             procs[name] = topo.popen(name, argv, stdout=(logs / f"{name}.out").open("wb"), stderr=subprocess_stdout())
-            check = _healthcheck_argv(svc)
+            check = _healthcheck_argv(svc, paths)
             healthy = wait_for(lambda c=check, n=name: topo.run(n, c, timeout=15).returncode == 0, 40, interval=0.5)
             assert healthy, f"{name} never passed its compose health check; {_tail(logs / f'{name}.out')}"
+        if secrets is not None:
+            # while the rig runs: a stranger on the network, with nothing or with only the public CA
+            for args in ([], [str(secrets / "ca.pem")]):
+                r = topo.run("stranger", [sys.executable, "-c", STRANGER, *args], timeout=30)
+                assert r.returncode == 3, (args, r.returncode, r.stderr[-500:])
         for name in ("master", "slave", "channel"):
             try:
                 rc = procs[name].wait(timeout=DURATION_S + 30)
@@ -140,11 +176,14 @@ def test_rig_across_namespaces(tmp_path: Path) -> None:
             assert rc == 0, f"{name} exited {rc}; {_tail(logs / f'{name}.out')}"
         assert stop(procs["recorder"], signal.SIGINT, timeout=30) == 0, _tail(logs / "recorder.out")
         assert stop(procs["router"]) == 0
-        # nothing was on the host's loopback: each service saw only its own address and the bridge
         assert len(set(topo.addr.values())) == len(topo.addr)
+    return read_topics(_log_file(runs)), logs
 
-    log = read_topics(_log_file(runs))
-    s = load_scenario(scenarios / "follow.toml", [f"run.duration_s={DURATION_S}"])
+
+def _check_rig(log: dict[str, Any], logs: Path, scenarios_dir: Path) -> None:
+    from shared.config import load_scenario
+
+    s = load_scenario(scenarios_dir / "follow.toml", [f"run.duration_s={DURATION_S}"])
     rate_hz = s.run.rate_hz
     states = {site: log[f"teleop/{RIG}/{site}/state"] for site in ("master", "slave")}
     for site, msgs in states.items():
@@ -171,6 +210,24 @@ def test_rig_across_namespaces(tmp_path: Path) -> None:
     assert rise > 0.15, rise  # pulled up after the master's pulse (uncoupled it only decays: rise 0)
     err_end = abs(qm[-1] - qs[-1])
     assert err_end < 0.25, (qm[-1], qs[-1])  # from 0.5 apart at t = 0 (sim: 0.06 at t = 6 s)
+
+
+def test_rig_across_namespaces(tmp_path: Path) -> None:
+    """docker/docker-compose.yml: plain TCP through the router."""
+    log, logs = _run_topology(tmp_path, [COMPOSE], secrets=None)
+    _check_rig(log, logs, tmp_path / "scenarios")
+
+
+def test_secure_rig_across_namespaces(tmp_path: Path) -> None:
+    """With docker/secure/compose.yml: TLS to `router` (its certificate's name is checked), mutual TLS
+    and a password per component, the router's access control; a stranger in its own namespace is
+    refused while the rig runs."""
+    from teleop.security import write_bundle
+
+    # the processes see the bundle where it is (compose mounts it at /run/secrets instead)
+    bundle = write_bundle(tmp_path / "certs")
+    log, logs = _run_topology(tmp_path, [COMPOSE, SECURE], secrets=bundle.out_dir)
+    _check_rig(log, logs, tmp_path / "scenarios")
 
 
 def _exit_summary(path: Path) -> dict[str, Any]:

@@ -132,13 +132,16 @@ def _probe(b: Bundle, endpoint: str) -> set[tuple[str, str]]:
         sub = reader.declare_subscriber(
             f"teleop/{RIG}/**", lambda s: got.add((str(s.key_expr).split("/", 2)[2], s.payload.to_string()))
         )
+        pubs: dict[tuple[str, str], zenoh.Publisher] = {}
         for role in ROLES:
             sessions[role] = _session(b, role, endpoint)
+            # declared publishers, as the components use (their writer-side filtering must see the reader)
+            for name in names:
+                pubs[role, name] = sessions[role].declare_publisher(f"teleop/{RIG}/{name}")
         time.sleep(1.0)  # let the router propagate the subscriber to every client
         for _round in range(3):
-            for role, s in sessions.items():
-                for name in names:
-                    s.put(f"teleop/{RIG}/{name}", role)
+            for (role, _name), pub in pubs.items():
+                pub.put(role)
             time.sleep(0.3)
         time.sleep(0.5)
         sub.undeclare()
