@@ -1,11 +1,13 @@
 # Secure profile: TLS on the router's only endpoint, mutual TLS + user/password per component, and the
 # router's access control (deny by default; see teleop/security.py and docs/deploy.md).
 #
-#   TELEOP_UID=$(id -u) teleop certs --out certs --mount /run/secrets      # once; certs/ is git-ignored
+#   .venv/bin/teleop certs --out certs/compose --mount /run/secrets        # once; certs/ is git-ignored
 #   TELEOP_UID=$(id -u) docker compose -f docker/docker-compose.yml -f docker/secure/compose.yml up --build
 #
 # Each container sees only its own key, certificate and config (compose secrets, at /run/secrets/<name>);
-# the CA's private key and the password dictionary's other entries never enter a component's container.
+# the CA's private key and the password dictionary never enter a component's container. Compose mounts
+# secrets with the files' own owner and mode (0600): the image's user (uid TELEOP_UID) must own them,
+# so run `teleop certs` as that user.
 # Paths here are relative to docker/ (the first compose file's directory). The bundle's access control
 # covers the rigs given to `teleop certs --rig` (default demo): keep TELEOP_RIG among them.
 # The dashboard's page has no login of its own: here it is published on the host's loopback only.
@@ -93,42 +95,42 @@ services:
 
 secrets:
   ca.pem:
-    file: ../certs/ca.pem
+    file: ../certs/compose/ca.pem
   router.pem:
-    file: ../certs/router.pem
+    file: ../certs/compose/router.pem
   router.key:
-    file: ../certs/router.key
+    file: ../certs/compose/router.key
   passwords.txt:
-    file: ../certs/passwords.txt
+    file: ../certs/compose/passwords.txt
   router.json5:
-    file: ../certs/router.json5
+    file: ../certs/compose/router.json5
   master.pem:
-    file: ../certs/master.pem
+    file: ../certs/compose/master.pem
   master.key:
-    file: ../certs/master.key
+    file: ../certs/compose/master.key
   master.json5:
-    file: ../certs/master.json5
+    file: ../certs/compose/master.json5
   slave.pem:
-    file: ../certs/slave.pem
+    file: ../certs/compose/slave.pem
   slave.key:
-    file: ../certs/slave.key
+    file: ../certs/compose/slave.key
   slave.json5:
-    file: ../certs/slave.json5
+    file: ../certs/compose/slave.json5
   channel.pem:
-    file: ../certs/channel.pem
+    file: ../certs/compose/channel.pem
   channel.key:
-    file: ../certs/channel.key
+    file: ../certs/compose/channel.key
   channel.json5:
-    file: ../certs/channel.json5
+    file: ../certs/compose/channel.json5
   recorder.pem:
-    file: ../certs/recorder.pem
+    file: ../certs/compose/recorder.pem
   recorder.key:
-    file: ../certs/recorder.key
+    file: ../certs/compose/recorder.key
   recorder.json5:
-    file: ../certs/recorder.json5
+    file: ../certs/compose/recorder.json5
   dashboard.pem:
-    file: ../certs/dashboard.pem
+    file: ../certs/compose/dashboard.pem
   dashboard.key:
-    file: ../certs/dashboard.key
+    file: ../certs/compose/dashboard.key
   dashboard.json5:
-    file: ../certs/dashboard.json5
+    file: ../certs/compose/dashboard.json5
