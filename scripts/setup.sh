@@ -22,6 +22,8 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   else
     .venv/bin/python -m pip install -q -e .
   fi
+  # Compile the numba kernels once now (≈ 20–40 s) so the first run or test does not pay for it.
+  .venv/bin/teleop sim paper_loss2 --duration 0.05 >/dev/null
   touch "$stamp"
 fi
 if [ $dev = 1 ] && ! command -v chromium >/dev/null 2>&1; then
