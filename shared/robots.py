@@ -21,13 +21,17 @@ __all__ = [
     "PLANAR2R",
     "accel",
     "coriolis",
+    "feedback_torque",
     "forward",
     "gravity",
     "jacobian",
+    "joint_torque",
     "mass_matrix",
+    "mass_quadratic",
     "mechanical_energy",
     "params",
     "rk4_step",
+    "task_velocity",
 ]
 
 Vec = NDArray[np.float64]
@@ -148,46 +152,139 @@ def jacobian(p: Vec, q: Vec) -> Mat:
 
 
 @njit
+def feedback_torque(p: Vec, q: Vec, qd: Vec, lam: float) -> Vec:
+    """−λ M(q) q̇ − λ C(q, q̇) q + g(q): the model's terms of the preliminary feedback [4]
+    (:func:`shared.step.site_control` adds τ̄). ``mass`` (M = m, C = 0, g = 0) is computed without
+    building M, C and g, as it is the simulator's hot path. The fast paths here repeat the general
+    rows' operations with those entries, so they agree bit for bit (signed zeros included)."""
+    n = q.shape[0]
+    out = np.empty(n)
+    if p[0] == MASS:
+        for i in range(n):
+            m_qd = 0.0 + p[1] * qd[i]
+            out[i] = -lam * m_qd - lam * 0.0 + 0.0
+        return out
+    m = mass_matrix(p, q)
+    c = coriolis(p, q, qd)
+    g = gravity(p, q)
+    for i in range(n):  # row by row, no temporaries
+        m_qd = 0.0
+        c_q = 0.0
+        for j in range(n):
+            m_qd += m[i, j] * qd[j]
+            c_q += c[i, j] * q[j]
+        out[i] = -lam * m_qd - lam * c_q + g[i]
+    return out
+
+
+@njit
+def task_velocity(p: Vec, q: Vec, qd: Vec) -> Vec:
+    """ẋ = J(q) q̇ (``mass``: J = 1, ẋ = q̇)."""
+    if p[0] == MASS:
+        return 0.0 + qd
+    return matvec(jacobian(p, q), qd)
+
+
+@njit
+def joint_torque(p: Vec, q: Vec, f: Vec) -> Vec:
+    """Jᵀ(q) f: a task-space force as joint torques (``mass``: J = 1, the force itself)."""
+    if p[0] == MASS:
+        return 0.0 + f
+    return tmatvec(jacobian(p, q), f)
+
+
+@njit
+def mass_quadratic(p: Vec, q: Vec, r: Vec) -> float:
+    """rᵀ M(q) r (``mass``: m rᵀr)."""
+    if p[0] == MASS:
+        r_m_r = 0.0
+        for i in range(r.shape[0]):
+            r_m_r += r[i] * (p[1] * r[i])
+        return r_m_r
+    m = mass_matrix(p, q)
+    r_m_r = 0.0
+    for i in range(r.shape[0]):
+        m_r = 0.0
+        for j in range(r.shape[0]):
+            m_r += m[i, j] * r[j]
+        r_m_r += r[i] * m_r
+    return r_m_r
+
+
+@njit
 def accel(p: Vec, q: Vec, qd: Vec, tau: Vec, added_mass: float) -> Vec:
     """q̈ = (M + m_e JᵀJ)⁻¹ (τ − C q̇ − g): ``added_mass`` m_e is an environment mass rigidly
     attached at the end effector (its J̇ term is neglected; exact for ``mass``)."""
     m = mass_matrix(p, q)
     if added_mass > 0.0:
-        j = jacobian(p, q)
-        m = m + added_mass * _jtj(j)
-    rhs = tau - matvec(coriolis(p, q, qd), qd) - gravity(p, q)
+        _add_jtj(m, added_mass, jacobian(p, q))
+    c = coriolis(p, q, qd)
+    g = gravity(p, q)
+    rhs = np.empty(q.shape[0])
+    for i in range(q.shape[0]):
+        c_qd = 0.0
+        for j in range(q.shape[0]):
+            c_qd += c[i, j] * qd[j]
+        rhs[i] = tau[i] - c_qd - g[i]
     return solve(m, rhs)
 
 
 @njit
-def _jtj(j: Mat) -> Mat:
+def _add_jtj(m: Mat, scale: float, j: Mat) -> None:
+    """m += scale · JᵀJ, in place on a matrix the caller owns (no temporaries in the hot loop)."""
     n = j.shape[1]
-    out = np.zeros((n, n))
     for a in range(n):
         for b in range(n):
+            jtj = 0.0
             for i in range(j.shape[0]):
-                out[a, b] += j[i, a] * j[i, b]
-    return out
+                jtj += j[i, a] * j[i, b]
+            m[a, b] = m[a, b] + scale * jtj
 
 
 @njit
 def rk4_step(p: Vec, q: Vec, qd: Vec, tau: Vec, added_mass: float, dt: float) -> tuple[Vec, Vec]:
-    """Advance (q, q̇) by dt with τ held constant over the tick (zero-order hold), classical RK4.
+    """Advance (q, q̇) by dt with τ held constant over the tick (zero-order hold), classical RK4:
+
+        k-th stage (qₖ, vₖ, aₖ = q̈(qₖ, vₖ)): q₂ = q + ½dt q̇, v₂ = q̇ + ½dt a₁, q₃ = q + ½dt v₂,
+        v₃ = q̇ + ½dt a₂, q₄ = q + dt v₃, v₄ = q̇ + dt a₃;
+        q ← q + dt/6 (q̇ + 2v₂ + 2v₃ + v₄),  q̇ ← q̇ + dt/6 (a₁ + 2a₂ + 2a₃ + a₄).
 
     For ``mass`` the acceleration is constant over the tick, where RK4 is exact and reduces to
-    q += q̇ dt + ½ q̈ dt², q̇ += q̈ dt (computed directly: it is the simulator's hot path)."""
+    q += q̇ dt + ½ q̈ dt², q̇ += q̈ dt (computed directly: it is the simulator's hot path).
+    Written as element loops over two stage buffers (the sums are accumulated in the outputs, in
+    the same order as the formula) so a step allocates 4 small arrays besides :func:`accel`'s."""
+    n = q.shape[0]
+    q_new = np.empty(n)
+    qd_new = np.empty(n)
     if p[0] == MASS:
-        a = tau / (p[1] + added_mass)
-        return q + dt * qd + (0.5 * dt * dt) * a, qd + dt * a
-    a1 = accel(p, q, qd, tau, added_mass)
-    q2, v2 = q + 0.5 * dt * qd, qd + 0.5 * dt * a1
-    a2 = accel(p, q2, v2, tau, added_mass)
-    q3, v3 = q + 0.5 * dt * v2, qd + 0.5 * dt * a2
-    a3 = accel(p, q3, v3, tau, added_mass)
-    q4, v4 = q + dt * v3, qd + dt * a3
-    a4 = accel(p, q4, v4, tau, added_mass)
-    q_new = q + dt / 6.0 * (qd + 2.0 * v2 + 2.0 * v3 + v4)
-    qd_new = qd + dt / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        m_total = p[1] + added_mass
+        for i in range(n):
+            a = tau[i] / m_total
+            q_new[i] = q[i] + dt * qd[i] + (0.5 * dt * dt) * a
+            qd_new[i] = qd[i] + dt * a
+        return q_new, qd_new
+    h = 0.5 * dt
+    qk = np.empty(n)
+    vk = np.empty(n)
+    a = accel(p, q, qd, tau, added_mass)  # a1
+    for i in range(n):
+        q_new[i] = qd[i]  # running sum q̇ + 2v₂ + 2v₃ + v₄
+        qd_new[i] = a[i]  # running sum a₁ + 2a₂ + 2a₃ + a₄
+        qk[i], vk[i] = q[i] + h * qd[i], qd[i] + h * a[i]  # q₂, v₂
+    a = accel(p, qk, vk, tau, added_mass)  # a2
+    for i in range(n):
+        q_new[i] += 2.0 * vk[i]
+        qd_new[i] += 2.0 * a[i]
+        qk[i], vk[i] = q[i] + h * vk[i], qd[i] + h * a[i]  # q₃, v₃
+    a = accel(p, qk, vk, tau, added_mass)  # a3
+    for i in range(n):
+        q_new[i] += 2.0 * vk[i]
+        qd_new[i] += 2.0 * a[i]
+        qk[i], vk[i] = q[i] + dt * vk[i], qd[i] + dt * a[i]  # q₄, v₄
+    a = accel(p, qk, vk, tau, added_mass)  # a4
+    for i in range(n):
+        q_new[i] = q[i] + dt / 6.0 * (q_new[i] + vk[i])
+        qd_new[i] = qd[i] + dt / 6.0 * (qd_new[i] + a[i])
     return q_new, qd_new
 
 

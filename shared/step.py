@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from shared.config import EnvironmentCfg
 from shared.jit import njit
-from shared.robots import coriolis, forward, gravity, jacobian, mass_matrix, matvec, rk4_step, tmatvec
+from shared.robots import feedback_torque, forward, joint_torque, mass_quadratic, rk4_step, task_velocity
 from shared.wave import master_coupling, slave_coupling
 
 __all__ = [
@@ -50,7 +50,8 @@ def environment_force(kind: int, e: Vec, x: Vec, xd: Vec) -> Vec:
     """
     f = np.zeros(x.shape[0])
     if kind == ENV_MSD:
-        f = e[2] * (x - e[3 : 3 + x.shape[0]]) + e[1] * xd
+        for i in range(x.shape[0]):
+            f[i] = e[2] * (x[i] - e[3 + i]) + e[1] * xd[i]
     elif kind == ENV_WALL:
         pen = x[0] - e[3]
         if pen > 0.0:
@@ -88,16 +89,18 @@ def site_control(
     p: Vec, q: Vec, qd: Vec, rx_wave: Vec, lam: float, b: float, k: float, is_master: bool
 ) -> tuple[Vec, Vec, Vec]:
     """(τ, outgoing wave, r) of one site for this tick, given the received wave (v_m or u_s)."""
-    m = mass_matrix(p, q)
-    c = coriolis(p, q, qd)
-    r = qd + lam * q
+    r = np.empty(q.shape[0])
+    for i in range(q.shape[0]):
+        r[i] = qd[i] + lam * q[i]
     if is_master:
-        wave_out, f_md, _ = master_coupling(r, rx_wave, b, k)
-        tau_bar = -f_md
+        wave_out, f_c, _ = master_coupling(r, rx_wave, b, k)
+        sign = -1.0  # τ̄_m = −F_md
     else:
-        wave_out, f_sd, _ = slave_coupling(r, rx_wave, b, k)
-        tau_bar = f_sd
-    tau = -lam * matvec(m, qd) - lam * matvec(c, q) + gravity(p, q) + tau_bar
+        wave_out, f_c, _ = slave_coupling(r, rx_wave, b, k)
+        sign = 1.0  # τ̄_s = +F_sd
+    tau = feedback_torque(p, q, qd, lam)
+    for i in range(tau.shape[0]):
+        tau[i] += sign * f_c[i]
     return tau, wave_out, r
 
 
@@ -120,20 +123,20 @@ def site_tick(
     ``f_task`` is the external task-space force on the robot: +F_h on the master, −F_e on the slave.
     """
     tau, wave_out, r = site_control(p, q, qd, rx_wave, lam, b, k, is_master)
-    tau_ext = tmatvec(jacobian(p, q), f_task)
-    q_next, qd_next = rk4_step(p, q, qd, tau + tau_ext, added_mass, dt)
+    tau_in = joint_torque(p, q, f_task)  # τ_ext = Jᵀ f, then τ + τ_ext in place
+    for i in range(tau_in.shape[0]):
+        tau_in[i] = tau[i] + tau_in[i]
+    q_next, qd_next = rk4_step(p, q, qd, tau_in, added_mass, dt)
     return tau, wave_out, r, q_next, qd_next
 
 
 @njit
 def slave_env_force(kind: int, e: Vec, p: Vec, q: Vec, qd: Vec) -> Vec:
     """F_e at the slave's current state (task space)."""
-    x = forward(p, q)
-    xd = matvec(jacobian(p, q), qd)
-    return environment_force(kind, e, x, xd)
+    return environment_force(kind, e, forward(p, q), task_velocity(p, q, qd))
 
 
 @njit
 def stored_energy(p: Vec, q: Vec, r: Vec) -> float:
     """A site's stored energy ½ rᵀ M(q) r (the storage function of M ṙ + C r = τ_ext + τ̄)."""
-    return 0.5 * np.sum(r * matvec(mass_matrix(p, q), r))
+    return 0.5 * mass_quadratic(p, q, r)

@@ -41,9 +41,12 @@ def master_coupling(r_m: Vec, v_m: Vec, b: float, k_m: float) -> tuple[Vec, Vec,
     collapses to u_m = √(b/2) r_m.
     """
     s = math.sqrt(2.0 * b)
-    r_md = (k_m * r_m - s * v_m) / (k_m + b)
-    f_md = k_m * (r_m - r_md)
-    u_m = s * r_md + v_m
+    n = r_m.shape[0]
+    u_m, f_md, r_md = np.empty(n), np.empty(n), np.empty(n)
+    for i in range(n):  # elementwise, without temporaries (called every tick)
+        r_md[i] = (k_m * r_m[i] - s * v_m[i]) / (k_m + b)
+        f_md[i] = k_m * (r_m[i] - r_md[i])
+        u_m[i] = s * r_md[i] + v_m[i]
     return u_m, f_md, r_md
 
 
@@ -57,7 +60,10 @@ def slave_coupling(r_s: Vec, u_s: Vec, b: float, k_s: float) -> tuple[Vec, Vec, 
     collapses to v_s = −√(b/2) r_s.
     """
     s = math.sqrt(2.0 * b)
-    r_sd = (s * u_s + k_s * r_s) / (k_s + b)
-    f_sd = k_s * (r_sd - r_s)
-    v_s = u_s - s * r_sd
+    n = r_s.shape[0]
+    v_s, f_sd, r_sd = np.empty(n), np.empty(n), np.empty(n)
+    for i in range(n):  # elementwise, without temporaries (called every tick)
+        r_sd[i] = (s * u_s[i] + k_s * r_s[i]) / (k_s + b)
+        f_sd[i] = k_s * (r_sd[i] - r_s[i])
+        v_s[i] = u_s[i] - s * r_sd[i]
     return v_s, f_sd, r_sd
