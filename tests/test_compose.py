@@ -116,6 +116,15 @@ def dockerfile_problems(dockerfile: Path, context: Path, dockerignore: Path) -> 
                     out.append(f"Dockerfile: COPY {src}: no such file in the build context")
                 elif _dockerignored(src, patterns):
                     out.append(f"Dockerfile: COPY {src}: excluded by .dockerignore")
+    # every package pyproject ships must be copied before `pip install .`
+    import tomllib
+
+    include = tomllib.loads((context / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]["find"]
+    copied = {shlex.split(ln)[1] for ln in lines if ln.startswith("COPY ") and "--from=" not in ln}
+    for pat in include["include"]:
+        for pkg in sorted(d.name for d in context.iterdir() if (d / "__init__.py").is_file()):
+            if fnmatch.fnmatch(pkg, pat) and pkg not in copied:
+                out.append(f"Dockerfile: package {pkg} (pyproject) is not copied into the image")
     users = [ln.split()[1] for ln in lines if ln.startswith("USER ")]
     if not users or users[-1] in ("root", "0"):
         out.append("Dockerfile: the final USER must not be root")
@@ -414,6 +423,7 @@ def test_dockerfile_validator_finds_defects(tmp_path: Path) -> None:
     bad.write_text(text.replace("USER teleop", "USER root").replace("COPY channel channel", "COPY chanel chanel"))
     found = dockerfile_problems(bad, ROOT, ROOT / ".dockerignore")
     assert any("USER" in p for p in found) and any("chanel" in p for p in found), found
+    assert any("package channel (pyproject) is not copied" in p for p in found), found
     ignore = tmp_path / ".dockerignore"
     ignore.write_text((ROOT / ".dockerignore").read_text().replace("!shared/\n", ""))
     assert any("shared" in p for p in dockerfile_problems(DOCKER / "Dockerfile", ROOT, ignore))
