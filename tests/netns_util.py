@@ -30,6 +30,27 @@ import yaml
 
 SUBNET = "10.77.0"
 ETC_NETNS = Path("/etc/netns")
+PREFIX = "teleop-test-"  # namespaces are named PREFIX<pid of the test process>-<service>
+
+
+def remove_stale() -> list[str]:
+    """Delete namespaces (and their /etc/netns entries) left by a test process that was killed before
+    its cleanup ran: ours by name, and their creator's PID is gone."""
+    r = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True)
+    removed = []
+    for line in r.stdout.splitlines():
+        name = line.split()[0] if line.split() else ""
+        m = re.fullmatch(re.escape(PREFIX) + r"(\d+)-[\w-]+", name)
+        if m is None or Path(f"/proc/{m.group(1)}").exists():
+            continue
+        pids = subprocess.run(["ip", "netns", "pids", name], capture_output=True, text=True).stdout.split()
+        for pid in pids:
+            with contextlib.suppress(ProcessLookupError, ValueError):
+                os.kill(int(pid), signal.SIGKILL)
+        subprocess.run(["ip", "netns", "del", name], capture_output=True)
+        shutil.rmtree(ETC_NETNS / name, ignore_errors=True)
+        removed.append(name)
+    return removed
 
 
 def netns_unavailable() -> str | None:
@@ -38,7 +59,7 @@ def netns_unavailable() -> str | None:
         return "needs root (ip netns add, veth, bridge)"
     if shutil.which("ip") is None:
         return "needs iproute2 (`ip` not found)"
-    name = f"tlprobe{os.getpid()}"
+    name = f"{PREFIX}{os.getpid()}-probe"
     r = subprocess.run(["ip", "netns", "add", name], capture_output=True, text=True)
     if r.returncode != 0:
         return f"`ip netns add` failed: {r.stderr.strip()}"
@@ -57,7 +78,7 @@ class Topology:
     """Namespaces ``<prefix>-<service>`` on one bridge; service i gets 10.77.0.(i + 2)."""
 
     services: Sequence[str]
-    prefix: str = field(default_factory=lambda: f"tl{os.getpid()}")
+    prefix: str = field(default_factory=lambda: f"{PREFIX}{os.getpid()}")
     ns: dict[str, str] = field(default_factory=dict, init=False)
     addr: dict[str, str] = field(default_factory=dict, init=False)
     procs: list[subprocess.Popen[bytes]] = field(default_factory=list, init=False)
@@ -79,6 +100,7 @@ class Topology:
         self.close()
 
     def _create(self) -> None:
+        remove_stale()
         sw = self.switch
         self.ns["switch"] = sw
         _ip("netns", "add", sw)
