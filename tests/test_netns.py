@@ -129,6 +129,8 @@ def _run_topology(tmp_path: Path, files: list[Path], secrets: Path | None) -> tu
     """Every service of the compose files in its own namespace, started one at a time behind its health
     check; the sites and relay run DURATION_S of rig time; then the recorder is stopped the way
     `docker compose down` stops it. Returns the recorder's log (topic → payloads) and the output dir."""
+    from mcap.reader import make_reader
+
     from shared.mcaplog import read_topics
 
     scenarios = tmp_path / "scenarios"
@@ -174,9 +176,15 @@ def _run_topology(tmp_path: Path, files: list[Path], secrets: Path | None) -> tu
             except Exception:
                 rc = None
             assert rc == 0, f"{name} exited {rc}; {_tail(logs / f'{name}.out')}"
-        assert stop(procs["recorder"], signal.SIGINT, timeout=30) == 0, _tail(logs / "recorder.out")
+        # `docker compose down`: the recorder's stop_signal, then its grace period
+        rec = services["recorder"]
+        grace_s = float(str(rec["stop_grace_period"]).rstrip("s"))
+        rc = stop(procs["recorder"], signal.Signals[rec["stop_signal"]], timeout=grace_s)
+        assert rc == 0, _tail(logs / "recorder.out")
         assert stop(procs["router"]) == 0
         assert len(set(topo.addr.values())) == len(topo.addr)
+    with _log_file(runs).open("rb") as f:
+        assert make_reader(f).get_summary() is not None  # a finished MCAP file (summary written)
     return read_topics(_log_file(runs)), logs
 
 
