@@ -48,6 +48,7 @@ class Settings:
         self.raw = raw
         self.base_dir = base_dir
         self.scenario: Scenario = parse_scenario(copy.deepcopy(raw), base_dir)
+        self.rejected = 0
 
     def change(self, d: Any) -> tuple[bool, str, Any]:
         """(accepted, error, id): apply a ``channel/set`` request or reject it."""
@@ -254,17 +255,18 @@ def _apply(
             core.reconfigure(settings.scenario.channel)
     msg = settings.message(t, ok, err, rid)
     pub.put(encode(msg))
-    events.emit(
-        t,
-        "settings changed" if ok else "settings rejected",
-        {
-            "request": d if not isinstance(d, _Invalid) else None,
-            "error": err,
-            "loss": msg["loss"],
-            "delay_s": msg["delay_s"],
-            "jitter_s": msg["jitter_s"],
-        },
-    )
+    detail = {
+        "request": d if not isinstance(d, _Invalid) else None,
+        "error": err,
+        "loss": msg["loss"],
+        "delay_s": msg["delay_s"],
+        "jitter_s": msg["jitter_s"],
+    }
+    if ok:
+        events.emit(t, "settings changed", detail)
+    else:  # every rejection is answered (reply, channel/settings); a flood of them is logged at 5 Hz
+        settings.rejected += 1
+        events.rate_limited(t, "settings rejected", detail | {"count": settings.rejected}, 0.2)
     return msg
 
 

@@ -51,6 +51,10 @@ ROLES = ("master", "slave", "channel", "recorder", "dashboard", "router", "up")
 _RIG_RE = re.compile(r"^[A-Za-z0-9_\-]+$")
 _STAMP = struct.Struct("<q")
 TX_QUEUE_BATCHES = 16
+# Express (one message per batch) would skip batching, but an idle link sends a batch at once anyway,
+# and on a busy machine express messages fill the queue's slots and get dropped: measured, a starved
+# rig lost ~15 % of its waves with express, none without (docs/live.md). So: batched.
+EXPRESS = False
 
 
 def add_zenoh_arguments(p: argparse.ArgumentParser, default_mode: str = "peer") -> None:
@@ -151,12 +155,12 @@ class Publisher:
     """A declared publisher that stamps each put with the sender's wall-clock time."""
 
     def __init__(self, session: zenoh.Session, key: str, realtime: bool = False) -> None:
-        if realtime:  # the 1 kHz data path: no batching, highest priority, drop rather than block
+        if realtime:  # the 1 kHz data path: highest priority, drop rather than block the tick
             self._pub = session.declare_publisher(
                 key,
                 congestion_control=zenoh.CongestionControl.DROP,
                 priority=zenoh.Priority.REAL_TIME,
-                express=True,
+                express=EXPRESS,
             )
         else:
             self._pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP)

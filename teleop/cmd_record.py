@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
             rec.pump()
             n_bad = sum(rec.bad.values())
             if n_bad != reported and events.rate_limited(
-                0.0, "bad payloads", {"count": n_bad, "topics": dict(rec.bad)}
+                rec.rig_time(), "bad payloads", {"count": n_bad, "topics": dict(rec.bad)}
             ):
                 reported = n_bad
         sub.undeclare()

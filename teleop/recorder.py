@@ -27,6 +27,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from shared.bus import send_time_ns
+from shared.epoch import parse_epoch
 from shared.mcaplog import PROFILE, LogWriter
 
 __all__ = ["Recorder", "RecoverReport", "recover"]
@@ -44,6 +45,7 @@ class Recorder:
         self.counts: Counter[str] = Counter()
         self.bad: Counter[str] = Counter()
         self._decoder = msgspec.json.Decoder()
+        self.epoch_ns: int | None = None  # the rig's, once an announcement went by (for rig time)
 
     def on_sample(self, sample: Any) -> None:
         """Zenoh callback: stamp and queue, nothing else (it runs on Zenoh's thread)."""
@@ -62,6 +64,10 @@ class Recorder:
             if not ok:
                 self.bad[topic] += 1
                 continue
+            if topic.endswith("/epoch"):
+                ep = parse_epoch(data)
+                if ep is not None:
+                    self.epoch_ns = ep.epoch_ns
             pub_ns = send_time_ns(att)
             self.writer.write(topic, data, log_ns, pub_ns if pub_ns is not None else log_ns)
             self.counts[topic] += 1
@@ -71,6 +77,10 @@ class Recorder:
             self.writer.flush()
             self._next_flush = now + self.flush_s
         return n
+
+    def rig_time(self) -> float:
+        """Rig time now (s), or 0 before the first epoch announcement."""
+        return (time.time_ns() - self.epoch_ns) / 1e9 if self.epoch_ns is not None else 0.0
 
     def close(self) -> None:
         self.pump()

@@ -27,6 +27,16 @@ def endpoint() -> str:
     return f"tcp/127.0.0.1:{free_port()}"
 
 
+def mesh(ep: dict[str, str], role: str, router: str) -> list[str]:
+    """Bus flags for ``role``: listen on its endpoint, connect to the router and every other endpoint
+    (what ``teleop up`` does: each pair is linked as soon as the second of the two is up)."""
+    out = ["--listen", ep[role], "--connect", router]
+    for other, e in ep.items():
+        if other != role:
+            out += ["--connect", e]
+    return out
+
+
 def rig_name(prefix: str = "t") -> str:
     return f"{prefix}{uuid.uuid4().hex[:8]}"
 
@@ -63,7 +73,8 @@ class Proc:
         return self.wait(timeout_s)
 
     def stderr(self) -> str:
-        self._err.flush()
+        if not self._err.closed:
+            self._err.flush()
         return self.err_path.read_text(errors="replace")
 
     def kill_group(self) -> None:
@@ -129,7 +140,11 @@ def alive_roles(router: str, rig: str) -> set[str]:
     conf.insert_json5("mode", '"client"')
     conf.insert_json5("connect/endpoints", json.dumps([router]))
     conf.insert_json5("scouting/multicast/enabled", "false")
-    with zenoh.open(conf) as s:
+    try:
+        session = zenoh.open(conf)
+    except zenoh.ZError:  # the router is not up yet
+        return set()
+    with session as s:
         return {
             str(r.ok.key_expr).rsplit("/", 1)[-1]
             for r in s.liveliness().get(f"teleop/{rig}/alive/*", timeout=2.0)
@@ -163,3 +178,52 @@ def events(
         for m in payloads(log, f"teleop/{rig}/events")
         if (source is None or m.get("source") == source) and (event is None or m.get("event") == event)
     ]
+
+
+def sim_agreement(
+    log: dict[str, list[tuple[int, int, dict[str, Any]]]],
+    rig: str,
+    overrides: list[str],
+    duration_s: float,
+    scenario: str = "paper_loss2",
+) -> dict[str, dict[str, float]]:
+    """Per site: RMS of q_live − q_sim over the ticks the log has (matched by state seq), the RMS of
+    q_sim itself, and ``on_time``: the fraction of ticks that used the packet of the previous tick
+    (or the one before), i.e. ran as the lockstep simulator does."""
+    from shared.config import load_scenario
+    from shared.sim import simulate
+    from teleop.scenarios import path as scenario_path
+
+    s = load_scenario(scenario_path(scenario), [*overrides, f"run.duration_s={duration_s}"])
+    res = simulate(s)
+    out = {}
+    for site, q_sim in (("master", res.q_m), ("slave", res.q_s)):
+        st = payloads(log, f"teleop/{rig}/{site}/state")
+        seq = np.array([m["seq"] for m in st])
+        rx = np.array([m["rx_seq"] for m in st])
+        q = np.array([m["q"] for m in st])
+        ok = seq < q_sim.shape[0]
+        d = q[ok] - q_sim[seq[ok]]
+        lag = (seq - rx)[ok]
+        out[site] = {
+            "rms": float(np.sqrt(np.mean(d**2))),
+            "signal_rms": float(np.sqrt(np.mean(q_sim**2))),
+            "max": float(np.max(np.abs(d))),
+            "on_time": float(np.mean((rx[ok] >= 0) & (lag <= 2))),
+            "ticks": int(ok.sum()),
+        }
+    return out
+
+
+def assert_agrees(agreement: dict[str, dict[str, float]]) -> None:
+    """The live trajectories are the simulator's, to a tolerance that depends on how well the rig kept
+    time: exact agreement needs every packet in time, and on a machine shared by others it is not."""
+    for site, a in agreement.items():
+        if a["on_time"] >= 0.95:
+            tol = 0.03
+        elif a["on_time"] >= 0.8:
+            tol = 0.1
+        else:  # starved: still bounded and coupled, not the same trajectory
+            print(f"note: {site} used a packet in time at only {a['on_time']:.0%} of its ticks (machine busy)")
+            tol = 0.5
+        assert a["rms"] < tol * a["signal_rms"], (site, a)

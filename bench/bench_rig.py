@@ -1,0 +1,355 @@
+"""Benchmark of the whole live rig on this machine: ``teleop up`` (router, relay, master, slave, recorder;
+``--dashboard`` adds the dashboard) at ``--rate-hz``, plus, in the same run, the bare-Zenoh baseline
+(:mod:`bench_zenoh_baseline`) so the stack's latency overhead is a ratio.
+
+    python bench/bench_rig.py [--rates 1000,2000,4000] [--duration 30] [--baseline concurrent|after|none]
+
+Measured per rate, over the steady part of the run (t from 2 s to the end − 1 s):
+
+- each site's ``late_us`` (how late its tick started; from the log): p50, p99, misses (≥ 1 ms late) per
+  10k ticks, and ticks skipped (a site more than 1 s behind);
+- one-way latency master → relay → slave (and back) from timestamps: a probe process subscribed to
+  ``channel/to_slave`` (the slave's key, on the same host) stamps each packet on arrival; the master's
+  send time is the put's attachment on ``master/wave`` (same host clock). The relay's own send stamp
+  splits the path into its two hops;
+- CPU per process (psutil, % of one core);
+- the baseline's one-way latency, and the ratio rig / baseline.
+
+Run it when the machine is quiet (``uptime``): it refuses to start above a load of ``--max-load``
+unless ``--force``. Results: ``bench/results/rig_<rate>hz.json``, and a summary on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import struct
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import psutil
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parent
+RESULTS = HERE / "results"
+STAMP = struct.Struct("<q")
+ROLES = ("router", "recorder", "channel", "slave", "master", "dashboard")
+
+
+def probe(args: argparse.Namespace) -> int:
+    """Subscribe to the rig's wave keys and stamp every arrival (callback: nothing else)."""
+    import zenoh
+
+    stop = [False]
+
+    def handler(signum: int, frame: Any) -> None:
+        stop[0] = True
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("connect/endpoints", json.dumps(args.connect))
+    conf.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
+    rows: dict[str, list[tuple[int, int, int]]] = {}
+    s = zenoh.open(conf)
+    try:
+        subs = []
+        for name in ("master/wave", "slave/wave", "channel/to_slave", "channel/to_master"):
+            out: list[tuple[int, int, int]] = []
+            rows[name] = out
+
+            def cb(sample: Any, out: list[tuple[int, int, int]] = out) -> None:
+                now = time.time_ns()
+                att = sample.attachment
+                sent = STAMP.unpack(att.to_bytes())[0] if att is not None else 0
+                b = sample.payload.to_bytes()
+                i = b.find(b'"seq":')
+                j = b.find(b",", i)
+                out.append((int(b[i + 6 : j]), sent, now))
+
+            subs.append(s.declare_subscriber(f"teleop/{args.rig}/{name}", cb))
+        while not stop[0]:
+            time.sleep(0.1)
+        for sub in subs:
+            sub.undeclare()
+    finally:
+        s.close()
+    Path(args.out).write_text(json.dumps(rows))
+    return 0
+
+
+def _pct(a: np.ndarray, q: float) -> float:
+    return round(float(np.percentile(a, q)), 1) if a.size else float("nan")
+
+
+def _latency(rows: dict[str, list[list[int]]], src: str, dst: str, t0_ns: int, t1_ns: int) -> dict[str, Any]:
+    """src's send stamp → the relay's send stamp → the probe's arrival on dst, per seq (µs)."""
+    sent = {r[0]: r[1] for r in rows[src]}
+    a, h1 = [], []
+    for seq, relay_sent, arrived in rows[dst]:
+        s = sent.get(seq)
+        if s is None or not t0_ns <= s <= t1_ns:
+            continue
+        a.append(arrived - s)
+        h1.append(relay_sent - s)
+    one = np.array(a) / 1000.0
+    hop = np.array(h1) / 1000.0
+    return {
+        "n": int(one.size),
+        "p50_us": _pct(one, 50),
+        "p99_us": _pct(one, 99),
+        "mean_us": round(float(one.mean()), 1) if one.size else float("nan"),
+        "to_relay_send_p50_us": _pct(hop, 50),
+        "to_relay_send_p99_us": _pct(hop, 99),
+    }
+
+
+def _children(pid: int) -> dict[str, psutil.Process]:
+    out = {}
+    for c in psutil.Process(pid).children(recursive=True):
+        try:
+            cmd = c.cmdline()
+        except psutil.Error:
+            continue
+        for role in ROLES:
+            key = "record" if role == "recorder" else role
+            if key in cmd[3:4]:
+                out[role] = c
+    return out
+
+
+def _cpu(procs: dict[str, psutil.Process]) -> dict[str, float]:
+    out = {}
+    for role, p in procs.items():
+        try:
+            t = p.cpu_times()
+            out[role] = t.user + t.system
+        except psutil.Error:
+            pass
+    return out
+
+
+def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
+    from shared.mcaplog import iter_json
+
+    rig = f"bench{uuid.uuid4().hex[:6]}"
+    tmp = Path(args.workdir) / rig
+    tmp.mkdir(parents=True, exist_ok=True)
+    log = tmp / "rig.mcap"
+    teleop = [sys.executable, "-m", "teleop.cli"]
+    up_argv = [
+        *teleop,
+        "up",
+        args.scenario,
+        "--duration",
+        str(args.duration),
+        "--log",
+        str(log),
+        "--rig",
+        rig,
+        f"--set=run.rate_hz={rate}",
+    ]
+    if not args.dashboard:
+        up_argv.append("--no-dashboard")
+    else:
+        up_argv += ["--port", str(args.port)]
+    if args.rt_priority:
+        up_argv += ["--rt-priority", str(args.rt_priority)]
+    up = subprocess.Popen(up_argv, cwd=REPO, start_new_session=True, stderr=open(tmp / "up.stderr", "wb"))  # noqa: SIM115
+    extra: list[subprocess.Popen[bytes]] = []
+    try:
+        deadline = time.monotonic() + 120
+        kids: dict[str, psutil.Process] = {}
+        while time.monotonic() < deadline and up.poll() is None:
+            kids = _children(up.pid)
+            if {"channel", "router", "recorder", "slave"} <= set(kids):
+                break
+            time.sleep(0.2)
+        cmd = kids["channel"].cmdline()
+        relay_ep = cmd[cmd.index("--listen") + 1]
+        rcmd = kids["router"].cmdline()
+        router_ep = rcmd[rcmd.index("--listen") + 1]
+        probe_out = tmp / "probe.json"
+        extra.append(
+            subprocess.Popen(
+                [
+                    sys.executable,
+                    __file__,
+                    "probe",
+                    "--rig",
+                    rig,
+                    "--connect",
+                    router_ep,
+                    "--connect",
+                    relay_ep,
+                    "--out",
+                    str(probe_out),
+                ],
+                cwd=REPO,
+                start_new_session=True,
+            )
+        )
+        while time.monotonic() < deadline and "master" not in kids and up.poll() is None:
+            time.sleep(0.2)
+            kids = _children(up.pid)
+        base_out = tmp / "baseline.json"
+        if args.baseline == "concurrent":
+            extra.append(
+                subprocess.Popen(
+                    [
+                        sys.executable,
+                        str(HERE / "bench_zenoh_baseline.py"),
+                        "--rate-hz",
+                        str(rate),
+                        "--duration",
+                        str(max(5.0, args.duration - 6)),
+                        "--out",
+                        str(base_out),
+                    ],
+                    cwd=REPO,
+                    start_new_session=True,
+                    stdout=subprocess.DEVNULL,
+                )
+            )
+        time.sleep(3.0)  # t ≈ 2 s (the master starts its rig 1 s after it is up)
+        kids = _children(up.pid)
+        cpu0, w0 = _cpu(kids), time.monotonic()
+        t0_ns = time.time_ns()
+        time.sleep(max(1.0, args.duration - 4.0))
+        cpu1, w1 = _cpu(kids), time.monotonic()
+        t1_ns = time.time_ns()
+        rc = up.wait(120)
+    finally:
+        if up.poll() is None:
+            up.send_signal(signal.SIGINT)
+            up.wait(60)
+        for p in extra[:1]:  # the probe (the baseline ends by itself)
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in extra:
+            p.wait(120)
+    if args.baseline == "after":
+        subprocess.run(
+            [
+                sys.executable,
+                str(HERE / "bench_zenoh_baseline.py"),
+                "--rate-hz",
+                str(rate),
+                "--duration",
+                str(args.duration),
+                "--out",
+                str(base_out),
+            ],
+            cwd=REPO,
+            check=True,
+            stdout=subprocess.DEVNULL,
+        )
+    cpu = {r: round(100.0 * (cpu1[r] - cpu0[r]) / (w1 - w0), 1) for r in cpu0 if r in cpu1}
+    sites: dict[str, Any] = {}
+    late: dict[str, list[float]] = {"master": [], "slave": []}
+    seqs: dict[str, list[int]] = {"master": [], "slave": []}
+    skipped = {"master": 0, "slave": 0}
+    for topic, _lt, _pt, msg in iter_json(log):
+        parts = topic.split("/")
+        if parts[-1] == "state" and parts[-2] in late and 2.0 <= msg["t"] <= args.duration - 1.0:
+            late[parts[-2]].append(msg["late_us"])
+            seqs[parts[-2]].append(msg["seq"])
+        elif parts[-1] == "events" and msg.get("event") == "skipped ticks" and msg.get("source") in skipped:
+            skipped[msg["source"]] += int(msg["detail"]["count"])
+    for site, values in late.items():
+        a = np.array(values)
+        seq = np.array(sorted(seqs[site]))
+        sites[site] = {
+            "ticks": int(a.size),
+            "late_p50_us": _pct(a, 50),
+            "late_p99_us": _pct(a, 99),
+            "late_max_us": round(float(a.max()), 1) if a.size else float("nan"),
+            "misses": int(np.sum(a >= 1000.0)),
+            "misses_per_10k": round(1e4 * float(np.mean(a >= 1000.0)), 2) if a.size else float("nan"),
+            "seq_gaps": int(np.sum(np.diff(seq) - 1)) if seq.size > 1 else 0,
+            "skipped_ticks": skipped[site],
+        }
+    rows = json.loads((tmp / "probe.json").read_text())
+    lat = {
+        "master_to_slave": _latency(rows, "master/wave", "channel/to_slave", t0_ns, t1_ns),
+        "slave_to_master": _latency(rows, "slave/wave", "channel/to_master", t0_ns, t1_ns),
+    }
+    base = json.loads(base_out.read_text()) if base_out.exists() else None
+    res: dict[str, Any] = {
+        "rate_hz": rate,
+        "duration_s": args.duration,
+        "scenario": args.scenario,
+        "up_exit": rc,
+        "dashboard": bool(args.dashboard),
+        "rt_priority": args.rt_priority,
+        "load_before": args.load_before,
+        "machine": {"cpus": os.cpu_count()},
+        "sites": sites,
+        "latency": lat,
+        "cpu_percent": cpu,
+        "baseline": base,
+        "log_dir": str(tmp),
+    }
+    if base:
+        res["overhead_ratio_p50"] = round(lat["master_to_slave"]["p50_us"] / base["one_way_p50_us"], 2)
+        res["overhead_ratio_p99"] = round(lat["master_to_slave"]["p99_us"] / base["one_way_p99_us"], 2)
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    if argv is None:
+        argv = sys.argv[1:]
+    if argv[:1] == ["probe"]:
+        pp = argparse.ArgumentParser()
+        pp.add_argument("--rig", required=True)
+        pp.add_argument("--connect", action="append", default=[])
+        pp.add_argument("--out", required=True)
+        return probe(pp.parse_args(argv[1:]))
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--rates", default="1000", help="comma-separated rates in Hz (default 1000)")
+    p.add_argument("--duration", type=float, default=30.0, help="seconds of rig time per rate (default 30)")
+    p.add_argument("--scenario", default="paper_loss2")
+    p.add_argument("--baseline", choices=("concurrent", "after", "none"), default="concurrent")
+    p.add_argument("--dashboard", action="store_true", help="also run the dashboard (port --port)")
+    p.add_argument("--port", type=int, default=18480)
+    p.add_argument("--rt-priority", type=int, default=0)
+    p.add_argument("--max-load", type=float, default=0.7, help="refuse to start above this 1-min load")
+    p.add_argument("--force", action="store_true")
+    p.add_argument("--tag", default="", help="suffix of the result files")
+    p.add_argument("--workdir", default="/tmp/teleop-bench")
+    args = p.parse_args(argv)
+    load = os.getloadavg()[0]
+    args.load_before = load
+    if load > args.max_load and not args.force:
+        print(f"load average {load:.2f} > {args.max_load}: the machine is busy; try later or --force", file=sys.stderr)
+        return 2
+    RESULTS.mkdir(exist_ok=True)
+    for rate in [float(x) for x in args.rates.split(",")]:
+        res = run_rate(args, rate)
+        name = f"rig_{rate:g}hz{('_' + args.tag) if args.tag else ''}.json"
+        (RESULTS / name).write_text(json.dumps(res, indent=2) + "\n")
+        print(
+            json.dumps(
+                {k: res[k] for k in ("rate_hz", "sites", "latency", "cpu_percent")}
+                | {
+                    "baseline": res["baseline"] and {k: v for k, v in res["baseline"].items() if k.endswith("_us")},
+                    "overhead_ratio_p50": res.get("overhead_ratio_p50"),
+                    "load_before": load,
+                },
+                indent=1,
+            )
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

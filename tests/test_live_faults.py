@@ -1,0 +1,174 @@
+"""Faults on a live rig (real processes on loopback): the relay, the master and the slave are killed
+with SIGKILL and restarted, a recorder is killed and its file recovered."""
+
+from __future__ import annotations
+
+import signal
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from teleop.recorder import recover
+from tests.live_util import (
+    Proc,
+    Rig,
+    alive_roles,
+    endpoint,
+    events,
+    mesh,
+    payloads,
+    read_log,
+    rig,
+    rig_name,
+    wait_until,
+)
+
+pytestmark = pytest.mark.live
+
+RATE_HZ = 500
+WATCHDOG_S = 0.05
+
+
+def _start(r: Rig, role: str, name: str, router: str, ep: dict[str, str]) -> Proc:
+    rate = f"--set=run.rate_hz={RATE_HZ}"
+    return r.start(role, role, "paper_loss2", rate, "--rig", name, *mesh(ep, role, router))
+
+
+def _rig_t(epoch_ns: int) -> float:
+    return (time.time_ns() - epoch_ns) / 1e9
+
+
+def _states(log: dict, name: str, site: str) -> dict[str, np.ndarray]:
+    st = payloads(log, f"teleop/{name}/{site}/state")
+    return {
+        "t": np.array([m["t"] for m in st]),
+        "seq": np.array([m["seq"] for m in st]),
+        "rx": np.array([m["rx_seq"] for m in st]),
+        "gone": np.array([m["peer"] == "gone" for m in st]),
+        "q": np.array([m["q"][0] for m in st]),
+        "r": np.array([m["r"][0] for m in st]),
+        "stored": np.array([m["stored"] for m in st]),
+    }
+
+
+def _outage(st: dict[str, np.ndarray], t_kill: float) -> tuple[float, float, np.ndarray]:
+    """(rig time of the last tick that used a packet before the outage, first tick reported gone,
+    mask of the ticks reported gone in that outage)."""
+    after = st["t"] >= t_kill - 0.1
+    i_gone = int(np.flatnonzero(after & st["gone"])[0])
+    used = np.flatnonzero((st["rx"] >= 0) & (np.arange(st["t"].size) < i_gone))
+    t_last = float(st["t"][used[-1]])
+    j = i_gone
+    while j < st["t"].size and st["gone"][j]:
+        j += 1
+    mask = np.zeros(st["t"].size, dtype=bool)
+    mask[i_gone:j] = True
+    return t_last, float(st["t"][i_gone]), mask
+
+
+def test_kill_restart_relay_master_slave_and_recorder(tmp_path: Path) -> None:
+    name = rig_name("f")
+    router = endpoint()
+    ep = {k: endpoint() for k in ("channel", "slave", "master", "recorder", "recorder2")}
+    full, broken, fixed = tmp_path / "full.mcap", tmp_path / "broken.mcap", tmp_path / "fixed.mcap"
+    marks: dict[str, Any] = {}
+    with rig(tmp_path) as r:
+        router_p = r.start("router", "router", "--listen", router)
+        rec = r.start("recorder", "record", "--log", str(full), "--rig", name, *mesh(ep, "recorder", router))
+        rec2 = r.start("recorder2", "record", "--log", str(broken), "--rig", name, *mesh(ep, "recorder2", router))
+        chan = _start(r, "channel", name, router, ep)
+        slave = _start(r, "slave", name, router, ep)
+        wait_until(lambda: {"recorder", "channel", "slave"} <= alive_roles(router, name), 90, "rig up", 0.5)
+        master = _start(r, "master", name, router, ep)
+        wait_until(lambda: "epoch_ns" in master.stderr(), 60, "the master's epoch")
+        epoch_ns = int(master.stderr().split("epoch_ns ")[1].split()[0].strip(","))
+        wait_until(lambda: _rig_t(epoch_ns) > 3.0, 10, "rig time 3 s")
+
+        chan.send_signal(signal.SIGKILL)  # 1. the relay dies ...
+        marks["relay_kill"] = _rig_t(epoch_ns)
+        chan.wait(10)
+        time.sleep(1.0)
+        marks["relay_restart"] = _rig_t(epoch_ns)  # ... and comes back
+        chan = _start(r, "channel", name, router, ep)
+        wait_until(lambda: "started" in chan.stderr(), 60, "the relay to rejoin")
+        time.sleep(1.5)
+
+        rec2.send_signal(signal.SIGKILL)  # 2. a recorder is killed mid-file
+        marks["rec_kill_ns"] = time.time_ns()
+        rec2.wait(10)
+
+        master.send_signal(signal.SIGKILL)  # 3. the master dies and comes back
+        marks["master_kill"] = _rig_t(epoch_ns)
+        master.wait(10)
+        time.sleep(0.5)
+        master = _start(r, "master", name, router, ep)
+        wait_until(lambda: "started" in master.stderr(), 60, "the master to rejoin")
+        marks["master_back"] = _rig_t(epoch_ns)
+        time.sleep(1.5)
+
+        slave.send_signal(signal.SIGKILL)  # 4. the slave dies and comes back
+        marks["slave_kill"] = _rig_t(epoch_ns)
+        slave.wait(10)
+        time.sleep(0.5)
+        slave = _start(r, "slave", name, router, ep)
+        wait_until(lambda: "started" in slave.stderr(), 60, "the slave to rejoin")
+        time.sleep(1.5)
+
+        assert "joined the running rig" in master.stderr(), master.stderr()
+        marks["stop"] = _rig_t(epoch_ns)
+        rcs = {
+            p.name: p.stop(sig, 30)
+            for p, sig in ((master, signal.SIGTERM), (slave, signal.SIGINT), (chan, signal.SIGTERM))
+        }
+        rcs["recorder"] = rec.stop(signal.SIGINT, 30)
+        rcs["router"] = router_p.stop(signal.SIGTERM, 30)
+        assert all(rc == 0 for rc in rcs.values()), (rcs, r.stderr())
+
+    log = read_log(full)
+    m, s = _states(log, name, "master"), _states(log, name, "slave")
+    report: dict[str, float] = {}
+
+    # 1. Relay killed: both sites report the peer gone one watchdog after their last packet, the wave
+    # is zero (rx_seq −1) while it is gone, nothing runs away, the master's stored energy only decays.
+    for site, st in (("master", m), ("slave", s)):
+        t_last, t_gone, gone = _outage(st, marks["relay_kill"])
+        report[f"{site}_gone_after_last_packet_ms"] = 1e3 * (t_gone - t_last)
+        assert t_gone - t_last < WATCHDOG_S + 0.1, (site, t_last, t_gone)
+        assert t_gone - t_last >= WATCHDOG_S - 0.01, (site, t_last, t_gone)
+        assert np.all(st["rx"][gone] == -1)
+        assert np.max(np.abs(st["q"][gone])) < 1.0
+        assert events(log, name, site, "peer gone"), site
+        assert any(e["t"] > marks["relay_restart"] for e in events(log, name, site, "peer resumed")), site
+    _t_last, _t_gone, gone = _outage(m, marks["relay_kill"])
+    stored = m["stored"][gone]
+    assert stored[-1] <= stored[0] + 1e-9 and np.all(np.diff(stored) <= 1e-9), "the master only damps"
+    print("fault report:", report)
+
+    # 3./4. Master and slave restarts: the other side keeps ticking through, and the rig re-couples.
+    starts = events(log, name, "master", "started")
+    assert len(starts) == 2 and starts[0]["detail"]["epoch_ns"] == starts[1]["detail"]["epoch_ns"]
+    assert starts[1]["detail"]["tick"] > marks["master_kill"] * RATE_HZ  # joined at the current tick
+    for site, st, kill in (("slave", s, marks["master_kill"]), ("master", m, marks["slave_kill"])):
+        during = (st["t"] > kill) & (st["t"] < kill + 0.4)
+        assert during.sum() > 0.5 * 0.4 * RATE_HZ, site  # it kept running while its peer was down
+        assert any(e["t"] > kill for e in events(log, name, site, "peer gone")), site
+        assert any(e["t"] > kill for e in events(log, name, site, "peer resumed")), site
+    for st in (m, s):
+        tail = (st["t"] > marks["stop"] - 0.6) & (st["t"] < marks["stop"] - 0.1)
+        assert not st["gone"][tail].any() and np.mean(st["rx"][tail] >= 0) > 0.8  # coupled again
+
+    # 2. The killed recorder's file: all but (about) the last second comes back.
+    rep = recover(broken, fixed)
+    assert not rep.complete and rep.messages > 0
+    lost_s = (marks["rec_kill_ns"] - rep.last_log_time_ns) / 1e9
+    print(f"recover: {rep.messages} messages, lost the last {lost_s:.2f} s ({rep.stopped_at})")
+    assert lost_s < 1.2, lost_s
+    got = read_log(fixed)
+    cutoff = marks["rec_kill_ns"] - 1_200_000_000
+    for topic in (f"teleop/{name}/master/state", f"teleop/{name}/slave/state"):
+        want = {msg["seq"] for lt, _pt, msg in log[topic] if lt < cutoff and lt > log[topic][0][0] + 1e9}
+        have = {msg["seq"] for _lt, _pt, msg in got[topic]}
+        assert want <= have, (topic, len(want - have))

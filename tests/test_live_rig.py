@@ -1,0 +1,165 @@
+"""The live rig end to end, real processes on loopback: ``teleop up`` agrees with ``teleop sim``, the
+relay makes the simulator's per-packet decisions, two rigs on one network do not interfere."""
+
+from __future__ import annotations
+
+import signal
+from pathlib import Path
+
+import numpy as np
+import psutil
+import pytest
+
+from shared.config import load_scenario
+from shared.loss import TO_MASTER, TO_SLAVE
+from shared.sim import channel_trace
+from teleop.scenarios import path as scenario_path
+from tests.live_util import (
+    assert_agrees,
+    endpoint,
+    events,
+    payloads,
+    read_log,
+    rig,
+    rig_name,
+    seq_gaps,
+    sim_agreement,
+    wait_until,
+)
+
+pytestmark = pytest.mark.live
+
+
+def _descendants_gone(pid_list: list[int]) -> bool:
+    return not [p for p in pid_list if psutil.pid_exists(p) and psutil.Process(p).status() != psutil.STATUS_ZOMBIE]
+
+
+def test_up_agrees_with_sim(tmp_path: Path) -> None:
+    """10 s of the shipped demo at 1 kHz: same trajectories as the simulator, no seq gaps, the relay's
+    factor for every packet is the simulator's, nothing dropped (scale mode), clean exit."""
+    name = rig_name("up")
+    log_path = tmp_path / "live.mcap"
+    duration = 10.0
+    with rig(tmp_path) as r:
+        up = r.start(
+            "up",
+            "up",
+            "paper_loss2",
+            "--duration",
+            str(duration),
+            "--log",
+            str(log_path),
+            "--no-dashboard",
+            "--rig",
+            name,
+        )
+        wait_until(lambda: len(psutil.Process(up.pid).children()) >= 5 or not up.alive(), 60, "up's children")
+        kids = [c.pid for c in psutil.Process(up.pid).children(recursive=True)]
+        rc = up.wait(120)
+        assert rc == 0, r.stderr()
+        wait_until(lambda: _descendants_gone(kids), 10, "every child of up to exit")
+    log = read_log(log_path)
+    skipped = {e["source"]: 0 for e in events(log, name, event="stopped")}
+    for e in events(log, name, event="skipped ticks"):
+        skipped[e["source"]] += e["detail"]["count"]
+    for site in ("master", "slave"):
+        # Every tick published its state: the only gaps are ticks the site skipped (and said so) when
+        # it was starved for more than a second; on a quiet machine there are none.
+        states = payloads(log, f"teleop/{name}/{site}/state")
+        assert states[0]["seq"] == 0, site  # everyone was ticking at t = 0
+        assert seq_gaps(states) == skipped[site], site
+        # Waves as the recorder heard them (it can lose a few under overload: zenoh drops, never blocks).
+        waves = payloads(log, f"teleop/{name}/{site}/wave")
+        assert seq_gaps(waves) <= skipped[site] + 0.02 * len(waves), site
+    agreement = sim_agreement(log, name, [], duration)
+    print("sim vs live:", agreement, "skipped:", skipped)
+    assert_agrees(agreement)
+    s = load_scenario(scenario_path("paper_loss2"), [f"run.duration_s={duration}"])
+    for topic, direction in (("channel/to_slave", TO_SLAVE), ("channel/to_master", TO_MASTER)):
+        tr = channel_trace(s, direction)
+        fw = payloads(log, f"teleop/{name}/{topic}")
+        seq = np.array([m["seq"] for m in fw])
+        seq = seq[seq < tr.factor.shape[0]]
+        assert np.array_equal(np.array([m["L"] for m in fw])[: seq.size], tr.factor[seq]), topic
+    stats = payloads(log, f"teleop/{name}/channel/stats")
+    assert stats[-1]["dropped"] == 0 and stats[-1]["delivered"] > 0.9 * 2 * duration * 1000
+
+
+def _drop_check(log: dict, name: str, overrides: list[str], duration: float) -> float:
+    """The relay dropped exactly the packets the simulator drops; returns the drop fraction."""
+    s = load_scenario(scenario_path("paper_loss2"), [*overrides, f"run.duration_s={duration + 2}"])
+    dropped = 0
+    total = 0
+    for src, out, direction in (
+        ("master/wave", "channel/to_slave", TO_SLAVE),
+        ("slave/wave", "channel/to_master", TO_MASTER),
+    ):
+        tr = channel_trace(s, direction)
+        sent = {m["seq"] for m in payloads(log, f"teleop/{name}/{src}")}
+        fwd = {m["seq"] for m in payloads(log, f"teleop/{name}/{out}")}
+        # Packets the relay got and decided on (the recorder and the relay both heard the sender).
+        decided = sorted(q for q in sent if q < tr.delivered.shape[0])[:-50]
+        expect_fwd = {q for q in decided if tr.delivered[q]}
+        got_fwd = {q for q in decided if q in fwd}
+        # Never forwarded one the simulator drops; the few missing are the recorder's, not decisions.
+        assert got_fwd <= expect_fwd, f"{out}: forwarded {len(got_fwd - expect_fwd)} the simulator drops"
+        assert len(expect_fwd - got_fwd) <= 0.02 * len(expect_fwd), f"{out}: {len(expect_fwd - got_fwd)} missing"
+        dropped += len(decided) - len(expect_fwd)
+        total += len(decided)
+    return dropped / total
+
+
+def test_two_rigs_and_drop_decisions(tmp_path: Path) -> None:
+    """Rig A (bernoulli drop, 10 %) and rig B (the demo) on one router: each log holds only its rig,
+    A drops exactly the simulator's packets, B drops none; B is stopped by SIGINT to ``teleop up``."""
+    a, b = rig_name("a"), rig_name("b")
+    router = endpoint()
+    sets_a = ['channel.loss.model="bernoulli"', 'channel.loss.apply="drop"', "channel.loss.p=0.1", "run.rate_hz=250"]
+    sets_b = ["run.rate_hz=250", "slave.q0=[0.25]"]
+    log_a, log_b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    duration = 5.0
+    with rig(tmp_path) as r:
+        up_a = r.start(
+            "up_a",
+            "up",
+            "paper_loss2",
+            "--duration",
+            str(duration),
+            "--log",
+            str(log_a),
+            "--no-dashboard",
+            "--rig",
+            a,
+            "--router-listen",
+            router,
+            *[f"--set={x}" for x in sets_a],
+        )
+        wait_until(lambda: "router" in up_a.stderr() or not up_a.alive(), 60, "rig A's router")
+        up_b = r.start(
+            "up_b",
+            "up",
+            "paper_loss2",
+            "--log",
+            str(log_b),
+            "--no-dashboard",
+            "--rig",
+            b,
+            "--router",
+            router,
+            *[f"--set={x}" for x in sets_b],
+        )
+        assert up_a.wait(120) == 0, r.stderr()
+        wait_until(lambda: "all processes are up" in up_b.stderr() or not up_b.alive(), 60, "rig B up")
+        kids = [c.pid for c in psutil.Process(up_b.pid).children(recursive=True)]
+        assert up_b.stop(signal.SIGINT, 60) == 0, r.stderr()
+        wait_until(lambda: _descendants_gone(kids), 10, "every child of rig B's up to exit")
+    la, lb = read_log(log_a), read_log(log_b)
+    assert la and all(t.startswith(f"teleop/{a}/") for t in la), sorted(la)
+    assert lb and all(t.startswith(f"teleop/{b}/") for t in lb), sorted(lb)
+    frac = _drop_check(la, a, sets_a, duration)
+    assert 0.07 < frac < 0.13, frac
+    stats_b = payloads(lb, f"teleop/{b}/channel/stats")
+    assert stats_b[-1]["dropped"] == 0
+    q_s0 = payloads(lb, f"teleop/{b}/slave/state")[0]
+    assert q_s0["seq"] == 0 and q_s0["q"] == [0.25]
+    assert seq_gaps(payloads(lb, f"teleop/{b}/master/state")) == 0
