@@ -1,4 +1,8 @@
-"""``teleop record --log PATH``: write every message of one rig (``teleop/<rig>/**``) to MCAP."""
+"""``teleop record --log PATH``: write every message of one rig (``teleop/<rig>/**``) to MCAP.
+
+It also says, at 1 Hz on ``teleop/<rig>/recorder/status``, which file it writes and how many messages
+it has written (``{"t", "path", "writing", "messages", "bad"}``).
+"""
 
 from __future__ import annotations
 
@@ -53,12 +57,25 @@ def run(args: argparse.Namespace) -> int:
     try:
         sub = bus.subscribe("**", rec.on_sample)
         events = bus.events(quiet=args.quiet)
+        status = bus.publisher("recorder/status")
         bus.alive()
         if not args.quiet:
             say("recorder", f"recording teleop/{args.rig}/** to {path}")
         reported = 0
+        next_status = 0.0
         while not stop.wait(0.02):
             rec.pump()
+            if time.monotonic() >= next_status:  # 1 Hz, for the dashboard: which file, how much
+                next_status = time.monotonic() + 1.0
+                status.put_obj(
+                    {
+                        "t": rec.rig_time(),
+                        "path": str(path.resolve()),
+                        "writing": True,
+                        "messages": sum(rec.counts.values()),
+                        "bad": sum(rec.bad.values()),
+                    }
+                )
             n_bad = sum(rec.bad.values())
             if n_bad != reported and events.rate_limited(
                 rec.rig_time(), "bad payloads", {"count": n_bad, "topics": dict(rec.bad)}

@@ -4,6 +4,7 @@ with SIGKILL and restarted, a recorder is killed and its file recovered."""
 from __future__ import annotations
 
 import signal
+import subprocess
 import time
 from pathlib import Path
 from typing import Any
@@ -11,8 +12,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from teleop.recorder import recover
 from tests.live_util import (
+    TELEOP,
     Proc,
     Rig,
     alive_roles,
@@ -161,10 +162,14 @@ def test_kill_restart_relay_master_slave_and_recorder(tmp_path: Path) -> None:
         assert not st["gone"][tail].any() and np.mean(st["rx"][tail] >= 0) > 0.8  # coupled again
 
     # 2. The killed recorder's file: all but (about) the last second comes back.
-    rep = recover(broken, fixed)
-    assert not rep.complete and rep.messages > 0
-    lost_s = (marks["rec_kill_ns"] - rep.last_log_time_ns) / 1e9
-    print(f"recover: {rep.messages} messages, lost the last {lost_s:.2f} s ({rep.stopped_at})")
+    out = subprocess.run(
+        [*TELEOP, "recover", str(broken), "-o", str(fixed)], capture_output=True, text=True, timeout=120, check=False
+    )
+    assert out.returncode == 0 and "truncated" in out.stdout, out.stdout + out.stderr
+    got = read_log(fixed)
+    last_ns = max(lt for msgs in got.values() for lt, _pt, _m in msgs)
+    lost_s = (marks["rec_kill_ns"] - last_ns) / 1e9
+    print(f"recover: lost the last {lost_s:.2f} s;", out.stdout.replace("\n", "; "))
     assert lost_s < 1.2, lost_s
     got = read_log(fixed)
     cutoff = marks["rec_kill_ns"] - 1_200_000_000
