@@ -1,24 +1,63 @@
-"""MCAP logs of the data contract: a thin writer (one JSON Schema and channel per topic) and readers.
+"""MCAP logs of the data contract: a thin writer (one JSON Schema and channel per topic), a bulk
+writer for whole logs, and readers.
 
 ``log_time`` is when the recorder or simulator wrote the message; ``publish_time`` the sender's time.
 Times are nanoseconds: wall-clock epoch ns in the live recorder, rig-time ns in the simulator.
+
+Two writers, one file format:
+
+- :class:`LogWriter` writes one message at a time through mcap's ``Writer`` (≈ 10 µs a message):
+  what the live recorder needs.
+- :func:`write_bulk` writes a whole log at once (the offline simulator's): it packs the message
+  records of a chunk with numpy and one ``bytes.join``, builds the per-channel message indexes as
+  arrays, and compresses chunks on a second thread while the next one is packed. It lays the file out
+  exactly as :class:`LogWriter` would for the same messages (same chunks, indexes, statistics and
+  summary), so the two are interchangeable for every reader.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
+import struct
+import zlib
+from collections.abc import Iterator, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+import numpy as np
+import zstandard
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
+from mcap.records import (
+    Channel,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
 from mcap.writer import CompressionType, Writer
+from numpy.typing import NDArray
 
 from shared.messages import schema_bytes
 
-__all__ = ["LogWriter", "iter_json", "read_topics"]
+__all__ = ["LogWriter", "iter_json", "read_topics", "write_bulk"]
 
 PROFILE = "teleop"
+LIBRARY = "teleop"
+MAGIC = b"\x89MCAP0\r\n"
+
+
+def _schema_name(topic: str) -> str:
+    name: str = json.loads(schema_bytes(topic)).get("title", "teleop.Json")
+    return name
 
 
 class LogWriter:
@@ -29,7 +68,7 @@ class LogWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._f: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         self._w = Writer(self._f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        self._w.start(profile=PROFILE, library="teleop")
+        self._w.start(profile=PROFILE, library=LIBRARY)
         self._channels: dict[str, int] = {}
         self._seq: dict[str, int] = {}
         self.count = 0
@@ -40,10 +79,7 @@ class LogWriter:
     def channel(self, topic: str) -> int:
         cid = self._channels.get(topic)
         if cid is None:
-            sid = self._w.register_schema(
-                name=json.loads(schema_bytes(topic)).get("title", "teleop.Json"), encoding="jsonschema",
-                data=schema_bytes(topic),
-            )
+            sid = self._w.register_schema(name=_schema_name(topic), encoding="jsonschema", data=schema_bytes(topic))
             cid = self._w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
             self._channels[topic] = cid
             self._seq[topic] = 0
@@ -53,8 +89,7 @@ class LogWriter:
         cid = self.channel(topic)
         seq = self._seq[topic]
         self._seq[topic] = seq + 1
-        self._w.add_message(channel_id=cid, log_time=log_time_ns, data=data, publish_time=publish_time_ns,
-                            sequence=seq)
+        self._w.add_message(channel_id=cid, log_time=log_time_ns, data=data, publish_time=publish_time_ns, sequence=seq)
         self.count += 1
 
     def flush(self) -> None:
@@ -74,6 +109,276 @@ class LogWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+# ---------------------------------------------------------------- bulk writer
+
+# Message record (MCAP spec, op 0x05) up to its data: opcode, record length, channel_id, sequence,
+# log_time, publish_time — 31 bytes, little-endian, unaligned.
+_MESSAGE_HEAD = np.dtype(
+    [("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"), ("log", "<u8"), ("publish", "<u8")]
+)
+_MESSAGE_HEAD_BYTES = 31
+assert _MESSAGE_HEAD.itemsize == _MESSAGE_HEAD_BYTES
+
+
+def _records(*records: Any) -> bytes:
+    """Serialise a few non-message records with mcap's own record classes."""
+    b = RecordBuilder()
+    for r in records:
+        r.write(b)
+    data: bytes = b.end()
+    return data
+
+
+@dataclass
+class _Chunk:
+    data: bytes  # the chunk's records, uncompressed
+    indexes: list[tuple[int, bytes]]  # (channel id, its Message Index record)
+    start_ns: int
+    end_ns: int
+
+
+def _pack_chunk(
+    prefix: bytes,
+    channel_id: NDArray[np.int64],
+    sequence: NDArray[np.int64],
+    log: NDArray[np.int64],
+    publish: NDArray[np.int64],
+    lengths: NDArray[np.int64],
+    payloads: Sequence[bytes],
+) -> _Chunk:
+    """One chunk's records: ``prefix`` (schemas and channels, first chunk only), then each message as
+    its 31-byte head (all heads made as one numpy record array) and payload, joined in one call."""
+    head = np.empty(lengths.shape[0], dtype=_MESSAGE_HEAD)
+    head["op"] = Opcode.MESSAGE
+    head["length"] = lengths + (_MESSAGE_HEAD_BYTES - 9)
+    head["channel"] = channel_id
+    head["sequence"] = sequence
+    head["log"] = log
+    head["publish"] = publish
+    hb = head.tobytes()
+    pieces: list[bytes] = [b""] * (2 * lengths.shape[0] + 1)
+    pieces[0] = prefix
+    pieces[1::2] = [hb[i : i + _MESSAGE_HEAD_BYTES] for i in range(0, len(hb), _MESSAGE_HEAD_BYTES)]
+    pieces[2::2] = payloads
+    offset = len(prefix) + np.concatenate(([0], np.cumsum(lengths[:-1] + _MESSAGE_HEAD_BYTES)))
+    return _Chunk(b"".join(pieces), _message_indexes(channel_id, log, offset), int(log.min()), int(log.max()))
+
+
+def _message_indexes(
+    channel_id: NDArray[np.int64], log: NDArray[np.int64], offset: NDArray[np.int64]
+) -> list[tuple[int, bytes]]:
+    """(channel id, Message Index record, op 0x07) for each channel of one chunk, in order of first
+    appearance in the chunk; each lists (log_time, offset in the uncompressed chunk) of its messages."""
+    ids, first = np.unique(channel_id, return_index=True)
+    out = []
+    for cid in ids[np.argsort(first)].tolist():
+        sel = channel_id == cid
+        pairs = np.empty((int(sel.sum()), 2), dtype="<u8")
+        pairs[:, 0] = log[sel]
+        pairs[:, 1] = offset[sel]
+        body = pairs.tobytes()
+        out.append((cid, struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + len(body), cid, len(body)) + body))
+    return out
+
+
+def _chunk_ends(record_size: NDArray[np.int64], first_offset: int, chunk_size: int) -> list[int]:
+    """Exclusive end index of each chunk under mcap's Writer rule: a chunk is closed right after the
+    message that takes its uncompressed size past ``chunk_size`` (the first chunk starts with the
+    schema and channel records, ``first_offset`` bytes)."""
+    cum = np.cumsum(record_size)
+    ends: list[int] = []
+    start, base = 0, -first_offset  # size of chunk [start, i] = cum[i] - base
+    n = record_size.shape[0]
+    while start < n:
+        i = int(np.searchsorted(cum, base + chunk_size, side="right"))
+        end = min(i + 1, n)
+        ends.append(end)
+        base = int(cum[end - 1])
+        start = end
+    return ends
+
+
+def _compress(data: bytes) -> tuple[bytes, int]:
+    # zstandard.compress at its default level, as mcap's Writer does; it releases the GIL.
+    return zstandard.compress(data), zlib.crc32(data)
+
+
+def write_bulk(
+    path: str | Path,
+    topics: Sequence[str],
+    channel: NDArray[np.integer[Any]],
+    log_time_ns: NDArray[np.integer[Any]],
+    publish_time_ns: NDArray[np.integer[Any]],
+    payloads: Sequence[bytes],
+    chunk_size: int = 1 << 20,
+    metadata: dict[str, str] | None = None,
+) -> int:
+    """Write a whole log in one go; returns the number of messages.
+
+    Message i goes to ``topics[channel[i]]`` with its times and ``payloads[i]``, in the given order
+    (the file order; give it in log-time order). The file is the one :class:`LogWriter` writes
+    after registering ``topics`` in order and writing the same messages: one JSON Schema and channel
+    per topic (ids 1, 2, … in ``topics`` order), per-topic sequence numbers from 0, zstd chunks of
+    ``chunk_size`` uncompressed bytes with their message indexes, then the summary (schemas,
+    channels, statistics, chunk, attachment and metadata indexes, summary offsets) and footer.
+    """
+    ch = np.asarray(channel, dtype=np.int64)
+    log = np.asarray(log_time_ns, dtype=np.int64)
+    pub = np.asarray(publish_time_ns, dtype=np.int64)
+    n = len(payloads)
+    if not (ch.shape == log.shape == pub.shape == (n,)):
+        raise ValueError("channel, log_time_ns, publish_time_ns and payloads must have one entry per message")
+    if n and (ch.min() < 0 or ch.max() >= len(topics)):
+        raise ValueError("channel: index outside topics")
+    if n and (log.min() < 0 or pub.min() < 0):
+        raise ValueError("times must be non-negative nanoseconds")
+    channel_id = ch + 1
+    sequence = np.empty(n, dtype=np.int64)
+    for c in range(len(topics)):
+        idx = np.flatnonzero(ch == c)
+        sequence[idx] = np.arange(idx.shape[0])
+    lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=n)
+    record_size = lengths + _MESSAGE_HEAD_BYTES
+
+    schemas = [
+        Schema(id=i + 1, name=_schema_name(t), encoding="jsonschema", data=schema_bytes(t))
+        for i, t in enumerate(topics)
+    ]
+    channels = [
+        Channel(id=i + 1, topic=t, message_encoding="json", schema_id=i + 1, metadata={}) for i, t in enumerate(topics)
+    ]
+    # Writer registers schema then channel for each topic; they open the first chunk.
+    first_records = _records(*(r for pair in zip(schemas, channels, strict=True) for r in pair))
+
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    chunk_indexes: list[ChunkIndex] = []
+    with open(p, "wb") as f, ThreadPoolExecutor(max_workers=1) as pool:
+        f.write(MAGIC)
+        f.write(_records(Header(profile=PROFILE, library=LIBRARY)))
+        metadata_indexes: list[MetadataIndex] = []
+        if metadata:
+            rec = _records(Metadata(name="teleop", metadata=metadata))
+            metadata_indexes.append(MetadataIndex(offset=f.tell(), length=len(rec), name="teleop"))
+            f.write(rec)
+
+        def emit(chunk: _Chunk, compressed: bytes, crc: int) -> None:
+            """Chunk record (op 0x06), then its message indexes; note its Chunk Index."""
+            start = f.tell()
+            f.write(
+                struct.pack(
+                    "<BQQQQII",
+                    Opcode.CHUNK,
+                    8 + 8 + 8 + 4 + 4 + 4 + 8 + len(compressed),
+                    chunk.start_ns,
+                    chunk.end_ns,
+                    len(chunk.data),
+                    crc,
+                    4,
+                )
+            )
+            f.write(b"zstd" + struct.pack("<Q", len(compressed)))
+            f.write(compressed)
+            chunk_length = f.tell() - start
+            offsets: dict[int, int] = {}
+            pos = f.tell()
+            for cid, rec in chunk.indexes:
+                offsets[cid] = pos
+                pos += len(rec)
+            f.write(b"".join(rec for _, rec in chunk.indexes))
+            chunk_indexes.append(
+                ChunkIndex(
+                    message_start_time=chunk.start_ns,
+                    message_end_time=chunk.end_ns,
+                    chunk_start_offset=start,
+                    chunk_length=chunk_length,
+                    message_index_offsets=offsets,
+                    message_index_length=pos - start - chunk_length,
+                    compression="zstd",
+                    compressed_size=len(compressed),
+                    uncompressed_size=len(chunk.data),
+                )
+            )
+
+        # Pipeline: chunk k is compressed on the pool while chunk k + 1 is packed.
+        pending: tuple[_Chunk, Future[tuple[bytes, int]]] | None = None
+        lo = 0
+        for hi in _chunk_ends(record_size, len(first_records), chunk_size):
+            chunk = _pack_chunk(
+                first_records if lo == 0 else b"",
+                channel_id[lo:hi],
+                sequence[lo:hi],
+                log[lo:hi],
+                pub[lo:hi],
+                lengths[lo:hi],
+                payloads[lo:hi],
+            )
+            fut = pool.submit(_compress, chunk.data)
+            if pending is not None:
+                emit(pending[0], *pending[1].result())
+            pending = (chunk, fut)
+            lo = hi
+        if pending is not None:
+            emit(pending[0], *pending[1].result())
+
+        f.write(_records(DataEnd(data_section_crc=0)))
+        _write_summary(f, schemas, channels, chunk_indexes, metadata_indexes, channel_id, log)
+    return n
+
+
+def _write_summary(
+    f: IO[bytes],
+    schemas: list[Schema],
+    channels: list[Channel],
+    chunk_indexes: list[ChunkIndex],
+    metadata_indexes: list[MetadataIndex],
+    channel_id: NDArray[np.int64],
+    log: NDArray[np.int64],
+) -> None:
+    """Summary section (grouped by opcode, as mcap's Writer.finish orders it), summary offsets,
+    footer with the summary CRC, trailing magic."""
+    ids, first, counts = np.unique(channel_id, return_index=True, return_counts=True)
+    order = np.argsort(first)  # Statistics counts in order of each channel's first message
+    stats = Statistics(
+        message_count=int(channel_id.shape[0]),
+        schema_count=len(schemas),
+        channel_count=len(channels),
+        attachment_count=0,
+        metadata_count=len(metadata_indexes),
+        chunk_count=len(chunk_indexes),
+        message_start_time=int(log.min()) if log.shape[0] else 0,
+        message_end_time=int(log.max()) if log.shape[0] else 0,
+        channel_message_counts={int(ids[i]): int(counts[i]) for i in order},
+    )
+    summary_start = f.tell()
+    groups: list[tuple[int, list[Any]]] = [
+        (Opcode.SCHEMA, list(schemas)),
+        (Opcode.CHANNEL, list(channels)),
+        (Opcode.STATISTICS, [stats]),
+        (Opcode.CHUNK_INDEX, list(chunk_indexes)),
+        (Opcode.ATTACHMENT_INDEX, []),
+        (Opcode.METADATA_INDEX, list(metadata_indexes)),
+    ]
+    body = b""
+    offsets = []
+    for opcode, records in groups:
+        data = _records(*records)
+        offsets.append(
+            SummaryOffset(group_opcode=opcode, group_start=summary_start + len(body), group_length=len(data))
+        )
+        body += data
+    summary_offset_start = summary_start + len(body)
+    body += _records(*offsets)
+    crc = zlib.crc32(body)
+    crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start, summary_offset_start), crc)
+    f.write(body)
+    f.write(_records(Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc)))
+    f.write(MAGIC)
+
+
+# ---------------------------------------------------------------- readers
 
 
 def iter_json(path: str | Path, topics: list[str] | None = None) -> Iterator[tuple[str, int, int, dict[str, Any]]]:

@@ -1,24 +1,243 @@
 """Write a simulation to MCAP with every topic of the data contract at every tick (DESIGN §5).
 
 Times are rig time: ``publish_time`` is when the sender made the message, ``log_time`` when the
-simulator "wrote" it (the same tick, or the relay's release tick for the channel's outputs).
+simulator "wrote" it (the same tick, or the relay's release tick for the channel's outputs). The file
+is in log-time order; messages of one tick keep a fixed topic order (channel outputs, waves, states,
+stats).
+
+:func:`write_log` is the fast path: :func:`encode_log` builds every payload of a topic with one
+msgspec call over rows made from whole columns, and :func:`shared.mcaplog.write_bulk` writes the
+chunks in bulk. :func:`write_log_stream` is the straightforward one (one dict and one
+``LogWriter.write`` per message, ≈ 15× slower); the two produce the same file, and the tests hold
+them to that.
 """
 
 from __future__ import annotations
 
 import heapq
+import itertools
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
+import msgspec
 import numpy as np
+from numpy.typing import NDArray
 
+from shared.mcaplog import LogWriter, write_bulk
 from shared.messages import encode, topics
-from shared.mcaplog import LogWriter
 from shared.sim import SimResult
 
-__all__ = ["write_log"]
+__all__ = ["LogBatch", "encode_log", "write_log", "write_log_stream"]
 
 NS = 1_000_000_000
+CHUNK_SIZE = 4 << 20
+# Channel registration order (channel ids 1..7) and, separately, the order of the topic families
+# within one tick of the file.
+CHANNEL_ORDER = (
+    "master/wave",
+    "slave/wave",
+    "channel/to_slave",
+    "channel/to_master",
+    "master/state",
+    "slave/state",
+    "channel/stats",
+)
+FAMILY_ORDER = (
+    "channel/to_slave",
+    "channel/to_master",
+    "master/wave",
+    "slave/wave",
+    "master/state",
+    "slave/state",
+    "channel/stats",
+)
+
+
+# Row types of the payloads: msgspec encodes a Struct's fields in declaration order, exactly as the
+# dicts of ``_iter_messages`` (the contract's field order, shared/messages.py).
+class _Wave(msgspec.Struct):
+    seq: int
+    t: float
+    wave: list[float]
+
+
+class _RelayedWave(msgspec.Struct):
+    seq: int
+    t: float
+    wave: list[float]
+    L: float
+
+
+class _State(msgspec.Struct):
+    seq: int
+    t: float
+    q: list[float]
+    qd: list[float]
+    r: list[float]
+    tau: list[float]
+    f_ext: list[float]
+    x: list[float]
+    stored: float
+    late_us: float
+    rx_age_us: float
+    rx_seq: int
+
+
+class _Stats(msgspec.Struct):
+    t: float
+    L: float
+    L_to_master: float
+    delivered: int
+    dropped: int
+    energy: float
+    generated: float
+    model: str
+    apply: str
+    rate: float
+    period_s: float
+    delay_s: float
+
+
+_encoder = msgspec.json.Encoder()
+
+
+@dataclass
+class LogBatch:
+    """Every message of a log, in file order: message i is on ``topics[channel[i]]``."""
+
+    topics: list[str]
+    channel: NDArray[np.int64]
+    log_time_ns: NDArray[np.int64]
+    publish_time_ns: NDArray[np.int64]
+    payloads: list[bytes]
+
+    def __len__(self) -> int:
+        return len(self.payloads)
+
+
+def _lines(rows: Iterator[msgspec.Struct]) -> list[bytes]:
+    """One JSON object per row, encoded in a single call (newline-delimited, then split)."""
+    out = _encoder.encode_lines(rows).split(b"\n")
+    out.pop()  # after the last newline
+    return out
+
+
+def _families(res: SimResult) -> dict[str, tuple[NDArray[np.int64], list[bytes]]]:
+    """Per topic family: (log_time_ns of each message, payloads), each family in time order."""
+    s = res.scenario
+    n = len(res.t)
+    t = res.t
+    t_ns = np.rint(t * NS).astype(np.int64)
+    seq = np.arange(n, dtype=np.int64)
+    seq_l, t_l = seq.tolist(), t.tolist()
+    out: dict[str, tuple[NDArray[np.int64], list[bytes]]] = {}
+    for name, sent, tr in (
+        ("channel/to_slave", res.u_m, res.to_slave),
+        ("channel/to_master", res.v_s, res.to_master),
+    ):
+        # The relay's output: packets it delivered, at their release tick (arrive − 1), in release order.
+        rel = tr.arrive - 1
+        idx = np.flatnonzero(tr.delivered & (rel < n))
+        order = idx[np.argsort(rel[idx], kind="stable")]
+        relayed = map(
+            _RelayedWave,
+            order.tolist(),
+            t[order].tolist(),
+            (tr.factor[order, None] * sent[order]).tolist(),
+            tr.factor[order].tolist(),
+        )
+        out[name] = (t_ns[rel[order]], _lines(relayed))
+    for name, sent in (("master/wave", res.u_m), ("slave/wave", res.v_s)):
+        out[name] = (t_ns, _lines(map(_Wave, seq_l, t_l, sent.tolist())))
+    dt = s.run.dt_s
+    for name, q, qd, r, tau, f, x, st, rx in (
+        ("master/state", res.q_m, res.qd_m, res.r_m, res.tau_m, res.f_h, res.x_m, res.stored_m, res.rx_seq_m),
+        ("slave/state", res.q_s, res.qd_s, res.r_s, res.tau_s, res.f_e, res.x_s, res.stored_s, res.rx_seq_s),
+    ):
+        # Age of the wave in use, t − t_packet, in µs (−1 when none): the same float operations as
+        # the per-message path, (k − seq)·dt·1e6.
+        age = np.where(rx >= 0, (seq - rx) * dt * 1e6, -1.0)
+        states = map(
+            _State,
+            seq_l,
+            t_l,
+            q.tolist(),
+            qd.tolist(),
+            r.tolist(),
+            tau.tolist(),
+            f.tolist(),
+            x.tolist(),
+            st.tolist(),
+            itertools.repeat(0.0),
+            age.tolist(),
+            rx.tolist(),
+        )
+        out[name] = (t_ns, _lines(states))
+    loss = s.channel.loss
+    stats = map(
+        _Stats,
+        t_l,
+        res.to_slave.level.tolist(),
+        res.to_master.level.tolist(),
+        res.delivered.tolist(),
+        res.dropped.tolist(),
+        res.energy.tolist(),
+        res.generated.tolist(),
+        itertools.repeat(loss.model),
+        itertools.repeat(loss.apply),
+        itertools.repeat(loss.rate),
+        itertools.repeat(loss.period_s),
+        itertools.repeat(s.channel.delay_s),
+    )
+    out["channel/stats"] = (t_ns, _lines(stats))
+    return out
+
+
+def encode_log(res: SimResult, rig: str = "sim") -> LogBatch:
+    """All messages of the run's log, encoded, in file order (log time; within one log time, the
+    family order ``FAMILY_ORDER``; within a family, its own order)."""
+    fam = _families(res)
+    top = topics(rig)
+    log = np.concatenate([fam[name][0] for name in FAMILY_ORDER])
+    chan = np.concatenate(
+        [np.full(len(fam[name][1]), CHANNEL_ORDER.index(name), dtype=np.int64) for name in FAMILY_ORDER]
+    )
+    payloads = [p for name in FAMILY_ORDER for p in fam[name][1]]
+    # A stable sort by log time of the families laid end to end merges them as heapq.merge would.
+    order = np.argsort(log, kind="stable")
+    log = log[order]
+    return LogBatch(
+        topics=[top[name] for name in CHANNEL_ORDER],
+        channel=chan[order],
+        log_time_ns=log,
+        publish_time_ns=log,
+        payloads=[payloads[i] for i in order.tolist()],
+    )
+
+
+def _metadata(res: SimResult, rig: str, scenario_path: str) -> dict[str, str]:
+    return {"source": "teleop sim", "scenario": scenario_path, "rig": rig, "rate_hz": str(res.scenario.run.rate_hz)}
+
+
+def write_log(
+    res: SimResult, path: str | Path, rig: str = "sim", scenario_path: str = "", chunk_size: int = CHUNK_SIZE
+) -> int:
+    """Write the log (bulk path); returns the number of messages."""
+    batch = encode_log(res, rig)
+    return write_bulk(
+        path,
+        batch.topics,
+        batch.channel,
+        batch.log_time_ns,
+        batch.publish_time_ns,
+        batch.payloads,
+        chunk_size=chunk_size,
+        metadata=_metadata(res, rig, scenario_path),
+    )
+
+
+# ---------------------------------------------------------------- the straightforward path
 
 
 def _iter_messages(res: SimResult, rig: str) -> Iterator[tuple[int, str, bytes]]:
@@ -43,8 +262,7 @@ def _iter_messages(res: SimResult, rig: str) -> Iterator[tuple[int, str, bytes]]
         rel_l = rel.tolist()
         topic = top[name]
         yield from (
-            (t_ns[rel_l[k]], topic, encode({"seq": k, "t": t[k], "wave": out[k], "L": fac[k]}))
-            for k in order.tolist()
+            (t_ns[rel_l[k]], topic, encode({"seq": k, "t": t[k], "wave": out[k], "L": fac[k]})) for k in order.tolist()
         )
     for name, sent in (("master/wave", res.u_m), ("slave/wave", res.v_s)):
         w = sent.tolist()
@@ -54,19 +272,28 @@ def _iter_messages(res: SimResult, rig: str) -> Iterator[tuple[int, str, bytes]]
         ("master/state", res.q_m, res.qd_m, res.r_m, res.tau_m, res.f_h, res.x_m, res.stored_m, res.rx_seq_m),
         ("slave/state", res.q_s, res.qd_s, res.r_s, res.tau_s, res.f_e, res.x_s, res.stored_s, res.rx_seq_s),
     ):
-        ql, qdl, rl, taul, fl, xl, stl, seql = (
-            a.tolist() for a in (q, qd, r, tau, f, x, st, seq)
-        )
+        ql, qdl, rl, taul, fl, xl, stl, seql = (a.tolist() for a in (q, qd, r, tau, f, x, st, seq))
         topic = top[name]
         yield from (
             (
                 t_ns[k],
                 topic,
-                encode({
-                    "seq": k, "t": t[k], "q": ql[k], "qd": qdl[k], "r": rl[k], "tau": taul[k], "f_ext": fl[k],
-                    "x": xl[k], "stored": stl[k], "late_us": 0.0,
-                    "rx_age_us": (k - seql[k]) * dt * 1e6 if seql[k] >= 0 else -1.0, "rx_seq": seql[k],
-                }),
+                encode(
+                    {
+                        "seq": k,
+                        "t": t[k],
+                        "q": ql[k],
+                        "qd": qdl[k],
+                        "r": rl[k],
+                        "tau": taul[k],
+                        "f_ext": fl[k],
+                        "x": xl[k],
+                        "stored": stl[k],
+                        "late_us": 0.0,
+                        "rx_age_us": (k - seql[k]) * dt * 1e6 if seql[k] >= 0 else -1.0,
+                        "rx_seq": seql[k],
+                    }
+                ),
             )
             for k in range(n)
         )
@@ -77,34 +304,39 @@ def _iter_messages(res: SimResult, rig: str) -> Iterator[tuple[int, str, bytes]]
         (
             t_ns[k],
             topic,
-            encode({
-                "t": t[k], "L": lv[k], "L_to_master": lvm[k], "delivered": dl[k], "dropped": dr[k],
-                "energy": en[k], "generated": ge[k], "model": loss.model, "apply": loss.apply,
-                "rate": loss.rate, "period_s": loss.period_s, "delay_s": s.channel.delay_s,
-            }),
+            encode(
+                {
+                    "t": t[k],
+                    "L": lv[k],
+                    "L_to_master": lvm[k],
+                    "delivered": dl[k],
+                    "dropped": dr[k],
+                    "energy": en[k],
+                    "generated": ge[k],
+                    "model": loss.model,
+                    "apply": loss.apply,
+                    "rate": loss.rate,
+                    "period_s": loss.period_s,
+                    "delay_s": s.channel.delay_s,
+                }
+            ),
         )
         for k in range(n)
     )
 
 
-def write_log(res: SimResult, path: str | Path, rig: str = "sim", scenario_path: str = "") -> int:
-    """Write the log; returns the number of messages."""
-    meta = {"source": "teleop sim", "scenario": scenario_path, "rig": rig, "rate_hz": str(res.scenario.run.rate_hz)}
-    with LogWriter(path, chunk_size=4 << 20, metadata=meta) as w:
-        for name in ("master/wave", "slave/wave", "channel/to_slave", "channel/to_master", "master/state",
-                     "slave/state", "channel/stats"):
+def write_log_stream(
+    res: SimResult, path: str | Path, rig: str = "sim", scenario_path: str = "", chunk_size: int = CHUNK_SIZE
+) -> int:
+    """Write the same log one message at a time through :class:`LogWriter` (mcap's own Writer),
+    from one dict per message: slow, but each payload reads like the contract. Returns the count."""
+    with LogWriter(path, chunk_size=chunk_size, metadata=_metadata(res, rig, scenario_path)) as w:
+        for name in CHANNEL_ORDER:
             w.channel(topics(rig)[name])
         # Each family is already in time order; merge them so the file is in log-time order.
-        families = _families(res, rig)
-        for log_ns, topic, data in heapq.merge(*families, key=lambda m: m[0]):
+        buckets: dict[str, list[tuple[int, str, bytes]]] = {}
+        for m in _iter_messages(res, rig):
+            buckets.setdefault(m[1], []).append(m)
+        for log_ns, topic, data in heapq.merge(*buckets.values(), key=lambda m: m[0]):
             w.write(topic, data, log_ns, log_ns)
         return w.count
-
-
-def _families(res: SimResult, rig: str) -> list[Iterator[tuple[int, str, bytes]]]:
-    # _iter_messages yields families back to back; split them by topic lazily via separate generators.
-    gen = _iter_messages(res, rig)
-    buckets: dict[str, list[tuple[int, str, bytes]]] = {}
-    for m in gen:
-        buckets.setdefault(m[1], []).append(m)
-    return [iter(v) for v in buckets.values()]
