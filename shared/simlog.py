@@ -14,9 +14,11 @@ them to that.
 
 from __future__ import annotations
 
+import gc
 import heapq
 import itertools
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -194,10 +196,24 @@ def _families(res: SimResult) -> dict[str, tuple[NDArray[np.int64], list[bytes]]
     return out
 
 
+@contextmanager
+def _gc_paused() -> Iterator[None]:
+    """Encoding makes millions of short-lived containers (the rows' lists and Structs), none in a
+    cycle; the cyclic collector would traverse them again and again (it doubles the encode time)."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
 def encode_log(res: SimResult, rig: str = "sim") -> LogBatch:
     """All messages of the run's log, encoded, in file order (log time; within one log time, the
     family order ``FAMILY_ORDER``; within a family, its own order)."""
-    fam = _families(res)
+    with _gc_paused():
+        fam = _families(res)
     top = topics(rig)
     log = np.concatenate([fam[name][0] for name in FAMILY_ORDER])
     chan = np.concatenate(
