@@ -1,0 +1,63 @@
+"""bench/bench_sim.py runs (``--quick``: tiny runs, pure Python so no numba cache is needed) and
+writes its results file; its Mann–Whitney p-value is right. No timing is asserted."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+BENCH = REPO / "bench" / "bench_sim.py"
+
+
+def _bench_module() -> ModuleType:
+    spec = importlib.util.spec_from_file_location("bench_sim", BENCH)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_quick_run_writes_results(tmp_path: Path) -> None:
+    out = tmp_path / "sim.json"
+    env = dict(os.environ, TELEOP_NO_JIT="1")
+    proc = subprocess.Popen(
+        [sys.executable, str(BENCH), "--quick", "--out", str(out)], cwd=REPO, env=env, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True, start_new_session=True,
+    )  # fmt: skip
+    try:
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 0, stderr
+    assert "mass_log.total_s" in stdout
+    result = json.loads(out.read_text())
+    metrics = result["metrics"]
+    for name in ("mass_nolog.steps_per_s", "mass_nolog.loop_steps_per_s", "planar2r_nolog.steps_per_s",
+                 "mass_log.simulate_s", "mass_log.encode_s", "mass_log.write_s", "mass_log.total_s",
+                 "stream_log.write_s", "cli.wall_s"):  # fmt: skip
+        assert metrics[name]["median"] > 0, name
+    assert metrics["mass_log.messages"]["median"] == 7 * 300  # 0.3 s at 1 kHz, every topic every tick
+    assert "bulk_vs_stream_log" in result["comparisons"]
+    assert result["config"]["quick"] is True
+
+
+def test_mann_whitney_p() -> None:
+    mw = _bench_module().mann_whitney_p
+    # Fully separated samples of 5 and 5: the exact two-sided p is 2 / C(10, 5).
+    assert mw([1, 2, 3, 4, 5], [6, 7, 8, 9, 10]) == pytest.approx(2 / 252)
+    assert mw([6, 7, 8, 9, 10], [1, 2, 3, 4, 5]) == pytest.approx(2 / 252)
+    # Interleaved samples: no evidence of a difference.
+    assert mw([1, 3, 5, 7, 9], [2, 4, 6, 8, 10]) > 0.5
+    # Ties use the normal approximation; still separated enough to be small.
+    assert mw([1, 1, 2, 2, 3, 3] * 3, [7, 7, 8, 8, 9, 9] * 3) < 1e-3
