@@ -164,7 +164,10 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
         up_argv += ["--port", str(args.port)]
     if args.rt_priority:
         up_argv += ["--rt-priority", str(args.rt_priority)]
-    up = subprocess.Popen(up_argv, cwd=REPO, start_new_session=True, stderr=open(tmp / "up.stderr", "wb"))  # noqa: SIM115
+    flag = "1" if args.express else "0"
+    env = os.environ | {"TELEOP_EXPRESS": flag, "BASELINE_EXPRESS": flag}
+    up_err = open(tmp / "up.stderr", "wb")  # noqa: SIM115 - closed after the run
+    up = subprocess.Popen(up_argv, cwd=REPO, start_new_session=True, stderr=up_err, env=env)
     extra: list[subprocess.Popen[bytes]] = []
     try:
         deadline = time.monotonic() + 120
@@ -195,6 +198,7 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
                     str(probe_out),
                 ],
                 cwd=REPO,
+                env=env,
                 start_new_session=True,
             )
         )
@@ -216,6 +220,7 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
                         str(base_out),
                     ],
                     cwd=REPO,
+                    env=env,
                     start_new_session=True,
                     stdout=subprocess.DEVNULL,
                 )
@@ -237,6 +242,7 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
                 p.send_signal(signal.SIGINT)
         for p in extra:
             p.wait(120)
+        up_err.close()
     if args.baseline == "after":
         subprocess.run(
             [
@@ -250,6 +256,7 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
                 str(base_out),
             ],
             cwd=REPO,
+            env=env,
             check=True,
             stdout=subprocess.DEVNULL,
         )
@@ -290,6 +297,7 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
         "scenario": args.scenario,
         "up_exit": rc,
         "dashboard": bool(args.dashboard),
+        "express": bool(args.express),
         "rt_priority": args.rt_priority,
         "load_before": args.load_before,
         "machine": {"cpus": os.cpu_count()},
@@ -322,6 +330,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--dashboard", action="store_true", help="also run the dashboard (port --port)")
     p.add_argument("--port", type=int, default=18480)
     p.add_argument("--rt-priority", type=int, default=0)
+    p.add_argument("--express", action="store_true", help="express (unbatched) data path, rig and baseline")
     p.add_argument("--max-load", type=float, default=0.7, help="refuse to start above this 1-min load")
     p.add_argument("--force", action="store_true")
     p.add_argument("--tag", default="", help="suffix of the result files")

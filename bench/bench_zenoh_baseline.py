@@ -138,11 +138,9 @@ def ping(args: argparse.Namespace, relay_ep: str) -> dict[str, Any]:
 
 
 def _free_port() -> int:
-    import socket
+    from shared.bus import free_port
 
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
+    return free_port()
 
 
 def _pct(a: list[int] | np.ndarray, q: float) -> float:

@@ -7,7 +7,8 @@ Subscribes to ``master/wave`` and ``slave/wave`` and publishes ``channel/to_slav
 Packets are handled on arrival (a Zenoh callback): one that is due — with no delay, every packet — is
 forwarded at once; a delayed one waits in a heap and goes out at the start of its release tick, from
 the relay's own tick loop (plain sleep to absolute deadlines: ±100 µs is well inside the tick of
-slack the release time leaves). A lock keeps the callbacks and the tick apart.
+slack the release time leaves). The loop's other work (stats, settings, epoch) runs half a tick later,
+away from the moment the sites' packets arrive. A lock keeps the callbacks and the loop apart.
 
 Runtime settings: a JSON object on ``teleop/<rig>/channel/set`` (put, or a query whose payload is the
 object; the query is answered with the resulting settings) with any of the ``[channel.loss]`` keys,
@@ -182,7 +183,16 @@ def run(args: argparse.Namespace) -> int:
         settings_every = max(1, round(s.run.rate_hz))
         reported_bad = 0
         while not stop:
-            ticker.wait(k, stop)
+            with lock:
+                due_now = bool(core.heap) and core.heap[0].release <= k
+            if due_now:  # a held packet is due at the start of tick k: be there
+                ticker.wait(k, stop)
+                with lock:
+                    for d, payload in core.due(k):
+                        pubs[d].put(payload)
+            # Everything else half a tick later, away from the tick start, when the sites' packets
+            # arrive and their callbacks need the interpreter.
+            ticker.wait(k, stop, phase=0.5)
             if stop:
                 break
             t = k * dt
@@ -195,7 +205,7 @@ def run(args: argparse.Namespace) -> int:
                 core.prefetch()
             if stats is not None:
                 stats_pub.put(encode(stats))
-            # Settings, operator, epoch: at a tick boundary, off the packet path.
+            # Settings, operator, epoch: between packets, applied from the next one on.
             for smp in set_sub.drain():
                 _apply(settings, core, lock, _decode(smp.payload.to_bytes()), t, settings_pub, events)
             for query in set_q.drain():

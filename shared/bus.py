@@ -16,6 +16,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
+import random
 import re
 import signal
 import socket
@@ -53,8 +55,9 @@ _STAMP = struct.Struct("<q")
 TX_QUEUE_BATCHES = 16
 # Express (one message per batch) would skip batching, but an idle link sends a batch at once anyway,
 # and on a busy machine express messages fill the queue's slots and get dropped: measured, a starved
-# rig lost ~15 % of its waves with express, none without (docs/live.md). So: batched.
-EXPRESS = False
+# rig lost ~15 % of its waves with express, none without (docs/live.md). So: batched, unless
+# TELEOP_EXPRESS=1 (the benchmark's switch to compare the two).
+EXPRESS = os.environ.get("TELEOP_EXPRESS", "0") == "1"
 
 
 def add_zenoh_arguments(p: argparse.ArgumentParser, default_mode: str = "peer") -> None:
@@ -134,9 +137,29 @@ def open_session(args: argparse.Namespace) -> zenoh.Session:
         raise UserError(f"cannot open the zenoh session: {e}") from None
 
 
+def _ephemeral_low() -> int:
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
 def free_port(host: str = "127.0.0.1") -> int:
-    """A TCP port that was free a moment ago (bind to port 0 and ask)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+    """A TCP port that is free now, below the kernel's ephemeral range: a port bound to 0 comes from
+    that range, where any outgoing connection may take it before the listener that was meant to get
+    it starts (seen: a master starting 5 s after ``teleop up`` chose its port)."""
+    hi = _ephemeral_low()
+    lo = max(1024, hi - 12000)
+    rng = random.Random()
+    for _ in range(200):
+        port = rng.randrange(lo, hi)
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+            try:
+                sock.bind((host, port))
+            except OSError:
+                continue
+            return port
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:  # crowded: let the kernel choose
         sock.bind((host, 0))
         return int(sock.getsockname()[1])
 

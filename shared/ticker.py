@@ -82,10 +82,11 @@ class Ticker:
             return 0
         return int(now // self.period_ns) + 1
 
-    def wait(self, k: int, stop: object = None) -> int:
-        """Sleep (then spin) until tick k is due; returns lateness in ns (≥ 0). ``stop`` (any object
-        with truth value) is checked while sleeping long stretches, e.g. before the epoch."""
-        deadline = self.deadline_mono_ns(k)
+    def wait(self, k: int, stop: object = None, phase: float = 0.0) -> int:
+        """Sleep (then spin) until tick k (+ ``phase`` of a period) is due; returns lateness in ns
+        (≥ 0). ``stop`` (any object with truth value) is checked while sleeping long stretches, e.g.
+        before the epoch."""
+        deadline = self.deadline_mono_ns(k) + round(phase * self.period_ns)
         while True:
             now = time.monotonic_ns()
             remaining = deadline - now - self.spin_ns
