@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "inspect": ("teleop.cmd_inspect", "summarise an MCAP log: topics, rates, tracking, channel energy, seq gaps"),
     "plot": ("teleop.cmd_plot", "plot an MCAP log: positions, tracking error, waves, L(t), channel energy"),
     "figures": ("teleop.cmd_figures", "regenerate the paper's simulation figures (and the L(t) forms) as PNGs"),
+    "dashboard": ("teleop.cmd_dashboard", "live Viser dashboard: watch and drive a rig from a browser"),
     "master": ("teleop.cmd_master", "live rig: the master site (operator side), one process at run.rate_hz"),
     "slave": ("teleop.cmd_slave", "live rig: the slave site (environment side), one process at run.rate_hz"),
     "channel": ("teleop.cmd_channel", "live rig: the relay between the sites (loss model, delay, jitter)"),

@@ -1,0 +1,277 @@
+"""``teleop dashboard``: a Viser page that watches one rig on the bus and drives it through the
+contract's two input topics (``channel/set``, ``operator``).
+
+One thread does all the work at ``scene_hz`` (30 Hz): drain the subscriptions (:class:`RigView`),
+move the scene, add one chart sample; every few frames it re-sends the charts and the status panel.
+GUI callbacks run on viser's thread pool and only publish. Nothing here runs inside a control loop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Any
+
+import numpy as np
+
+from dashboard.bus_view import RigView, SiteView
+from dashboard.charts import Charts
+from dashboard.controls import Controls
+from dashboard.model import RigInfo, loss_level
+from dashboard.scene import Frame, RigScene
+
+__all__ = ["Dashboard", "run"]
+
+
+def _fmt(v: float | None, spec: str = ".0f", unit: str = "") -> str:
+    return "–" if v is None else f"{v:{spec}}{unit}"
+
+
+class Dashboard:
+    def __init__(
+        self,
+        server: Any,
+        view: RigView,
+        scene_hz: float = 30.0,
+        chart_hz: float = 2.0,
+        status_hz: float = 2.0,
+        window_s: float = 15.0,
+    ) -> None:
+        self.server = server
+        self.view = view
+        self.scene_hz = scene_hz
+        self.chart_every = max(1, round(scene_hz / chart_hz))
+        self.status_every = max(1, round(scene_hz / status_hz))
+        self.window_s = window_s
+        self.frames = 0
+        self.frame_time_s = 0.0
+        self._loss = 0.0
+        self._lossy_until = 0.0
+
+        gui = server.gui
+        gui.configure_theme(control_width="large", show_share_button=False, brand_color=(50, 120, 220))
+        gui.main_panel.dock_right()
+        gui.main_panel.set_width(380)
+        self.status_md = gui.add_markdown("**waiting for rig …**")
+        self.controls = Controls(server, view.publish, view.info.n_task)
+        self.scene = RigScene(server, self.controls.hand)
+        server.on_client_disconnect(self._on_disconnect)
+        self.charts_panel = gui.add_panel()
+        self.charts_panel.dock_left()
+        self.charts_panel.set_width(460)
+        self.charts_tab = self.charts_panel.add_tab("Live charts")
+        self.charts: Charts | None = None
+        self._built_for: RigInfo | None = None
+
+    def _on_disconnect(self, _client: Any) -> None:
+        if self.scene.hand_dragging:
+            self.scene.hand_dragging = False
+            self.controls.release_hand()
+
+    def _rebuild(self) -> None:
+        info = self.view.info
+        self.scene.build(info)
+        self.controls.n_task = info.n_task
+        if self.charts is None or self.charts.n != info.n_joints:
+            if self.charts is not None:
+                self.charts.remove()
+            with self.charts_tab:
+                self.charts = Charts(self.server, info.n_joints, self.window_s)
+        else:
+            self.charts.clear()
+        self._built_for = info
+
+    def step(self, now: float) -> None:
+        """One frame: poll the bus, update the scene, add a chart sample."""
+        v = self.view
+        v.poll(now)
+        status = v.status(now)
+        if v.run_changed or (self._built_for is None and status != "waiting") or self._built_for != v.info:
+            v.run_changed = False
+            self._rebuild()
+        d_delivered, d_dropped = v.take_frame_stats()
+        st = v.stats
+        level = st.L if st is not None else 1.0
+        level_m = st.L_to_master if st is not None else 1.0
+        self._loss = loss_level(d_delivered, d_dropped, level, level_m) if status == "live" else 0.0
+        if self._loss > 0.05:
+            self._lossy_until = now + 0.25  # keep the flash visible for short losses
+        m, s = v.master.latest, v.slave.latest
+        q_m = np.asarray(m.q) if m is not None else None
+        q_s = np.asarray(s.q) if s is not None else None
+        ghost = v.ghost_q()
+        frame = Frame(
+            status=status,
+            q_m=q_m,
+            q_s=q_s,
+            ghost=ghost,
+            f_h=np.asarray(m.f_ext) if m is not None else None,
+            f_e=np.asarray(s.f_ext) if s is not None else None,
+            loss=max(self._loss, 1.0 if now < self._lossy_until else 0.0),
+            now=now,
+        )
+        with self.server.atomic():
+            self.scene.update(frame)
+        if (
+            self.charts is not None
+            and status == "live"
+            and q_m is not None
+            and q_s is not None
+            and len(q_m) == len(q_s) == self.charts.n
+        ):
+            t = max(m.t if m is not None else 0.0, st.t if st is not None else 0.0)
+            self.charts.add(
+                t,
+                q_m,
+                q_s,
+                ghost,
+                level,
+                level_m,
+                self._loss > 0.05,
+                st.energy if st is not None else 0.0,
+                st.generated if st is not None else 0.0,
+            )
+        self.frames += 1
+        if self.charts is not None and self.frames % self.chart_every == 0 and status == "live":
+            self.charts.send()
+        if self.frames % self.status_every == 0:
+            self.status_md.content = self.status_text(status, now)
+            if v.settings is not None:
+                self.controls.mirror(v.settings)
+
+    def status_text(self, status: str, now: float) -> str:
+        v = self.view
+        alive = v.alive
+        if status == "waiting":
+            head = f"**rig `{v.rig}`: waiting for rig …**"
+        elif status == "stopped":
+            head = f"**rig `{v.rig}`: ⏹ stopped** (no data for {now - v.last_data:.0f} s)"
+        else:
+            head = f"**rig `{v.rig}`: ● live**"
+        lines = [head, ""]
+        if status != "waiting":
+            sites = (v.master, v.slave)
+
+            def row(label: str, cells: list[str]) -> str:
+                return f"| {label} | " + " | ".join(cells) + " |"
+
+            lines += [
+                "| | master | slave |",
+                "|---|---|---|",
+                row("loop rate", [_fmt(x.loop_rate_hz(), ".0f", " Hz") for x in sites]),
+                row("late_us p99", [_fmt(x.late_us.p(99), ".0f", " µs") for x in sites]),
+                row("wave age p50", [_fmt(_ms(x.rx_age_us.p(50)), ".1f", " ms") for x in sites]),
+                row("watchdog", [_watchdog(x) for x in sites]),
+                "",
+            ]
+            st = v.stats
+            if st is not None:
+                lines.append(
+                    f"**relay** delivered {st.delivered:,}, dropped {st.dropped:,} · L {st.L:.2f} → slave, "
+                    f"{st.L_to_master:.2f} → master · in flight {st.in_flight}"
+                )
+                lines.append("")
+            loss_txt = _settings_text(v.settings, st)
+            if loss_txt:
+                lines += [f"**loss** {loss_txt}", ""]
+            lat = v.latency_us.p(50)
+            lines.append(
+                f"**one-way latency** relay → dashboard p50 {_fmt(lat, '.0f', ' µs')} "
+                f"(p99 {_fmt(v.latency_us.p(99), '.0f', ' µs')}); the wave age above includes the "
+                "channel delay and one tick"
+            )
+            lines.append("")
+        lines.append(f"**recorder** {_recorder_text(v.recorder, 'recorder' in alive)}")
+        lines.append("")
+        roles = ("master", "slave", "channel", "recorder")
+        lines.append("**processes** " + " · ".join(f"{r} {'✓' if r in alive else '✗'}" for r in roles))
+        if v.info.source != "scenario":
+            lines += ["", f"_geometry {v.info.source} (pass --scenario for the real one)_"]
+        if v.events:
+            lines += ["", "**events**"]
+            lines += [
+                f"- t={e.get('t', 0):.1f} {e.get('source', '')}: {e.get('event', '')} {e.get('detail', '')}"
+                for e in list(v.events)[-3:]
+            ]
+        return "\n".join(lines)
+
+
+def _ms(us: float | None) -> float | None:
+    return None if us is None else us / 1000.0
+
+
+def _watchdog(site: SiteView) -> str:
+    st = site.latest
+    if st is None:
+        return "–"
+    return "peer ok" if st.peer == "ok" else f"**peer {st.peer}**"
+
+
+def _settings_text(settings: dict[str, Any] | None, stats: Any) -> str:
+    if settings is not None and isinstance(settings.get("loss"), dict):
+        loss = settings["loss"]
+        delay = settings.get("delay_s", 0.0)
+    elif stats is not None and stats.model:
+        loss = {"model": stats.model, "apply": stats.apply, "rate": stats.rate, "period_s": stats.period_s}
+        delay = stats.delay_s
+    else:
+        return ""
+    txt = (
+        f"{loss.get('model', '?')} / {loss.get('apply', '?')}, α/T {loss.get('rate', 0):g}, "
+        f"T {loss.get('period_s', 0):g} s, delay {1000 * float(delay or 0):g} ms"
+    )
+    return txt
+
+
+def _recorder_text(rec: dict[str, Any] | None, alive: bool) -> str:
+    """From ``recorder/status`` (1 Hz: path, writing, messages) and the ``alive/recorder`` token."""
+    if not alive:
+        return "not running" + (f" (last file `{rec.get('path', '?')}`)" if rec else "")
+    if not rec:
+        return "running (no status received yet)"
+    state = "writing" if rec.get("writing", True) else "not writing"
+    n = rec.get("messages")
+    return f"{state} `{rec.get('path', '?')}`" + (f" ({n:,} messages)" if isinstance(n, int) else "")
+
+
+def run(args: argparse.Namespace) -> int:
+    import viser
+
+    from shared.bus import StopFlag, open_session
+    from shared.config import load_scenario
+
+    info = None
+    if getattr(args, "scenario", None):
+        from teleop.scenarios import path as scenario_path
+
+        info = RigInfo.from_scenario(load_scenario(scenario_path(args.scenario), list(args.set)))
+
+    stop = StopFlag()
+    session = open_session(args)
+    server = None
+    view = None
+    try:
+        view = RigView(session, args.rig, info)
+        server = viser.ViserServer(host=args.host, port=args.port, label=f"teleop · {args.rig}", verbose=False)
+        port = server.get_port()
+        note = "" if port == args.port else f" (port {args.port} was taken)"
+        print(f"teleop dashboard: rig {args.rig!r} at http://{args.host}:{port}{note}", flush=True)
+        dash = Dashboard(server, view, scene_hz=args.rate_hz, chart_hz=args.chart_hz)
+        period = 1.0 / args.rate_hz
+        deadline = time.monotonic()
+        t_end = None if args.duration is None else deadline + args.duration
+        while not stop and (t_end is None or time.monotonic() < t_end):
+            dash.step(time.monotonic())
+            deadline += period
+            delay = deadline - time.monotonic()
+            if delay < 0:
+                deadline = time.monotonic()  # fell behind: drop frames rather than catch up
+            elif stop.wait(delay):
+                break
+    finally:
+        if server is not None:
+            server.stop()
+        if view is not None:
+            view.close()
+        session.close()
+    return 0

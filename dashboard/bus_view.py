@@ -1,0 +1,320 @@
+"""The dashboard's view of one rig on the bus: subscribe, keep the newest values, never block anyone.
+
+Every high-rate topic (states and the channel's outputs at the control rate) goes into a zenoh
+``RingChannel``: zenoh's own thread pushes without taking the GIL and drops the oldest samples if the
+dashboard falls behind, so a slow browser or a busy dashboard can never push back on a publisher.
+:meth:`RigView.poll` drains them once per frame (30 Hz), turning 1 kHz in into one frame out. Only the
+liveliness tokens and channel/stats use Python callbacks (a handful per second; stats at ~100 Hz to
+time-stamp their arrival for the latency figure).
+
+The dashboard only *writes* ``channel/set`` and ``operator`` (docs/contract.md), through
+:meth:`RigView.publish`; it never touches a control loop's state.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgspec
+import numpy as np
+
+from dashboard.model import ImpliedMaster, Percentile, RigInfo
+from shared.bus import send_time_ns
+from shared.messages import encode
+
+__all__ = ["RigView", "SiteView", "State"]
+
+STALE_S = 1.0  # no data for this long: the rig is stopped, not just slow
+
+
+class State(msgspec.Struct):
+    t: float
+    q: list[float]
+    qd: list[float] = []
+    f_ext: list[float] = []
+    x: list[float] = []
+    seq: int = -1
+    late_us: float = 0.0
+    rx_age_us: float = -1.0
+    rx_seq: int = -1
+    peer: str = "ok"
+
+
+class Stats(msgspec.Struct):
+    t: float
+    L: float
+    delivered: int
+    dropped: int
+    energy: float
+    generated: float
+    L_to_master: float = 1.0
+    model: str = ""
+    apply: str = ""
+    rate: float = 0.0
+    period_s: float = 0.0
+    delay_s: float = 0.0
+    in_flight: int = 0
+
+
+class Wave(msgspec.Struct):
+    seq: int
+    t: float
+    wave: list[float]
+    L: float = 1.0
+
+
+_state_dec = msgspec.json.Decoder(State)
+_stats_dec = msgspec.json.Decoder(Stats)
+_wave_dec = msgspec.json.Decoder(Wave)
+_any_dec = msgspec.json.Decoder()
+
+
+@dataclass
+class SiteView:
+    """What the status panel shows about one site (master or slave)."""
+
+    latest: State | None = None
+    late_us: Percentile = field(default_factory=lambda: Percentile(3000))
+    rx_age_us: Percentile = field(default_factory=lambda: Percentile(3000))
+    ticks: deque[tuple[float, int]] = field(default_factory=lambda: deque(maxlen=64))
+    count: int = 0
+
+    def clear(self) -> None:
+        self.latest = None
+        self.late_us.clear()
+        self.rx_age_us.clear()
+        self.ticks.clear()
+
+    def loop_rate_hz(self) -> float | None:
+        """Ticks per wall-clock second over the last ~2 s (seq deltas over arrival times)."""
+        if len(self.ticks) < 2:
+            return None
+        t1, s1 = self.ticks[-1]
+        t0, s0 = self.ticks[0]
+        for t0, s0 in self.ticks:  # noqa: B007 - the first sample within 2 s is wanted
+            if t1 - t0 <= 2.0:
+                break
+        return (s1 - s0) / (t1 - t0) if t1 > t0 else None
+
+
+class RigView:
+    """Subscriptions for ``teleop/<rig>/**`` and the values derived from them."""
+
+    def __init__(self, session: Any, rig: str, info: RigInfo | None = None) -> None:
+        import zenoh
+
+        self.session = session
+        self.rig = rig
+        self.prefix = f"teleop/{rig}"
+        self.fixed_info = info
+        self.info = info or RigInfo.guess(1)
+        self.master = SiteView()
+        self.slave = SiteView()
+        self.ghost = ImpliedMaster(self.info)
+        self.stats: Stats | None = None
+        self.stats_prev: Stats | None = None
+        self.settings: dict[str, Any] | None = None
+        self.epoch: dict[str, Any] | None = None
+        self.recorder: dict[str, Any] | None = None
+        self.events: deque[dict[str, Any]] = deque(maxlen=6)
+        self.latency_us = Percentile(500)
+        self.bad = 0
+        self.seen_any = False
+        self.last_data = -1.0  # monotonic time of the newest data sample
+        self.run_changed = False  # set when a new epoch or model appears; the app rebuilds and clears
+        self._lock = threading.Lock()
+        self._alive: set[str] = set()
+        self._stats_q: deque[tuple[int, bytes]] = deque(maxlen=512)
+
+        def ring(name: str, n: int) -> Any:
+            return session.declare_subscriber(f"{self.prefix}/{name}", zenoh.handlers.RingChannel(n))
+
+        self._subs: dict[str, Any] = {
+            "master/state": ring("master/state", 4096),
+            "slave/state": ring("slave/state", 4096),
+            "channel/to_slave": ring("channel/to_slave", 4096),
+            "channel/settings": ring("channel/settings", 16),
+            "epoch": ring("epoch", 8),
+            "events": ring("events", 64),
+            "recorder/status": ring("recorder/status", 16),
+        }
+        self._cb_subs = [
+            session.declare_subscriber(f"{self.prefix}/channel/stats", self._on_stats),
+            session.liveliness().declare_subscriber(f"{self.prefix}/alive/**", self._on_alive, history=True),
+        ]
+        self._token = session.liveliness().declare_token(f"{self.prefix}/alive/dashboard")
+
+    # ------------------------------------------------------------ callbacks (zenoh threads)
+
+    def _on_stats(self, sample: Any) -> None:
+        sent_ns = send_time_ns(sample.attachment)
+        lat = -1 if sent_ns is None else time.time_ns() - sent_ns
+        self._stats_q.append((lat, sample.payload.to_bytes()))
+
+    def _on_alive(self, sample: Any) -> None:
+        import zenoh
+
+        role = str(sample.key_expr).rsplit("/", 1)[-1]
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive.add(role)
+            else:
+                self._alive.discard(role)
+
+    # ------------------------------------------------------------ frame work (app thread)
+
+    @property
+    def alive(self) -> set[str]:
+        with self._lock:
+            return set(self._alive)
+
+    def publish(self, name: str, payload: dict[str, Any]) -> None:
+        """Put one of the two topics the dashboard may write: ``channel/set`` or ``operator``."""
+        assert name in ("channel/set", "operator"), name
+        self.session.put(f"{self.prefix}/{name}", encode(payload))
+
+    def _drain(self, name: str) -> list[bytes]:
+        sub = self._subs[name]
+        out: list[bytes] = []
+        while True:
+            s = sub.try_recv()
+            if s is None:
+                return out
+            out.append(s.payload.to_bytes())
+
+    def _site(self, site: SiteView, raw: list[bytes], now: float) -> None:
+        for data in raw:
+            try:
+                st = _state_dec.decode(data)
+            except (msgspec.DecodeError, msgspec.ValidationError):
+                self.bad += 1
+                continue
+            site.latest = st
+            site.count += 1
+            site.late_us.add(st.late_us)
+            if st.rx_age_us >= 0:
+                site.rx_age_us.add(st.rx_age_us)
+        if site.latest is not None and raw:
+            site.ticks.append((now, site.latest.seq if site.latest.seq >= 0 else site.count))
+
+    def _new_run(self) -> None:
+        self.master.clear()
+        self.slave.clear()
+        self.stats = self.stats_prev = None
+        self.latency_us.clear()
+        self.ghost = ImpliedMaster(self.info)
+        self.run_changed = True
+
+    def poll(self, now: float | None = None) -> None:
+        """Drain everything that arrived since the last frame."""
+        now = time.monotonic() if now is None else now
+        for data in self._drain("epoch"):
+            try:
+                ep = _any_dec.decode(data)
+            except msgspec.DecodeError:
+                self.bad += 1
+                continue
+            if not isinstance(ep, dict):
+                continue
+            if self.epoch is None or ep.get("epoch_ns") != self.epoch.get("epoch_ns"):
+                self.epoch = ep
+                if self.fixed_info is None:
+                    n = int(ep.get("n_joints", 1))
+                    self.info = RigInfo.guess(n, float(ep.get("rate_hz", 1000.0)))
+                self._new_run()
+            self.epoch = ep
+        for name, sink in (("channel/settings", "settings"), ("recorder/status", "recorder")):
+            for data in self._drain(name):
+                try:
+                    d = _any_dec.decode(data)
+                except msgspec.DecodeError:
+                    self.bad += 1
+                    continue
+                if isinstance(d, dict):
+                    setattr(self, sink, d)
+        for data in self._drain("events"):
+            try:
+                ev = _any_dec.decode(data)
+            except msgspec.DecodeError:
+                self.bad += 1
+                continue
+            if isinstance(ev, dict):
+                self.events.append(ev)
+                detail = ev.get("detail")
+                if ev.get("event") == "operator" and isinstance(detail, dict) and detail.get("kind") == "reset":
+                    self.ghost = ImpliedMaster(self.info)  # restarts from the master's next state
+
+        m_raw = self._drain("master/state")
+        s_raw = self._drain("slave/state")
+        w_raw = self._drain("channel/to_slave")
+        self._site(self.master, m_raw, now)
+        self._site(self.slave, s_raw, now)
+
+        stats_raw = []
+        while self._stats_q:
+            stats_raw.append(self._stats_q.popleft())
+        for lat_ns, data in stats_raw:
+            try:
+                st = _stats_dec.decode(data)
+            except (msgspec.DecodeError, msgspec.ValidationError):
+                self.bad += 1
+                continue
+            if self.stats_prev is None:
+                self.stats_prev = st
+            self.stats = st
+            if lat_ns >= 0:
+                self.latency_us.add(lat_ns / 1e3)
+
+        if not self.ghost.started and self.master.latest is not None:
+            self.ghost.reset(self.master.latest.q)
+        if self.ghost.started or self.master.latest is not None:
+            for data in w_raw:
+                try:
+                    w = _wave_dec.decode(data)
+                except (msgspec.DecodeError, msgspec.ValidationError):
+                    self.bad += 1
+                    continue
+                if len(w.wave) == self.info.n_joints:
+                    self.ghost.feed(w.t, w.wave)
+            if self.slave.latest is not None:
+                self.ghost.advance_to(self.slave.latest.t)
+
+        if m_raw or s_raw or stats_raw or w_raw:
+            if (
+                self.master.latest is not None
+                and len(self.master.latest.q) != self.info.n_joints
+                and self.fixed_info is None
+            ):
+                self.info = RigInfo.guess(len(self.master.latest.q), self.info.rate_hz)
+                self._new_run()
+            self.last_data = now
+            self.seen_any = True
+
+    def take_frame_stats(self) -> tuple[int, int]:
+        """(delivered, dropped) since the previous call (for the loss flash and the chart shading)."""
+        if self.stats is None or self.stats_prev is None:
+            return 0, 0
+        d = self.stats.delivered - self.stats_prev.delivered, self.stats.dropped - self.stats_prev.dropped
+        self.stats_prev = self.stats
+        if d[0] < 0 or d[1] < 0:  # counters reset (operator reset, new run)
+            return 0, 0
+        return d
+
+    def status(self, now: float | None = None) -> str:
+        """``waiting`` (nothing seen yet), ``live`` (data within STALE_S), or ``stopped``."""
+        now = time.monotonic() if now is None else now
+        if not self.seen_any:
+            return "waiting"
+        return "live" if now - self.last_data < STALE_S else "stopped"
+
+    def ghost_q(self) -> np.ndarray | None:
+        return self.ghost.q if self.ghost.started else None
+
+    def close(self) -> None:
+        for s in (*self._subs.values(), *self._cb_subs):
+            s.undeclare()
+        self._token.undeclare()

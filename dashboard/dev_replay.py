@@ -1,0 +1,125 @@
+"""Replay a ``teleop sim`` MCAP log onto Zenoh at real time: a stand-in rig for dashboard work.
+
+    python -m dashboard.dev_replay run.mcap --rig demo --listen tcp/127.0.0.1:7447 [--loop]
+
+Publishes every logged topic under ``teleop/<rig>/...`` at its rig time, plus what a live rig adds:
+``epoch`` (1 Hz), ``channel/settings`` (1 Hz, from the logged stats) and the liveliness tokens
+``alive/master``, ``alive/slave``, ``alive/channel``. It ignores ``channel/set`` and ``operator``:
+a replay cannot react, so use the real rig to test controls.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from mcap.reader import make_reader
+
+from shared.bus import Publisher, add_zenoh_arguments, open_session
+from shared.messages import encode
+
+SKIP = ("master/wave", "slave/wave")  # nothing on the dashboard uses them; halves the traffic
+
+
+def _sigterm(_sig: int, _frame: Any) -> None:
+    sys.exit(0)
+
+
+def replay_once(session: Any, path: Path, rig: str, speed: float, stop_after_s: float | None) -> None:
+    pubs: dict[str, Any] = {}
+    epoch_ns = time.time_ns()
+    t_wall0 = time.perf_counter()
+    next_meta = 0.0
+    last_stats: dict[str, Any] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for _schema, channel, message in reader.iter_messages(log_time_order=True):
+            name = channel.topic.split("/", 2)[2]
+            if name in SKIP:
+                continue
+            t_rig = message.log_time / 1e9
+            if stop_after_s is not None and t_rig > stop_after_s:
+                return
+            wait = t_rig / speed - (time.perf_counter() - t_wall0)
+            if wait > 0.002:
+                time.sleep(wait)
+            if t_rig >= next_meta:
+                next_meta = t_rig + 1.0
+                session.put(
+                    f"teleop/{rig}/epoch",
+                    encode({"epoch_ns": epoch_ns, "rate_hz": 1000.0, "n_joints": _n_joints(path)}),
+                )
+                if last_stats:
+                    loss = {k: last_stats[k] for k in ("model", "apply", "rate", "period_s") if k in last_stats}
+                    session.put(
+                        f"teleop/{rig}/channel/settings",
+                        encode(
+                            {
+                                "t": t_rig,
+                                "ok": True,
+                                "error": "",
+                                "id": "",
+                                "loss": loss,
+                                "delay_s": last_stats.get("delay_s", 0.0),
+                                "jitter_s": 0.0,
+                            }
+                        ),
+                    )
+            if name == "channel/stats":
+                last_stats = json.loads(message.data)
+            pub = pubs.get(name)
+            if pub is None:
+                pub = pubs[name] = Publisher(session, f"teleop/{rig}/{name}")
+            pub.put(message.data)
+
+
+_nj_cache: dict[Path, int] = {}
+
+
+def _n_joints(path: Path) -> int:
+    if path not in _nj_cache:
+        with open(path, "rb") as f:
+            for _s, _c, m in make_reader(f).iter_messages(topics=None):
+                d = json.loads(m.data)
+                if "q" in d:
+                    _nj_cache[path] = len(d["q"])
+                    break
+            else:
+                _nj_cache[path] = 1
+    return _nj_cache[path]
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m dashboard.dev_replay", description=__doc__.split("\n\n")[0])
+    p.add_argument("log", type=Path, help="MCAP log written by `teleop sim ... --log`")
+    p.add_argument("--loop", action="store_true", help="start again at the end (a new epoch each time)")
+    p.add_argument("--speed", type=float, default=1.0, help="replay speed factor (default 1)")
+    p.add_argument("--stop-after", type=float, metavar="S", help="stop each pass at this rig time")
+    add_zenoh_arguments(p)
+    args = p.parse_args(argv)
+    signal.signal(signal.SIGTERM, _sigterm)
+    session = open_session(args)
+    tokens = [
+        session.liveliness().declare_token(f"teleop/{args.rig}/alive/{role}") for role in ("master", "slave", "channel")
+    ]
+    try:
+        while True:
+            replay_once(session, args.log, args.rig, args.speed, args.stop_after)
+            if not args.loop:
+                break
+    except KeyboardInterrupt:
+        pass
+    finally:
+        for tok in tokens:
+            tok.undeclare()
+        session.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

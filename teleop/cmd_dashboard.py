@@ -1,0 +1,45 @@
+"""``teleop dashboard [--rig NAME] [--port 8080] [--host 127.0.0.1]``: the live Viser dashboard."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from shared.bus import add_zenoh_arguments
+
+    p.add_argument("--port", type=int, default=8080, help="HTTP port of the page (default: 8080)")
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to serve on (default: 127.0.0.1, this machine only; 0.0.0.0 for all)",
+    )
+    p.add_argument(
+        "--scenario",
+        metavar="TOML",
+        help="the rig's scenario, for the geometry, gains and environment drawn (default: guessed "
+        "from the rig's epoch message)",
+    )
+    p.add_argument(
+        "--set",
+        metavar="KEY=VALUE",
+        action="append",
+        default=[],
+        help="override a field of --scenario, as the rig's processes were (repeatable)",
+    )
+    p.add_argument("--rate-hz", type=float, default=30.0, help="scene update rate (default: 30)")
+    p.add_argument(
+        "--chart-hz",
+        type=float,
+        default=2.0,
+        help="chart refresh rate (default: 2; each refresh re-sends the 15 s window, and browsers without a "
+        "GPU spend most of their time on it)",
+    )
+    p.add_argument("--duration", type=float, metavar="S", help="exit after this many seconds (for benchmarks)")
+    add_zenoh_arguments(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    from dashboard.app import run as run_dashboard
+
+    return run_dashboard(args)

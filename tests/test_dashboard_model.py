@@ -1,0 +1,148 @@
+"""The dashboard's pure part (dashboard.model, dashboard.scene.spring_points): the ghost against the
+offline simulator, the loss level, the rolling buffers, the arm's kinematics against shared.robots."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from dashboard.model import ImpliedMaster, Percentile, RigInfo, Trace, loss_level
+from dashboard.scene import spring_points
+from shared import robots
+from shared.config import RobotCfg, Scenario
+from shared.sim import SimResult, simulate
+
+BASE = """
+[run]
+duration_s = 12.0
+rate_hz = 1000
+[robot]
+model = "mass"
+[master]
+q0 = [0.0]
+[slave]
+q0 = [0.5]
+[control]
+b = 1.2
+lam = 1.0
+[operator]
+kind = "sine"
+amplitude = 1.0
+frequency_hz = 0.4
+[environment]
+kind = "msd"
+damping = 1.0
+stiffness = 2.0
+"""
+
+
+def ghost_error(res: SimResult, info: RigInfo, window: tuple[float, float] | None = None) -> float:
+    """max |q* − q_m| over the run (or a time window), feeding the packets the slave received."""
+    g = ImpliedMaster(info)
+    g.reset(res.q_m[0])
+    tr = res.to_slave
+    err = []
+    for k in range(len(res.t)):
+        if tr.delivered[k]:
+            g.feed(float(res.t[k]), tr.factor[k] * res.u_m[k])
+        else:
+            g.advance_to(float(res.t[k]))
+        t = float(res.t[k])
+        if window is None or window[0] <= t < window[1]:
+            err.append(abs(float(g.q[0] - res.q_m[k, 0])))
+    return max(err)
+
+
+def test_ghost_is_the_master_without_loss(load_toml: Callable[..., Scenario]) -> None:
+    """No loss, no delay: the implied position follows q_m to O(dt); with the wrong b it does not."""
+    s = load_toml(BASE)
+    res = simulate(s)
+    info = RigInfo.from_scenario(s)
+    amplitude = float(np.ptp(res.q_m))
+    assert amplitude > 0.3
+    assert ghost_error(res, info) < 1e-3 * amplitude
+    assert ghost_error(res, replace(info, b=4 * info.b)) > 0.1 * amplitude  # the check can fail
+
+
+def test_ghost_departs_from_the_master_in_a_loss_window(load_toml: Callable[..., Scenario]) -> None:
+    """Pulse loss (u_s = 0 for α = 0.5 s every 5 s): the slave's picture of the master falls behind in
+    the window, while before the first window it is exact."""
+    s = load_toml(BASE + '[channel.loss]\nmodel = "pulse"\nperiod_s = 5.0\nrate = 0.1\nphase_s = 3.0\n')
+    res = simulate(s)
+    info = RigInfo.from_scenario(s)
+    amplitude = float(np.ptp(res.q_m))
+    assert ghost_error(res, info, (0.0, 3.0)) < 1e-3 * amplitude
+    assert ghost_error(res, info, (3.0, 3.5)) > 0.02 * amplitude
+
+
+def test_ghost_fills_gaps_like_the_slave() -> None:
+    """Dropped packets: ``zero`` uses r* = 0 after one tick, ``hold`` keeps the last r*."""
+    info = RigInfo(b=2.0, lam=0.0, rate_hz=100.0)
+    u = [1.0]  # r* = √(2/b)·u = 1
+    for policy, expected in (("zero", 0.01), ("hold", 0.10)):
+        g = ImpliedMaster(replace(info, on_missing=policy))
+        g.reset([0.0])
+        g.feed(0.0, u)
+        g.feed(0.10, [0.0])  # nine packets lost in between
+        assert g.q[0] == pytest.approx(expected), policy
+
+
+def test_ghost_restarts_when_rig_time_goes_back() -> None:
+    g = ImpliedMaster(RigInfo())
+    g.reset([0.0])
+    g.feed(50.0, [1.0])
+    g.feed(50.5, [1.0])
+    q_before = float(g.q[0])
+    g.feed(0.1, [1.0])  # a new run
+    assert g.t == 0.1 and float(g.q[0]) == q_before  # no integration across the restart
+
+
+@given(st.floats(-math.pi, math.pi), st.floats(-math.pi, math.pi))
+def test_arm_kinematics_match_the_robot_model(q1: float, q2: float) -> None:
+    info = RigInfo.guess(2)
+    _elbow, tip = info.elbow_and_tip(np.array([q1, q2]))
+    p = robots.params(RobotCfg(model="planar2r"))
+    x = robots.forward(p, np.array([q1, q2]))
+    assert tip == pytest.approx((float(x[0]), float(x[1])), abs=1e-12)
+
+
+def test_loss_level() -> None:
+    assert loss_level(100, 0, 1.0, 1.0) == 0.0
+    assert loss_level(75, 25, 1.0, 1.0) == pytest.approx(0.25)  # drop mode: fraction dropped
+    assert loss_level(100, 0, 0.0, 1.0) == 1.0  # scale mode, a pulse window towards the slave
+    assert loss_level(100, 0, 1.13, 0.9) == pytest.approx(0.1)  # Gibbs overshoot is not loss
+    assert loss_level(100, 0, -0.4, 1.0) == 1.0  # the paper's series flips the sign: nothing passes
+    assert loss_level(0, 0, 1.0, 1.0) == 0.0  # no packets this frame
+
+
+def test_trace_keeps_the_window_in_order() -> None:
+    tr = Trace(2, capacity=8)
+    for i in range(20):
+        tr.append(0.5 * i, [i, -i])
+    t, y = tr.arrays(window_s=2.0)
+    assert t.tolist() == [7.5, 8.0, 8.5, 9.0, 9.5]
+    assert y[0].tolist() == [15, 16, 17, 18, 19] and y[1].tolist() == [-15, -16, -17, -18, -19]
+    tr.clear()
+    assert tr.arrays(2.0)[0].size == 0 and tr.last_t is None
+
+
+def test_percentile() -> None:
+    p = Percentile(100)
+    assert p.p(99) is None
+    for v in range(1000):
+        p.add(float(v))
+    assert p.p(0) == 900.0 and p.p(100) == 999.0
+
+
+def test_spring_points_run_from_a_to_b() -> None:
+    pts = spring_points((0.0, 0.0, 0.0), (2.0, 0.0, 0.0), coils=5, width=0.1)
+    assert pts.shape == (12, 2, 3)
+    assert np.allclose(pts[0, 0], (0, 0, 0)) and np.allclose(pts[-1, 1], (2, 0, 0))
+    assert np.allclose(pts[1:, 0], pts[:-1, 1])  # one connected line
+    assert np.abs(pts[..., 2]).max() == pytest.approx(0.1)  # the zig-zag is across the axis
