@@ -11,6 +11,7 @@ log the recorder writes): p50, p99 and misses (≥ 1 ms late) per 10k ticks; the
 (% of one core, psutil, over the same window) and its threads' share; the browser's CPU.
 
     python bench/bench_dashboard.py [--scenario paper_loss2] [--duration 20] [--runs none,dashboard,browser]
+                                    [--set run.rate_hz=250] [--out FILE]
 
 Run it on a quiet machine (``uptime``): it refuses to start above ``--max-load`` unless ``--force``.
 Results: ``bench/results/dashboard.json`` and a table on stdout.
@@ -121,6 +122,7 @@ def one_run(kind: str, args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
         str(log),
         "--port",
         str(port),
+        *[f"--set={x}" for x in args.set],
     ]
     if kind == "none":
         argv.append("--no-dashboard")
@@ -202,7 +204,10 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--scenario", default="paper_loss2")
     p.add_argument("--duration", type=float, default=20.0, help="rig time per run (s)")
-    p.add_argument("--runs", default="none,dashboard,browser")
+    p.add_argument("--runs", default="none,dashboard,browser", help="runs in order (repeat a name to repeat it)")
+    p.add_argument(
+        "--set", metavar="KEY=VALUE", action="append", default=[], help="scenario override, e.g. run.rate_hz=250"
+    )
     p.add_argument("--max-load", type=float, default=1.5)
     p.add_argument("--force", action="store_true")
     p.add_argument("--out", type=Path, default=RESULTS / "dashboard.json")
@@ -214,6 +219,7 @@ def main() -> int:
     results = {
         "load_avg_1m_before": round(load, 2),
         "scenario": args.scenario,
+        "set": args.set,
         "duration_s": args.duration,
         "cpus": os.cpu_count(),
         "runs": [],

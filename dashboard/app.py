@@ -44,21 +44,20 @@ class Dashboard:
         self.status_every = max(1, round(scene_hz / status_hz))
         self.window_s = window_s
         self.frames = 0
-        self.frame_time_s = 0.0
         self._loss = 0.0
         self._lossy_until = 0.0
 
         gui = server.gui
         gui.configure_theme(control_width="large", show_share_button=False, brand_color=(50, 120, 220))
         gui.main_panel.dock_right()
-        gui.main_panel.set_width(380)
+        gui.main_panel.set_width(350)
         self.status_md = gui.add_markdown("**waiting for rig …**")
         self.controls = Controls(server, view.publish, view.info.n_task)
         self.scene = RigScene(server, self.controls.hand)
         server.on_client_disconnect(self._on_disconnect)
         self.charts_panel = gui.add_panel()
         self.charts_panel.dock_left()
-        self.charts_panel.set_width(460)
+        self.charts_panel.set_width(420)
         self.charts_tab = self.charts_panel.add_tab("Live charts")
         self.charts: Charts | None = None
         self._built_for: RigInfo | None = None
@@ -187,11 +186,12 @@ class Dashboard:
         lines.append("**processes** " + " · ".join(f"{r} {'✓' if r in alive else '✗'}" for r in roles))
         if v.info.source != "scenario":
             lines += ["", f"_geometry {v.info.source} (pass --scenario for the real one)_"]
-        if v.events:
+        shown = list(v.events)
+        if shown:
             lines += ["", "**events**"]
             lines += [
                 f"- t={e.get('t', 0):.1f} {e.get('source', '')}: {e.get('event', '')} {e.get('detail', '')}"
-                for e in list(v.events)[-3:]
+                for e in shown[-3:]
             ]
         return "\n".join(lines)
 

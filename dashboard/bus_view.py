@@ -16,13 +16,13 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import msgspec
 import numpy as np
 
-from dashboard.model import ImpliedMaster, Percentile, RigInfo
+from dashboard.model import ImpliedMaster, Percentile, RigInfo, slave_received_wave
 from shared.bus import send_time_ns
 from shared.messages import encode
 
@@ -35,6 +35,8 @@ class State(msgspec.Struct):
     t: float
     q: list[float]
     qd: list[float] = []
+    r: list[float] = []
+    tau: list[float] = []
     f_ext: list[float] = []
     x: list[float] = []
     seq: int = -1
@@ -133,15 +135,19 @@ class RigView:
         def ring(name: str, n: int) -> Any:
             return session.declare_subscriber(f"{self.prefix}/{name}", zenoh.handlers.RingChannel(n))
 
+        # With the scenario known, the ghost's input is recovered from slave/state
+        # (dashboard.model.slave_received_wave); otherwise it takes every channel/to_slave packet.
+        self.ghost_from_states = info is not None and info.p_slave is not None
         self._subs: dict[str, Any] = {
             "master/state": ring("master/state", 4096),
             "slave/state": ring("slave/state", 4096),
-            "channel/to_slave": ring("channel/to_slave", 4096),
             "channel/settings": ring("channel/settings", 16),
             "epoch": ring("epoch", 8),
             "events": ring("events", 64),
             "recorder/status": ring("recorder/status", 16),
         }
+        if not self.ghost_from_states:
+            self._subs["channel/to_slave"] = ring("channel/to_slave", 4096)
         self._cb_subs = [
             session.declare_subscriber(f"{self.prefix}/channel/stats", self._on_stats),
             session.liveliness().declare_subscriber(f"{self.prefix}/alive/**", self._on_alive, history=True),
@@ -186,13 +192,16 @@ class RigView:
                 return out
             out.append(s.payload.to_bytes())
 
-    def _site(self, site: SiteView, raw: list[bytes], now: float) -> None:
+    def _site(self, site: SiteView, raw: list[bytes], now: float, ghost: ImpliedMaster | None = None) -> None:
+        n = self.info.n_joints
         for data in raw:
             try:
                 st = _state_dec.decode(data)
             except (msgspec.DecodeError, msgspec.ValidationError):
                 self.bad += 1
                 continue
+            if ghost is not None and ghost.started and len(st.q) == len(st.qd) == len(st.r) == len(st.tau) == n:
+                ghost.feed(st.t, slave_received_wave(self.info, st.q, st.qd, st.r, st.tau))
             site.latest = st
             site.count += 1
             site.late_us.add(st.late_us)
@@ -222,9 +231,12 @@ class RigView:
                 continue
             if self.epoch is None or ep.get("epoch_ns") != self.epoch.get("epoch_ns"):
                 self.epoch = ep
+                rate = ep.get("rate_hz")
+                rate_hz = float(rate) if isinstance(rate, int | float) and rate > 0 else self.info.rate_hz
                 if self.fixed_info is None:
-                    n = int(ep.get("n_joints", 1))
-                    self.info = RigInfo.guess(n, float(ep.get("rate_hz", 1000.0)))
+                    self.info = RigInfo.guess(int(ep.get("n_joints", 1)), rate_hz)
+                else:  # the epoch's rate is the rig's; the scenario file may predate a --set
+                    self.info = replace(self.fixed_info, rate_hz=rate_hz)
                 self._new_run()
             self.epoch = ep
         for name, sink in (("channel/settings", "settings"), ("recorder/status", "recorder")):
@@ -242,17 +254,22 @@ class RigView:
             except msgspec.DecodeError:
                 self.bad += 1
                 continue
-            if isinstance(ev, dict):
+            if not isinstance(ev, dict):
+                continue
+            detail = ev.get("detail")
+            kind = detail.get("kind") if ev.get("event") == "operator" and isinstance(detail, dict) else None
+            if kind == "reset":
+                self.ghost = ImpliedMaster(self.info)  # restarts from the master's next state
+            if kind != "handle":  # the master logs every hand move; the panel lists the other events
                 self.events.append(ev)
-                detail = ev.get("detail")
-                if ev.get("event") == "operator" and isinstance(detail, dict) and detail.get("kind") == "reset":
-                    self.ghost = ImpliedMaster(self.info)  # restarts from the master's next state
 
         m_raw = self._drain("master/state")
         s_raw = self._drain("slave/state")
-        w_raw = self._drain("channel/to_slave")
+        w_raw = [] if self.ghost_from_states else self._drain("channel/to_slave")
+        if not self.ghost.started and self.master.latest is not None:
+            self.ghost.reset(self.master.latest.q)
         self._site(self.master, m_raw, now)
-        self._site(self.slave, s_raw, now)
+        self._site(self.slave, s_raw, now, self.ghost if self.ghost_from_states else None)
 
         stats_raw = []
         while self._stats_q:
@@ -271,7 +288,7 @@ class RigView:
 
         if not self.ghost.started and self.master.latest is not None:
             self.ghost.reset(self.master.latest.q)
-        if self.ghost.started or self.master.latest is not None:
+        if self.ghost.started:  # the fallback path: packets, on the sender's time axis
             for data in w_raw:
                 try:
                     w = _wave_dec.decode(data)
@@ -280,8 +297,6 @@ class RigView:
                     continue
                 if len(w.wave) == self.info.n_joints:
                     self.ghost.feed(w.t, w.wave)
-            if self.slave.latest is not None:
-                self.ghost.advance_to(self.slave.latest.t)
 
         if m_raw or s_raw or stats_raw or w_raw:
             if (

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from shared import robots
 from shared.config import Scenario
 
 __all__ = [
@@ -35,6 +36,7 @@ __all__ = [
     "RigInfo",
     "Trace",
     "loss_level",
+    "slave_received_wave",
 ]
 
 Vec = NDArray[np.float64]
@@ -58,6 +60,10 @@ class RigInfo:
     env_damping: float = 0.0
     q0_m: tuple[float, ...] = (0.0,)
     q0_s: tuple[float, ...] = (0.0,)
+    k_s: float = 1.2
+    # shared.robots.params of the slave's robot; known only from a scenario (then the ghost's input
+    # comes from slave/state, see :func:`slave_received_wave`)
+    p_slave: tuple[float, ...] | None = None
     source: str = "default"
 
     @property
@@ -82,6 +88,8 @@ class RigInfo:
             env_damping=s.environment.damping,
             q0_m=s.master.q0,
             q0_s=s.slave.q0,
+            k_s=s.control.k_s,
+            p_slave=tuple(float(x) for x in robots.params(s.slave.robot)),
             source=source,
         )
 
@@ -108,6 +116,29 @@ class RigInfo:
         return elbow, (elbow[0] + self.l2 * c12, elbow[1] + self.l2 * s12)
 
 
+def slave_received_wave(
+    info: RigInfo, q: list[float], qd: list[float], r: list[float], tau: list[float]
+) -> list[float]:
+    """The wave u_s the slave used at a tick, recovered from its published state (DESIGN §1).
+
+    The slave's torque is τ = −λMq̇ − λCq + g + τ̄_s (``shared.robots.feedback_torque`` is the first
+    part) with τ̄_s = F_sd = K_s (r_sd − r_s), and its coupling solves r_sd = (√(2b) u_s + K_s r_s)/(K_s + b).
+    So F_sd = τ − feedback_torque(q, q̇), r_sd = r_s + F_sd/K_s and u_s = ((K_s + b) r_sd − K_s r_s)/√(2b):
+    exactly the wave the slave acted on, after its grace period and ``on_missing`` policy, for any K_s.
+    This lets the dashboard follow the ghost from ``slave/state`` alone instead of also taking every
+    ``channel/to_slave`` packet.
+    """
+    assert info.p_slave is not None
+    fb = robots.feedback_torque(np.asarray(info.p_slave), np.asarray(q), np.asarray(qd), info.lam)
+    k, b = info.k_s, info.b
+    s2b = math.sqrt(2.0 * b)
+    out = []
+    for i in range(len(q)):
+        r_sd = r[i] + (tau[i] - float(fb[i])) / k
+        out.append(((k + b) * r_sd - k * r[i]) / s2b)
+    return out
+
+
 class ImpliedMaster:
     """The ghost: q* with q̇* = r* − λ q*, r* = √(2/b) u_s, integrated over the packets the slave got.
 
@@ -125,7 +156,8 @@ class ImpliedMaster:
         self.scale = math.sqrt(2.0 / info.b)
         self._q = [0.0] * info.n_joints
         self._r = [0.0] * info.n_joints
-        self.t: float | None = None
+        self.t: float | None = None  # rig time of the last packet fed
+        self.ready = False  # has a starting position
         self._decay_dt = math.exp(-self.lam * self.dt_s)
 
     def reset(self, q: Vec | tuple[float, ...] | list[float]) -> None:
@@ -133,6 +165,7 @@ class ImpliedMaster:
         self._q = [float(x) for x in q]
         self._r = [0.0] * len(self._q)
         self.t = None
+        self.ready = True
 
     @property
     def q(self) -> Vec:
@@ -140,7 +173,7 @@ class ImpliedMaster:
 
     @property
     def started(self) -> bool:
-        return self.t is not None
+        return self.ready
 
     def _advance(self, r: list[float], dt: float) -> None:
         if dt <= 0.0:

@@ -36,7 +36,7 @@ Vec = NDArray[np.float64]
 
 MASTER_RGB = (235, 140, 40)
 SLAVE_RGB = (50, 120, 220)
-GHOST_RGB = (160, 200, 255)
+GHOST_RGB = (120, 170, 250)
 STOPPED_RGB = (150, 150, 150)
 LINK_OK = (40, 180, 80)
 LINK_LOST = (235, 40, 40)
@@ -48,8 +48,7 @@ ENV_RGB = (90, 90, 90)
 Z_M, Z_S = 0.55, -0.55
 CART = (0.3, 0.25, 0.2)
 RAIL_HALF = 2.6
-# planar2r layout
-BASE_X = 2.3
+# planar2r layout: the bases sit base_x(info) either side of the origin, so the two workspaces touch
 # initial cameras (position, look-at), chosen so the robots fill the canvas between the two panels
 CAMERA_MASS = ((0.35, -3.9, 1.25), (0.35, 0.0, -0.08))
 CAMERA_FOV_DEG = 75.0  # vertical
@@ -57,9 +56,15 @@ HAND_SCALE = 0.45
 HAND_ABOVE_CART = 0.4
 
 
+def base_x(info: RigInfo) -> float:
+    return info.l1 + info.l2 + 0.2
+
+
 def camera_arm(info: RigInfo) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-    reach = info.l1 + info.l2
-    return (0.45, -1.35 * (BASE_X + reach), 0.9), (0.45, 0.0, 0.0)
+    """Far enough that both workspaces fit the width of a canvas about 0.8 as wide as it is tall."""
+    half_width = base_x(info) + info.l1 + info.l2 + 0.3
+    dist = half_width / (math.tan(math.radians(CAMERA_FOV_DEG) / 2) * 0.8)
+    return (0.0, -dist, 0.15 * dist), (0.0, 0.0, 0.0)
 
 
 @dataclass
@@ -139,6 +144,7 @@ class RigScene:
         self._last = {}
         self._last_pts = {}
         self._visible = {}
+        self._tint: dict[str, list[str]] = {}
         old, self.info = self.info, info
         h = self.h
         if info.model == "mass":
@@ -176,30 +182,50 @@ class RigScene:
         else:
             reach = info.l1 + info.l2
             self._camera(*camera_arm(info), moved=old is None or old.model != info.model)
-            for name, bx, rgb in (("master", -BASE_X, MASTER_RGB), ("slave", BASE_X, SLAVE_RGB)):
-                z0 = np.zeros((2, 2, 3), dtype=np.float32)
-                h[f"{name}_links"] = sc.add_line_segments(f"/rig/{name}_links", z0, rgb, thickness=0.07)
-                h[f"{name}_base"] = sc.add_box(
-                    f"/rig/{name}_base", color=(80, 80, 80), dimensions=(0.3, 0.3, 0.12), position=(bx, 0.0, -0.08)
+            bxs = base_x(info)
+            # Each arm is a kinematic tree (base → link 1 → link 2), so a frame moves it with two
+            # rotations; the ghost is a translucent third arm on the master's base.
+            for name, bx, rgb, opacity, dy in (
+                ("master", -bxs, MASTER_RGB, None, 0.0),
+                ("slave", bxs, SLAVE_RGB, None, 0.0),
+                ("ghost", -bxs, GHOST_RGB, 0.45, 0.06),
+            ):
+                root = f"/rig/{name}_arm"
+                h[f"{name}_arm"] = sc.add_frame(root, show_axes=False, position=(bx, dy, 0.0))
+                h[f"{name}_j1"] = sc.add_frame(f"{root}/j1", show_axes=False)
+                h[f"{name}_j2"] = sc.add_frame(f"{root}/j1/j2", show_axes=False, position=(info.l1, 0.0, 0.0))
+                w = 0.05 if name == "ghost" else 0.07
+                h[f"{name}_link1"] = sc.add_box(
+                    f"{root}/j1/link",
+                    color=rgb,
+                    dimensions=(info.l1, w, w),
+                    position=(info.l1 / 2, 0.0, 0.0),
+                    opacity=opacity,
                 )
-                h[f"{name}_elbow"] = sc.add_icosphere(f"/rig/{name}_elbow", radius=0.08, color=rgb)
-                h[f"{name}_tip"] = sc.add_icosphere(f"/rig/{name}_tip", radius=0.1, color=rgb)
-                h[f"{name}_label"] = sc.add_label(
-                    f"/rig/{name}_label", name, position=(bx - 0.3, 0.0, -0.35), font_screen_scale=1.3
+                h[f"{name}_link2"] = sc.add_box(
+                    f"{root}/j1/j2/link",
+                    color=rgb,
+                    dimensions=(info.l2, w, w),
+                    position=(info.l2 / 2, 0.0, 0.0),
+                    opacity=opacity,
                 )
-            h["master"], h["slave"] = h["master_tip"], h["slave_tip"]
-            z0 = np.zeros((2, 2, 3), dtype=np.float32)
-            h["ghost"] = sc.add_line_segments("/rig/ghost", z0, GHOST_RGB, thickness=0.035)
-            h["ghost_tip"] = sc.add_icosphere("/rig/ghost_tip", radius=0.08, color=GHOST_RGB, opacity=0.6)
+                h[f"{name}_tip"] = sc.add_icosphere(
+                    f"{root}/j1/j2/tip", radius=0.09, color=rgb, opacity=opacity, position=(info.l2, 0.0, 0.0)
+                )
+                if name != "ghost":
+                    sc.add_icosphere(f"{root}/j1/j2/elbow", radius=0.07, color=(70, 70, 70))
+                    sc.add_box(f"{root}/base", color=(80, 80, 80), dimensions=(0.3, 0.3, 0.12), position=(0, 0, -0.08))
+                    sc.add_label(f"{root}/label", name, position=(-0.3, 0.0, -0.35), font_screen_scale=1.3)
+            self._tint = {r: [f"{r}_link1", f"{r}_link2", f"{r}_tip"] for r in ("master", "slave")}
             h["ghost_label"] = sc.add_label(
-                "/rig/ghost_tip/label",
+                "/rig/ghost_arm/j1/j2/tip/label",
                 "slave's view",
                 position=(0.0, 0.0, -0.12),
                 font_screen_scale=0.8,
                 anchor="top-center",
             )
             self._environment_arm(info)
-            hand_pos = (-BASE_X + reach, 0.0, 0.0)
+            hand_pos = (-bxs + reach, 0.0, 0.0)
             axes = (True, False, True)
         h["link"] = sc.add_line_segments("/rig/link", np.zeros((1, 2, 3), dtype=np.float32), LINK_OK, thickness=0.02)
         h["f_h"] = sc.add_line_segments(
@@ -223,7 +249,7 @@ class RigScene:
         hand.on_update(self._hand_event)
         sc.add_icosphere("/hand/knob", radius=0.05, color=HAND_RGB, cast_shadow=False)
         sc.add_label(
-            "/hand/label", "hand (drag)", position=(0.0, 0.0, 0.08), font_screen_scale=0.8, anchor="bottom-center"
+            "/hand/label", "hand (drag)", position=(0.08, 0.0, 0.06), font_screen_scale=0.8, anchor="center-left"
         )
         h["hand"] = hand
         self.hand_dragging = False
@@ -278,7 +304,7 @@ class RigScene:
 
     def _environment_arm(self, info: RigInfo) -> None:
         sc, h = self.server.scene, self.h
-        px = BASE_X + info.env_position[0]
+        px = base_x(info) + info.env_position[0]
         pz = info.env_position[1] if len(info.env_position) > 1 else 0.0
         if info.env_kind == "wall":
             h["env_wall"] = sc.add_box(
@@ -303,7 +329,7 @@ class RigScene:
         x, z = float(position[0]), float(position[2])
         if self.info is None or self.info.model == "mass":
             return [x]
-        return [x + BASE_X, z]
+        return [x + base_x(self.info), z]
 
     def _hand_event(self, event: Any) -> None:
         phase = getattr(event, "phase", "update")
@@ -333,6 +359,13 @@ class RigScene:
             self._last[key] = xyz
             self.h[key].position = xyz
 
+    def _rot(self, key: str, angle: float) -> None:
+        """A joint: rotation by ``angle`` in the x–z plane (about −y, so +angle turns x towards z)."""
+        old = self._last.get(key)
+        if old is None or abs(old[0] - angle) > 1e-4:
+            self._last[key] = (angle, 0.0, 0.0)
+            self.h[key].wxyz = (math.cos(angle / 2), 0.0, -math.sin(angle / 2), 0.0)
+
     def _vis(self, key: str, visible: bool) -> None:
         if self._visible.get(key) != visible:
             self._visible[key] = visible
@@ -361,8 +394,9 @@ class RigScene:
         elif f.loss > 0.05:
             link_rgb = LINK_LOST if int(f.now * 8.0) % 2 == 0 else LINK_LOST_DIM
         self._color("link", link_rgb)
-        self._color("master", STOPPED_RGB if stopped else MASTER_RGB)
-        self._color("slave", STOPPED_RGB if stopped else SLAVE_RGB)
+        for role, rgb in (("master", MASTER_RGB), ("slave", SLAVE_RGB)):
+            for key in self._tint.get(role, [role]):
+                self._color(key, STOPPED_RGB if stopped else rgb)
         if f.q_m is None or f.q_s is None:
             return
         if info.model == "mass":
@@ -392,19 +426,17 @@ class RigScene:
         info = self.info
         assert info is not None and f.q_m is not None and f.q_s is not None
         tips = {}
-        for name, q, bx in (("master", f.q_m, -BASE_X), ("slave", f.q_s, BASE_X)):
-            (ex, ez), (tx, tz) = info.elbow_and_tip(q)
-            self._points(f"{name}_links", _seg((bx, 0, 0), (bx + ex, 0, ez), (bx + tx, 0, tz)))
-            self._pos(f"{name}_elbow", (bx + ex, 0.0, ez))
-            self._pos(f"{name}_tip", (bx + tx, 0.0, tz))
-            tips[name] = (bx + tx, tz)
-        self._vis("ghost", f.ghost is not None)
-        self._vis("ghost_tip", f.ghost is not None)
+        bxs = base_x(info)
+        arms = [("master", f.q_m, -bxs), ("slave", f.q_s, bxs)]
+        self._vis("ghost_arm", f.ghost is not None)
         if f.ghost is not None:
-            (ex, ez), (tx, tz) = info.elbow_and_tip(f.ghost)
-            bx = -BASE_X
-            self._points("ghost", _seg((bx, 0.05, 0), (bx + ex, 0.05, ez), (bx + tx, 0.05, tz)))
-            self._pos("ghost_tip", (bx + tx, 0.05, tz))
+            arms.append(("ghost", f.ghost, -bxs))
+        for name, q, bx in arms:
+            self._rot(f"{name}_j1", float(q[0]))
+            self._rot(f"{name}_j2", float(q[1]))
+            if name != "ghost":
+                _elbow, (tx, tz) = info.elbow_and_tip(q)
+                tips[name] = (bx + tx, tz)
         (mx, mz), (sx, sz) = tips["master"], tips["slave"]
         self._points("link", _seg((mx, 0.0, mz), (sx, 0.0, sz)))
         if "env_spring" in h:

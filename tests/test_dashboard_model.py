@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from dashboard.model import ImpliedMaster, Percentile, RigInfo, Trace, loss_level
+from dashboard.model import ImpliedMaster, Percentile, RigInfo, Trace, loss_level, slave_received_wave
 from dashboard.scene import spring_points
 from shared import robots
 from shared.config import RobotCfg, Scenario
@@ -79,6 +79,89 @@ def test_ghost_departs_from_the_master_in_a_loss_window(load_toml: Callable[...,
     amplitude = float(np.ptp(res.q_m))
     assert ghost_error(res, info, (0.0, 3.0)) < 1e-3 * amplitude
     assert ghost_error(res, info, (3.0, 3.5)) > 0.02 * amplitude
+
+
+ARM = """
+[run]
+duration_s = 3.0
+rate_hz = 1000
+[robot]
+model = "planar2r"
+l1 = 1.0
+l2 = 0.7
+m1 = 1.5
+m2 = 0.8
+gravity = 9.81
+[master]
+q0 = [0.4, 0.8]
+[slave]
+q0 = [0.2, 1.1]
+[control]
+b = 2.0
+lam = 1.5
+k_s = 3.0
+[operator]
+kind = "sine"
+amplitude = [2.0, 1.0]
+frequency_hz = 0.5
+[environment]
+kind = "wall"
+position = [1.2, 0.0]
+stiffness = 100.0
+damping = 2.0
+[channel]
+delay_s = 0.02
+[channel.loss]
+model = "fourier"
+period_s = 1.0
+rate = 0.1
+"""
+
+
+@pytest.mark.parametrize("text", [BASE, ARM], ids=["mass", "planar2r"])
+def test_received_wave_is_recovered_from_the_slave_state(load_toml: Callable[..., Scenario], text: str) -> None:
+    """u_s from (q, q̇, r, τ) of slave/state is the wave the slave used, for the arm with gravity,
+    K_s ≠ b, a delay and |L| > 1 too; a wrong K_s breaks it."""
+    s = load_toml(text)
+    res = simulate(s)
+    info = RigInfo.from_scenario(s)
+    got = np.array(
+        [
+            slave_received_wave(
+                info, res.q_s[k].tolist(), res.qd_s[k].tolist(), res.r_s[k].tolist(), res.tau_s[k].tolist()
+            )
+            for k in range(0, len(res.t), 7)
+        ]
+    )
+    want = res.u_s[::7]
+    assert np.abs(want).max() > 0.1
+    assert np.allclose(got, want, atol=1e-9 * (1 + np.abs(want).max()))
+    wrong = replace(info, k_s=2 * info.k_s)
+    bad = slave_received_wave(
+        wrong, res.q_s[500].tolist(), res.qd_s[500].tolist(), res.r_s[500].tolist(), res.tau_s[500].tolist()
+    )
+    assert not np.allclose(bad, res.u_s[500], atol=1e-3)
+
+
+def test_ghost_from_the_slave_state_is_the_master_one_tick_late(load_toml: Callable[..., Scenario]) -> None:
+    """Fed per slave state (what the dashboard does when it has the scenario): the wave used at tick k
+    was made at k − 1, so q*(t_k) is q_m(t_{k−1}) to O(dt)."""
+    s = load_toml(BASE)
+    res = simulate(s)
+    info = RigInfo.from_scenario(s)
+    g = ImpliedMaster(info)
+    g.reset(res.q_m[0])
+    err = []
+    for k in range(len(res.t)):
+        g.feed(
+            float(res.t[k]),
+            slave_received_wave(
+                info, res.q_s[k].tolist(), res.qd_s[k].tolist(), res.r_s[k].tolist(), res.tau_s[k].tolist()
+            ),
+        )
+        if k > 0:
+            err.append(abs(float(g.q[0] - res.q_m[k - 1, 0])))
+    assert max(err) < 1e-3 * float(np.ptp(res.q_m))
 
 
 def test_ghost_fills_gaps_like_the_slave() -> None:
