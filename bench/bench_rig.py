@@ -138,6 +138,16 @@ def _cpu(procs: dict[str, psutil.Process]) -> dict[str, float]:
     return out
 
 
+def _epoch_from(stderr: Path, up: subprocess.Popen[bytes], deadline: float) -> int:
+    """The rig's epoch, from the master's status line ("new rig, epoch_ns N") in up's output."""
+    while time.monotonic() < deadline and up.poll() is None:
+        text = stderr.read_text(errors="replace")
+        if "epoch_ns " in text:
+            return int(text.split("epoch_ns ", 1)[1].split()[0].strip(",}"))
+        time.sleep(0.1)
+    raise RuntimeError(f"no epoch in {stderr}")
+
+
 def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
     from shared.mcaplog import iter_json
 
@@ -164,6 +174,8 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
         up_argv += ["--port", str(args.port)]
     if args.rt_priority:
         up_argv += ["--rt-priority", str(args.rt_priority)]
+    if args.spin_us is not None:
+        up_argv += ["--spin-us", str(args.spin_us)]
     flag = "1" if args.express else "0"
     env = os.environ | {"TELEOP_EXPRESS": flag, "BASELINE_EXPRESS": flag}
     up_err = open(tmp / "up.stderr", "wb")  # noqa: SIM115 - closed after the run
@@ -225,13 +237,13 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
                     stdout=subprocess.DEVNULL,
                 )
             )
-        time.sleep(3.0)  # t ≈ 2 s (the master starts its rig 1 s after it is up)
+        epoch_ns = _epoch_from(tmp / "up.stderr", up, deadline)
+        t0_ns, t1_ns = epoch_ns + 2_000_000_000, epoch_ns + round((args.duration - 1.0) * 1e9)
+        time.sleep(max(0.0, (t0_ns - time.time_ns()) / 1e9))  # the steady part: t from 2 s to D − 1 s
         kids = _children(up.pid)
         cpu0, w0 = _cpu(kids), time.monotonic()
-        t0_ns = time.time_ns()
-        time.sleep(max(1.0, args.duration - 4.0))
+        time.sleep(max(0.0, (t1_ns - time.time_ns()) / 1e9))
         cpu1, w1 = _cpu(kids), time.monotonic()
-        t1_ns = time.time_ns()
         rc = up.wait(120)
     finally:
         if up.poll() is None:
@@ -265,6 +277,7 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
     late: dict[str, list[float]] = {"master": [], "slave": []}
     seqs: dict[str, list[int]] = {"master": [], "slave": []}
     skipped = {"master": 0, "slave": 0}
+    stopped: dict[str, Any] = {}
     for topic, _lt, _pt, msg in iter_json(log):
         parts = topic.split("/")
         if parts[-1] == "state" and parts[-2] in late and 2.0 <= msg["t"] <= args.duration - 1.0:
@@ -272,6 +285,8 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
             seqs[parts[-2]].append(msg["seq"])
         elif parts[-1] == "events" and msg.get("event") == "skipped ticks" and msg.get("source") in skipped:
             skipped[msg["source"]] += int(msg["detail"]["count"])
+        elif parts[-1] == "events" and msg.get("event") == "stopped":
+            stopped[msg.get("source", "?")] = msg.get("detail")
     for site, values in late.items():
         a = np.array(values)
         seq = np.array(sorted(seqs[site]))
@@ -284,6 +299,8 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
             "misses_per_10k": round(1e4 * float(np.mean(a >= 1000.0)), 2) if a.size else float("nan"),
             "seq_gaps": int(np.sum(np.diff(seq) - 1)) if seq.size > 1 else 0,
             "skipped_ticks": skipped[site],
+            "tick_to_wave_sent_p50_us": (stopped.get(site) or {}).get("wave_sent_p50_us"),
+            "tick_to_wave_sent_p99_us": (stopped.get(site) or {}).get("wave_sent_p99_us"),
         }
     rows = json.loads((tmp / "probe.json").read_text())
     lat = {
@@ -298,6 +315,7 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
         "up_exit": rc,
         "dashboard": bool(args.dashboard),
         "express": bool(args.express),
+        "spin_us": args.spin_us,
         "rt_priority": args.rt_priority,
         "load_before": args.load_before,
         "machine": {"cpus": os.cpu_count()},
@@ -306,6 +324,7 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
         "cpu_percent": cpu,
         "baseline": base,
         "log_dir": str(tmp),
+        "window_ns": [t0_ns, t1_ns],
     }
     if base:
         res["overhead_ratio_p50"] = round(lat["master_to_slave"]["p50_us"] / base["one_way_p50_us"], 2)
@@ -330,6 +349,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--dashboard", action="store_true", help="also run the dashboard (port --port)")
     p.add_argument("--port", type=int, default=18480)
     p.add_argument("--rt-priority", type=int, default=0)
+    p.add_argument("--spin-us", type=float, help="the sites' spin before each deadline (default: theirs, 200)")
     p.add_argument("--express", action="store_true", help="express (unbatched) data path, rig and baseline")
     p.add_argument("--max-load", type=float, default=0.7, help="refuse to start above this 1-min load")
     p.add_argument("--force", action="store_true")

@@ -226,6 +226,7 @@ class _Stats:
 
     def __init__(self, size: int = 1 << 17) -> None:
         self.late = np.zeros(size)
+        self.to_send = np.zeros(size)  # µs from the tick's start to its wave's put returning
         self.n = 0
         self.misses = 0
         self.skipped = 0
@@ -236,8 +237,12 @@ class _Stats:
         if late_us >= 1000.0:
             self.misses += 1
 
+    def sent(self, ns: int) -> None:
+        self.to_send[(self.n - 1) % self.to_send.shape[0]] = ns / 1000.0
+
     def summary(self) -> dict[str, Any]:
         a = self.late[: min(self.n, self.late.shape[0])]
+        b = self.to_send[: a.size]
         if a.size == 0:
             return {"ticks": 0}
         return {
@@ -246,6 +251,8 @@ class _Stats:
             "late_p99_us": round(float(np.percentile(a, 99)), 1),
             "misses": self.misses,
             "skipped": self.skipped,
+            "wave_sent_p50_us": round(float(np.percentile(b, 50)), 1),
+            "wave_sent_p99_us": round(float(np.percentile(b, 99)), 1),
             "cpu_s": round(time.process_time(), 3),
         }
 
@@ -349,6 +356,7 @@ def run_site(args: argparse.Namespace, role: str) -> int:
             q, qd = model.q, model.qd
             tau, wave, r, x, stored = model.step(w, f_task)
             wave_pub.put(encode({"seq": k, "t": t, "wave": wave.tolist()}))
+            stats.sent(time.monotonic_ns() - now)
             if k % state_every == 0:
                 state_pub.put(
                     encode(

@@ -50,7 +50,7 @@ class Ticker:
         self.epoch_ns = epoch_ns
         self.rate_hz = rate_hz
         self.period_ns = 1e9 / rate_hz
-        self.spin_ns = int(spin_us * 1000)
+        self.spin_ns = int(min(spin_us * 1000, 0.4 * self.period_ns))  # at 4 kHz, no more than 100 µs
         self.max_behind = max(1, int(max_behind_s * rate_hz))
         # wall = mono + offset; take the tightest of a few readings.
         best = None

@@ -65,6 +65,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="N",
         help="SCHED_FIFO priority for the sites and the relay, if allowed (default 0: normal)",
     )
+    p.add_argument("--spin-us", type=float, metavar="US", help="the sites' spin before each deadline (default 200)")
     p.add_argument(
         "--start-timeout",
         type=float,
@@ -153,6 +154,7 @@ def run(args: argparse.Namespace) -> int:
     ep = {r: free_endpoint() for r in ("channel", "slave", "master", "recorder")}
     dur = ["--duration", repr(args.duration)] if args.duration is not None else []
     rt = ["--rt-priority", str(args.rt_priority)] if args.rt_priority else []
+    spin = ["--spin-us", repr(args.spin_us)] if args.spin_us is not None else []
 
     def bus(role: str) -> list[str]:
         """Listen on its own endpoint; connect to the router and to every other process (a full mesh:
@@ -168,13 +170,13 @@ def run(args: argparse.Namespace) -> int:
         children["router"] = Child("router", [*py, "router", "--listen", router_ep, *common])
     children["recorder"] = Child("recorder", [*py, "record", "--log", str(log), *common, *bus("recorder")])
     children["channel"] = Child("channel", [*py, "channel", str(scen), *sets, *dur, *rt, *common, *bus("channel")])
-    children["slave"] = Child("slave", [*py, "slave", str(scen), *sets, *dur, *rt, *common, *bus("slave")])
+    children["slave"] = Child("slave", [*py, "slave", str(scen), *sets, *dur, *rt, *spin, *common, *bus("slave")])
     if dashboard:
         argv = [*py, "dashboard", "--port", str(args.port), *common, "--connect", router_ep]
         if _dashboard_takes("--scenario"):
             argv += ["--scenario", str(scen)]
         children["dashboard"] = Child("dashboard", argv)
-    children["master"] = Child("master", [*py, "master", str(scen), *sets, *dur, *rt, *common, *bus("master")])
+    children["master"] = Child("master", [*py, "master", str(scen), *sets, *dur, *rt, *spin, *common, *bus("master")])
 
     say(
         "up",
