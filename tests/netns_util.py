@@ -275,7 +275,7 @@ def _tagged(tag: str) -> Any:
             return _Tag(tag, loader.construct_sequence(node, deep=True))
         if isinstance(node, yaml.MappingNode):
             return _Tag(tag, loader.construct_mapping(node, deep=True))
-        return _Tag(tag, loader.construct_scalar(node))  # type: ignore[arg-type]
+        return _Tag(tag, loader.construct_scalar(node))  # type: ignore[arg-type, unused-ignore]
 
     return construct
 
