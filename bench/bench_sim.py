@@ -338,6 +338,20 @@ def _table(metrics: dict[str, Any], comparisons: dict[str, Any], baseline: dict[
     return "\n".join(lines)
 
 
+def markdown(result: dict[str, Any]) -> str:
+    """The results table of docs/performance.md (from a results file written with --baseline)."""
+    base = result.get("baseline", {}).get("metrics", {})
+    rows = ["| what | unit | before | after | speed-up | p |", "|---|---|---:|---:|---:|---:|"]
+    for name, m in result["metrics"].items():
+        unit, what, _hib = METRICS[name]
+        c = result["comparisons"].get(name, {})
+        before = _fmt(base[name]["median"], unit) if name in base else ""
+        speedup = f"{c['speedup']:.2f}×" if "speedup" in c else ""
+        p = f"{c['p_value']:.3f}" if "p_value" in c else ""
+        rows.append(f"| {what} (`{name}`) | {unit} | {before} | {_fmt(m['median'], unit)} | {speedup} | {p} |")
+    return "\n".join(rows)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--repeats", type=int, default=5, help="repeats per measurement (default 5)")
@@ -347,10 +361,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-stream", action="store_true", help="skip the per-message reference writer")
     p.add_argument("--no-cli", action="store_true", help="skip the `teleop sim` subprocess")
     p.add_argument("--out", type=Path, help="results file (default bench/results/sim.json; none with --quick)")
+    p.add_argument(
+        "--markdown", type=Path, metavar="RESULTS", help="print RESULTS (a results file) as a markdown table"
+    )
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--warm-up-only", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--tmp", type=Path, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.markdown:
+        print(markdown(json.loads(args.markdown.read_text())))
+        return 0
     if args.quick:
         args.repeats, args.duration = 1, 0.3
 
