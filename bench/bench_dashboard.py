@@ -4,7 +4,9 @@
 1. ``none``: ``--no-dashboard``;
 2. ``dashboard``: the dashboard ``teleop up`` starts, no page open;
 3. ``browser``: the same with a headless Chromium page open on it for the whole run (Debian's
-   ``/usr/bin/chromium`` with software GL; the page renders the scene and charts as a person's would).
+   ``/usr/bin/chromium`` with software GL; the page renders the scene and charts as a person's would);
+4. ``browser-nice`` (optional): the same with the browser at nice 19 — a stand-in for a browser on
+   another machine, which a 2-core host running the whole rig cannot offer.
 
 For each: each site's ``late_us`` over the steady part (rig time 3 s to the end − 1 s, from the MCAP
 log the recorder writes): p50, p99 and misses (≥ 1 ms late) per 10k ticks; the dashboard process's CPU
@@ -143,7 +145,7 @@ def one_run(kind: str, args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
             time.sleep(0.2)
         t_up = time.monotonic()
         browser: list[psutil.Process] = []
-        if kind == "browser":
+        if kind.startswith("browser"):
             from playwright.sync_api import sync_playwright
 
             pw = sync_playwright().start()
@@ -158,6 +160,9 @@ def one_run(kind: str, args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
             page.goto(f"http://127.0.0.1:{port}")
             browser = psutil.Process(os.getpid()).children(recursive=True)
             browser = [b for b in browser if "chrom" in b.name().lower()]
+            if kind == "browser-nice":  # the page competes for the CPU only with what the rig leaves
+                for b in browser:
+                    b.nice(19)
         # The steady window: rig t in [3, duration − 1] ≈ wall [t_up + 3 − startup, ...]; measure CPU over
         # the middle of the run (the master starts last, t = 0 about 1 s after "all processes are up").
         time.sleep(max(0.0, 4.0 - (time.monotonic() - t_up)))

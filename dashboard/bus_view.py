@@ -148,6 +148,9 @@ class RigView:
         }
         if not self.ghost_from_states:
             self._subs["channel/to_slave"] = ring("channel/to_slave", 4096)
+        else:  # load the compiled feedback law now, not in the first frame with data (~0.3 s)
+            z = [0.0] * self.info.n_joints
+            slave_received_wave(self.info, z, z, z, z)
         self._cb_subs = [
             session.declare_subscriber(f"{self.prefix}/channel/stats", self._on_stats),
             session.liveliness().declare_subscriber(f"{self.prefix}/alive/**", self._on_alive, history=True),
@@ -258,8 +261,10 @@ class RigView:
                 continue
             detail = ev.get("detail")
             kind = detail.get("kind") if ev.get("event") == "operator" and isinstance(detail, dict) else None
-            if kind == "reset":
-                self.ghost = ImpliedMaster(self.info)  # restarts from the master's next state
+            if kind == "reset":  # both sites return to q0: so does the slave's picture of the master
+                self.ghost = ImpliedMaster(self.info)
+                if len(self.info.q0_m) == self.info.n_joints:
+                    self.ghost.reset(self.info.q0_m)
             if kind != "handle":  # the master logs every hand move; the panel lists the other events
                 self.events.append(ev)
 

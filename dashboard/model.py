@@ -21,7 +21,6 @@ K_m ≠ b the received wave also carries the reflected v_m and this is only an a
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -248,21 +247,25 @@ class Trace:
 
 
 class Percentile:
-    """The last ``size`` values of one quantity; p(q) over them (None when empty)."""
+    """The last ``size`` values of one quantity (a numpy ring); p(q) over them (None when empty)."""
 
     def __init__(self, size: int) -> None:
-        self.values: deque[float] = deque(maxlen=size)
+        self._buf = np.zeros(size)
+        self._n = 0
+        self._i = 0
 
     def add(self, v: float) -> None:
-        self.values.append(v)
+        self._buf[self._i] = v
+        self._i = (self._i + 1) % self._buf.size
+        self._n = min(self._n + 1, self._buf.size)
 
     def clear(self) -> None:
-        self.values.clear()
+        self._n = self._i = 0
 
     def p(self, q: float) -> float | None:
-        if not self.values:
+        if self._n == 0:
             return None
-        return float(np.percentile(np.fromiter(self.values, dtype=np.float64), q))
+        return float(np.percentile(self._buf[: self._n], q))
 
 
 def loss_level(d_delivered: int, d_dropped: int, level: float, level_to_master: float) -> float:
