@@ -7,8 +7,10 @@ Subscribes to ``master/wave`` and ``slave/wave`` and publishes ``channel/to_slav
 Packets are handled on arrival (a Zenoh callback): one that is due — with no delay, every packet — is
 forwarded at once; a delayed one waits in a heap and goes out at the start of its release tick, from
 the relay's own tick loop (plain sleep to absolute deadlines: ±100 µs is well inside the tick of
-slack the release time leaves). The loop's other work (stats, settings, epoch) runs half a tick later,
-away from the moment the sites' packets arrive. A lock keeps the callbacks and the loop apart.
+slack the release time leaves). The loop's other work (stats, settings, epoch) runs every
+``rate_hz / stats_hz`` ticks, half a tick after the tick start, away from the moment the sites'
+packets arrive; without delay the loop wakes only for that (100 Hz). A lock keeps the callbacks and
+the loop apart.
 
 Runtime settings: a JSON object on ``teleop/<rig>/channel/set`` (put, or a query whose payload is the
 object; the query is answered with the resulting settings) with any of the ``[channel.loss]`` keys,
@@ -182,29 +184,33 @@ def run(args: argparse.Namespace) -> int:
         stats_every = max(1, round(s.run.rate_hz / s.live.stats_hz))
         settings_every = max(1, round(s.run.rate_hz))
         reported_bad = 0
+        last_settings = -1
         while not stop:
-            with lock:
-                due_now = bool(core.heap) and core.heap[0].release <= k
-            if due_now:  # a held packet is due at the start of tick k: be there
-                ticker.wait(k, stop)
+            # Wake only when needed: at the start of each tick that has a held packet due (none
+            # without delay), and every stats_every ticks, half a tick after the tick start (away from
+            # when the sites' packets arrive and their callbacks need the interpreter), for the rest.
+            h = -(-k // stats_every) * stats_every  # the next housekeeping tick, ≥ k
+            while not stop:
                 with lock:
-                    for d, payload in core.due(k):
+                    nxt = core.heap[0].release if core.heap else None
+                if nxt is None or nxt > h:
+                    break
+                ticker.wait(nxt, stop)
+                with lock:
+                    for d, payload in core.due(max(nxt, ticker.current_tick())):
                         pubs[d].put(payload)
-            # Everything else half a tick later, away from the tick start, when the sites' packets
-            # arrive and their callbacks need the interpreter.
-            ticker.wait(k, stop, phase=0.5)
+            ticker.wait(h, stop, phase=0.5)
             if stop:
                 break
-            t = k * dt
+            t = h * dt
             if args.duration is not None and t >= args.duration:
                 break
             with lock:
-                for d, payload in core.due(k):
+                for d, payload in core.due(h):
                     pubs[d].put(payload)
-                stats = core.stats(t) if k % stats_every == 0 else None
+                stats = core.stats(t)
                 core.prefetch()
-            if stats is not None:
-                stats_pub.put(encode(stats))
+            stats_pub.put(encode(stats))
             # Settings, operator, epoch: between packets, applied from the next one on.
             for smp in set_sub.drain():
                 _apply(settings, core, lock, _decode(smp.payload.to_bytes()), t, settings_pub, events)
@@ -214,7 +220,8 @@ def run(args: argparse.Namespace) -> int:
                     settings, core, lock, _decode(pl.to_bytes()) if pl is not None else None, t, settings_pub, events
                 )
                 query.reply(bus.key("channel/set"), encode(msg))
-            if k % settings_every == 0:
+            if h // settings_every != last_settings:
+                last_settings = h // settings_every
                 settings_pub.put(encode(settings.message(t, True, "", None)))
             for smp in op_sub.drain():
                 d_ = _decode(smp.payload.to_bytes())
@@ -236,7 +243,7 @@ def run(args: argparse.Namespace) -> int:
                 t, "bad packets", {"count": core.bad + watch.bad, "reason": core.last_bad}
             ):
                 reported_bad = core.bad + watch.bad
-            k, _skipped = ticker.next(k)
+            k = max(h + 1, ticker.current_tick())  # a relay that fell behind just carries on
         with lock:
             core.settle()
             summary = {
@@ -247,7 +254,7 @@ def run(args: argparse.Namespace) -> int:
                 "in_flight": len(core.heap),
                 "energy": core.energy,
             }
-        events.emit(k * dt, "stopped", summary)
+        events.emit(ticker.current_tick() * dt, "stopped", summary)
         return 0
     finally:
         bus.close()

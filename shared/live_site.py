@@ -309,6 +309,7 @@ def run_site(args: argparse.Namespace, role: str) -> int:
         events.emit(k * dt, "started", {"tick": k, "epoch_ns": epoch.epoch_ns, "scheduling": sched})
         duration = args.duration
         state_every = s.live.state_every
+        poll_every = max(1, round(s.run.rate_hz / 100.0))
         bad_seen = {"rx": 0, "operator": 0, "epoch": 0}
         peer_was: bool | None = None
         gc.collect()
@@ -326,7 +327,8 @@ def run_site(args: argparse.Namespace, role: str) -> int:
             for smp in rx_sub.drain():
                 rx.offer(smp.payload.to_bytes(), k, now)
             used, used_t, w, peer_ok = rx.take(k, now)
-            for smp in op_sub.drain():
+            rare = k % poll_every == 0  # the seldom-used keys are polled at 100 Hz
+            for smp in op_sub.drain() if rare else ():
                 try:
                     cmd = parse_command(smp.payload.to_bytes(), model.m)
                 except BadCommand as e:
@@ -378,7 +380,8 @@ def run_site(args: argparse.Namespace, role: str) -> int:
                     )
                 )
             # Housekeeping after the time-critical part.
-            service.poll()
+            if rare:
+                service.poll()
             if peer_ok != peer_was:
                 if peer_ok:
                     events.emit(t, "peer ok" if peer_was is None else "peer resumed", {"rx_seq": rx.newest_seen})
@@ -390,7 +393,7 @@ def run_site(args: argparse.Namespace, role: str) -> int:
                 t, "bad packets", {"key": rx_sub.key, "count": rx.counts["bad"], "reason": rx.last_bad}
             ):
                 bad_seen["rx"] = rx.counts["bad"]
-            if watch is not None:
+            if watch is not None and rare:
                 new_epoch = watch.poll()
                 if watch.bad != bad_seen["epoch"] and events.rate_limited(
                     t, "bad epoch messages", {"count": watch.bad}

@@ -28,6 +28,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_zenoh_arguments(p)
 
 
+RING = 1 << 16  # samples held between two takes: ~10 s of a 1 kHz rig
+
+
 def log_path(args: argparse.Namespace) -> Path:
     if args.log:
         return Path(args.log)
@@ -55,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"cannot write {path}: {e}") from None
     bus = Bus(args, "recorder")
     try:
-        sub = bus.subscribe("**", rec.on_sample)
+        sub = bus.ring("**", RING)
         events = bus.events(quiet=args.quiet)
         status = bus.publisher("recorder/status")
         bus.alive()
@@ -63,8 +66,8 @@ def run(args: argparse.Namespace) -> int:
             say("recorder", f"recording teleop/{args.rig}/** to {path}")
         reported = 0
         next_status = 0.0
-        while not stop.wait(0.02):
-            rec.pump()
+        while not stop.wait(0.005):
+            rec.pump(sub.drain())
             if time.monotonic() >= next_status:  # 1 Hz, for the dashboard: which file, how much
                 next_status = time.monotonic() + 1.0
                 status.put_obj(
@@ -81,6 +84,7 @@ def run(args: argparse.Namespace) -> int:
                 rec.rig_time(), "bad payloads", {"count": n_bad, "topics": dict(rec.bad)}
             ):
                 reported = n_bad
+        rec.pump(sub.drain())  # what arrived before the stop
         sub.undeclare()
     finally:
         try:

@@ -1,11 +1,12 @@
 """The recorder (``teleop record``) and log recovery (``teleop recover``).
 
-Recording: one subscriber on ``teleop/<rig>/**`` appends (topic, receipt time, payload, attachment) to a
-queue from Zenoh's thread; the main thread writes them to MCAP (:class:`shared.mcaplog.LogWriter`:
-zstd chunks, one JSON Schema per topic). ``log_time`` is the receipt time (wall-clock ns),
-``publish_time`` the sender's wall clock from the put's attachment (:mod:`shared.bus`), or the receipt
-time if it has none. Payloads that are not a JSON object are counted and not written (the file's
-channels promise JSON). The writer flushes — closes its chunk and writes it out — every
+Recording: one subscriber on ``teleop/<rig>/**`` with a Rust-side ring (64k samples, ~10 s of a 1 kHz
+rig; no Python runs on Zenoh's threads, so nothing contends with the writer); the main thread takes
+what it holds every 5 ms and writes it to MCAP (:class:`shared.mcaplog.LogWriter`: zstd chunks, one
+JSON Schema per topic). ``log_time`` is when the recorder took the message (wall-clock ns, within a
+few ms of its arrival), ``publish_time`` the sender's wall clock from the put's attachment
+(:mod:`shared.bus`), or ``log_time`` if it has none. Payloads that are not a JSON object are counted
+and not written (the file's channels promise JSON). The writer flushes — closes its chunk and writes it out — every
 ``flush_s`` (0.5 s): a killed recorder loses at most that much, and ``recover`` gets the rest back.
 
 Recovery: an MCAP file whose writer never called ``finish()`` has no summary or footer, but every
@@ -16,7 +17,8 @@ metadata) chunk by chunk, stops at the first truncated or corrupt one, and write
 from __future__ import annotations
 
 import time
-from collections import Counter, deque
+from collections import Counter
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,56 +36,54 @@ __all__ = ["Recorder", "RecoverReport", "recover"]
 
 
 class Recorder:
-    """Queue from the subscriber's callback, write from the owner's thread (``pump``)."""
+    """Writes what the subscriber's ring holds, from the owner's thread (``pump``)."""
 
     def __init__(self, path: str | Path, metadata: dict[str, str] | None = None, flush_s: float = 0.5) -> None:
         self.writer = LogWriter(path, metadata=metadata)
         self.path = Path(path)
         self.flush_s = flush_s
-        self._queue: deque[tuple[str, int, bytes, Any]] = deque()
         self._next_flush = time.monotonic() + flush_s
         self.counts: Counter[str] = Counter()
         self.bad: Counter[str] = Counter()
         self._decoder = msgspec.json.Decoder()
         self.epoch_ns: int | None = None  # the rig's, once an announcement went by (for rig time)
 
-    def on_sample(self, sample: Any) -> None:
-        """Zenoh callback: stamp and queue, nothing else (it runs on Zenoh's thread)."""
-        self._queue.append((str(sample.key_expr), time.time_ns(), sample.payload.to_bytes(), sample.attachment))
-
-    def pump(self) -> int:
-        """Write everything queued so far; flush if due. Returns the number written."""
+    def pump(self, samples: Iterable[Any]) -> int:
+        """Write these Zenoh samples (log_time: now, as each is taken); flush if due. Returns the
+        number written."""
         n = 0
-        q = self._queue
-        while q:
-            topic, log_ns, data, att = q.popleft()
-            try:
-                ok = isinstance(self._decoder.decode(data), dict)
-            except msgspec.DecodeError:
-                ok = False
-            if not ok:
-                self.bad[topic] += 1
-                continue
-            if topic.endswith("/epoch"):
-                ep = parse_epoch(data)
-                if ep is not None:
-                    self.epoch_ns = ep.epoch_ns
-            pub_ns = send_time_ns(att)
-            self.writer.write(topic, data, log_ns, pub_ns if pub_ns is not None else log_ns)
-            self.counts[topic] += 1
-            n += 1
+        for sample in samples:
+            if self.write(str(sample.key_expr), time.time_ns(), sample.payload.to_bytes(), sample.attachment):
+                n += 1
         now = time.monotonic()
         if now >= self._next_flush:
             self.writer.flush()
             self._next_flush = now + self.flush_s
         return n
 
+    def write(self, topic: str, log_ns: int, data: bytes, attachment: Any) -> bool:
+        """One message; False (and counted in ``bad``) if it is not a JSON object."""
+        try:
+            ok = isinstance(self._decoder.decode(data), dict)
+        except msgspec.DecodeError:
+            ok = False
+        if not ok:
+            self.bad[topic] += 1
+            return False
+        if topic.endswith("/epoch"):
+            ep = parse_epoch(data)
+            if ep is not None:
+                self.epoch_ns = ep.epoch_ns
+        pub_ns = send_time_ns(attachment)
+        self.writer.write(topic, data, log_ns, pub_ns if pub_ns is not None else log_ns)
+        self.counts[topic] += 1
+        return True
+
     def rig_time(self) -> float:
         """Rig time now (s), or 0 before the first epoch announcement."""
         return (time.time_ns() - self.epoch_ns) / 1e9 if self.epoch_ns is not None else 0.0
 
     def close(self) -> None:
-        self.pump()
         self.writer.close()
 
 
