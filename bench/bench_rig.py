@@ -1,22 +1,24 @@
 """Benchmark of the whole live rig on this machine: ``teleop up`` (router, relay, master, slave, recorder;
-``--dashboard`` adds the dashboard) at ``--rate-hz``, plus, in the same run, the bare-Zenoh baseline
-(:mod:`bench_zenoh_baseline`) so the stack's latency overhead is a ratio.
+``--dashboard`` adds the dashboard) at ``--rate-hz``, then, in the same run, the bare-Zenoh baseline
+(``bench_zenoh_baseline.py``) so the stack's latency overhead is a ratio.
 
-    python bench/bench_rig.py [--rates 1000,2000,4000] [--duration 30] [--baseline concurrent|after|none]
+    python bench/bench_rig.py [--rates 1000,2000,4000] [--duration 30] [--rt-priority 10] [--spin-us 50]
 
-Measured per rate, over the steady part of the run (t from 2 s to the end − 1 s):
+Measured per rate, over the steady part of the run (rig time 2 s to the end − 1 s):
 
 - each site's ``late_us`` (how late its tick started; from the log): p50, p99, misses (≥ 1 ms late) per
-  10k ticks, and ticks skipped (a site more than 1 s behind);
+  10k ticks, ticks skipped (a site more than 1 s behind), and the time from the tick's start to its
+  wave's put (the site's own summary);
 - one-way latency master → relay → slave (and back) from timestamps: a probe process subscribed to
-  ``channel/to_slave`` (the slave's key, on the same host) stamps each packet on arrival; the master's
-  send time is the put's attachment on ``master/wave`` (same host clock). The relay's own send stamp
-  splits the path into its two hops;
+  ``channel/to_slave`` and ``channel/to_master`` (the sites' keys, on the same host) stamps each packet
+  on arrival; the relay's attachment carries the origin site's send stamp and its own (same host
+  clock), so the path splits into its two hops;
 - CPU per process (psutil, % of one core);
-- the baseline's one-way latency, and the ratio rig / baseline.
+- the baseline's one-way latency (run right after the rig, ``--baseline after``; ``concurrent`` runs it
+  alongside, which loads the machine with three more 1 kHz processes), and the ratio rig / baseline.
 
 Run it when the machine is quiet (``uptime``): it refuses to start above a load of ``--max-load``
-unless ``--force``. Results: ``bench/results/rig_<rate>hz.json``, and a summary on stdout.
+unless ``--force``. Results: ``bench/results/rig_<rate>hz[_tag].json``, and a summary on stdout.
 """
 
 from __future__ import annotations
@@ -39,12 +41,13 @@ import psutil
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 RESULTS = HERE / "results"
-STAMP = struct.Struct("<q")
+STAMP2 = struct.Struct("<qq")
 ROLES = ("router", "recorder", "channel", "slave", "master", "dashboard")
 
 
 def probe(args: argparse.Namespace) -> int:
-    """Subscribe to the rig's wave keys and stamp every arrival (callback: nothing else)."""
+    """Subscribe to the relay's outputs and stamp every arrival (callback: nothing else). The relay's
+    attachment carries its own send stamp and the origin site's, so this is all the probe needs."""
     import zenoh
 
     stop = [False]
@@ -59,22 +62,22 @@ def probe(args: argparse.Namespace) -> int:
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("connect/endpoints", json.dumps(args.connect))
     conf.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
-    rows: dict[str, list[tuple[int, int, int]]] = {}
+    rows: dict[str, list[tuple[int, int, int, int]]] = {}
     s = zenoh.open(conf)
     try:
         subs = []
-        for name in ("master/wave", "slave/wave", "channel/to_slave", "channel/to_master"):
-            out: list[tuple[int, int, int]] = []
+        for name in ("channel/to_slave", "channel/to_master"):
+            out: list[tuple[int, int, int, int]] = []
             rows[name] = out
 
-            def cb(sample: Any, out: list[tuple[int, int, int]] = out) -> None:
+            def cb(sample: Any, out: list[tuple[int, int, int, int]] = out) -> None:
                 now = time.time_ns()
                 att = sample.attachment
-                sent = STAMP.unpack(att.to_bytes())[0] if att is not None else 0
+                relay_sent, origin_sent = STAMP2.unpack(att.to_bytes()) if att is not None else (0, 0)
                 b = sample.payload.to_bytes()
                 i = b.find(b'"seq":')
                 j = b.find(b",", i)
-                out.append((int(b[i + 6 : j]), sent, now))
+                out.append((int(b[i + 6 : j]), origin_sent, relay_sent, now))
 
             subs.append(s.declare_subscriber(f"teleop/{args.rig}/{name}", cb))
         while not stop[0]:
@@ -91,16 +94,13 @@ def _pct(a: np.ndarray, q: float) -> float:
     return round(float(np.percentile(a, q)), 1) if a.size else float("nan")
 
 
-def _latency(rows: dict[str, list[list[int]]], src: str, dst: str, t0_ns: int, t1_ns: int) -> dict[str, Any]:
-    """src's send stamp → the relay's send stamp → the probe's arrival on dst, per seq (µs)."""
-    sent = {r[0]: r[1] for r in rows[src]}
+def _latency(rows: dict[str, list[list[int]]], dst: str, t0_ns: int, t1_ns: int) -> dict[str, Any]:
+    """Origin site's send stamp → the relay's send stamp → the probe's arrival, per packet (µs)."""
     a, h1 = [], []
-    for seq, relay_sent, arrived in rows[dst]:
-        s = sent.get(seq)
-        if s is None or not t0_ns <= s <= t1_ns:
-            continue
-        a.append(arrived - s)
-        h1.append(relay_sent - s)
+    for _seq, origin, relay_sent, arrived in rows[dst]:
+        if origin and t0_ns <= origin <= t1_ns:
+            a.append(arrived - origin)
+            h1.append(relay_sent - origin)
     one = np.array(a) / 1000.0
     hop = np.array(h1) / 1000.0
     return {
@@ -304,8 +304,8 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
         }
     rows = json.loads((tmp / "probe.json").read_text())
     lat = {
-        "master_to_slave": _latency(rows, "master/wave", "channel/to_slave", t0_ns, t1_ns),
-        "slave_to_master": _latency(rows, "slave/wave", "channel/to_master", t0_ns, t1_ns),
+        "master_to_slave": _latency(rows, "channel/to_slave", t0_ns, t1_ns),
+        "slave_to_master": _latency(rows, "channel/to_master", t0_ns, t1_ns),
     }
     base = json.loads(base_out.read_text()) if base_out.exists() else None
     res: dict[str, Any] = {
@@ -345,7 +345,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rates", default="1000", help="comma-separated rates in Hz (default 1000)")
     p.add_argument("--duration", type=float, default=30.0, help="seconds of rig time per rate (default 30)")
     p.add_argument("--scenario", default="paper_loss2")
-    p.add_argument("--baseline", choices=("concurrent", "after", "none"), default="concurrent")
+    p.add_argument("--baseline", choices=("concurrent", "after", "none"), default="after")
     p.add_argument("--dashboard", action="store_true", help="also run the dashboard (port --port)")
     p.add_argument("--port", type=int, default=18480)
     p.add_argument("--rt-priority", type=int, default=0)

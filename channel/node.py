@@ -31,7 +31,7 @@ from typing import Any
 import msgspec
 
 from channel.relay import DIRECTIONS, RelayCore
-from shared.bus import Bus, StopFlag, say
+from shared.bus import Bus, StopFlag, say, send_time_ns
 from shared.config import ConfigError, LossCfg, Scenario, apply_overrides, load_raw, parse_scenario
 from shared.epoch import EpochService, EpochWatch, wait_for_epoch
 from shared.loss import TO_MASTER, TO_SLAVE
@@ -169,10 +169,11 @@ def run(args: argparse.Namespace) -> int:
 
             def callback(sample: Any) -> None:
                 data = sample.payload.to_bytes()
+                origin = send_time_ns(sample.attachment) or 0
                 tick = clock["ticker"].current_tick()
                 with lock:
-                    for d, payload in core.receive(direction, data, tick):
-                        pub_for[d].put(payload)
+                    for d, payload, t0 in core.receive(direction, data, tick, origin):
+                        pub_for[d].put(payload, t0 or None)
 
             return callback
 
@@ -197,8 +198,8 @@ def run(args: argparse.Namespace) -> int:
                     break
                 ticker.wait(nxt, stop)
                 with lock:
-                    for d, payload in core.due(max(nxt, ticker.current_tick())):
-                        pubs[d].put(payload)
+                    for d, payload, t0 in core.due(max(nxt, ticker.current_tick())):
+                        pubs[d].put(payload, t0 or None)
             ticker.wait(h, stop, phase=0.5)
             if stop:
                 break
@@ -206,8 +207,8 @@ def run(args: argparse.Namespace) -> int:
             if args.duration is not None and t >= args.duration:
                 break
             with lock:
-                for d, payload in core.due(h):
-                    pubs[d].put(payload)
+                for d, payload, t0 in core.due(h):
+                    pubs[d].put(payload, t0 or None)
                 stats = core.stats(t)
                 core.prefetch()
             stats_pub.put(encode(stats))

@@ -129,6 +129,7 @@ class _Held:
     payload: bytes = field(compare=False)
     wave_in: list[float] = field(compare=False)
     factor: float = field(compare=False)
+    origin_ns: int = field(compare=False, default=0)
 
 
 class RelayCore:
@@ -178,9 +179,10 @@ class RelayCore:
         self.bad += 1
         self.last_bad = why
 
-    def receive(self, direction: int, data: bytes, now_tick: int) -> list[tuple[int, bytes]]:
-        """Take one packet from a site; returns what to publish now, in order: (direction, payload) of
-        every held packet that is due, then this one if it is due too (else it waits in the queue)."""
+    def receive(self, direction: int, data: bytes, now_tick: int, origin_ns: int = 0) -> list[tuple[int, bytes, int]]:
+        """Take one packet from a site (``origin_ns``: its sender's stamp, passed on); returns what to
+        publish now, in order: (direction, payload, origin_ns) of every held packet that is due, then
+        this one if it is due too (else it waits in the queue)."""
         pkt = decode_wave(data, self.n)
         if pkt is None:
             self._bad("malformed payload")
@@ -210,10 +212,10 @@ class RelayCore:
         if release <= now_tick:
             ready = self.due(now_tick) if self.heap else []
             self._book(pkt.wave, factor)
-            ready.append((direction, payload))
+            ready.append((direction, payload, origin_ns))
             return ready
         self._order += 1
-        heapq.heappush(self.heap, _Held(release, self._order, direction, payload, pkt.wave, factor))
+        heapq.heappush(self.heap, _Held(release, self._order, direction, payload, pkt.wave, factor, origin_ns))
         return []
 
     def _book(self, wave_in: list[float], factor: float) -> None:
@@ -235,13 +237,13 @@ class RelayCore:
             self._out_waves.clear()
             self._out_factors.clear()
 
-    def due(self, now_tick: int) -> list[tuple[int, bytes]]:
-        """(direction, payload) of every held packet whose release tick has come, in release order."""
+    def due(self, now_tick: int) -> list[tuple[int, bytes, int]]:
+        """(direction, payload, origin_ns) of every held packet whose release tick has come, in order."""
         out = []
         while self.heap and self.heap[0].release <= now_tick:
             h = heapq.heappop(self.heap)
             self._book(h.wave_in, h.factor)
-            out.append((h.direction, h.payload))
+            out.append((h.direction, h.payload, h.origin_ns))
         return out
 
     def stats(self, t: float) -> dict[str, Any]:

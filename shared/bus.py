@@ -8,7 +8,8 @@ authentication, access control, anything Zenoh accepts); the flags are merged on
 multicast scouting is always off (it does not work in containers and makes loopback tests flaky).
 
 Timestamps: every put carries an 8-byte attachment, the sender's wall clock in ns at the put
-(little-endian int64). The recorder uses it as MCAP ``publish_time``; latency is measured from it.
+(little-endian int64); the relay adds a second one, the origin site's stamp of the packet it forwards.
+The recorder uses the first as MCAP ``publish_time``; latency is measured from them.
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ __all__ = [
     "free_port",
     "make_config",
     "open_session",
+    "origin_time_ns",
     "say",
     "send_time_ns",
 ]
@@ -52,6 +54,7 @@ __all__ = [
 ROLES = ("master", "slave", "channel", "recorder", "dashboard", "router", "up")
 _RIG_RE = re.compile(r"^[A-Za-z0-9_\-]+$")
 _STAMP = struct.Struct("<q")
+_STAMP2 = struct.Struct("<qq")
 TX_QUEUE_BATCHES = 16
 # Express (one message per batch) would skip batching, but an idle link sends a batch at once anyway,
 # and on a busy machine express messages fill the queue's slots and get dropped: measured, a starved
@@ -169,9 +172,18 @@ def send_time_ns(attachment: zenoh.ZBytes | None) -> int | None:
     if attachment is None:
         return None
     b = attachment.to_bytes()
-    if len(b) != _STAMP.size:
+    if len(b) not in (_STAMP.size, _STAMP2.size):
         return None
-    return int(_STAMP.unpack(b)[0])
+    return int(_STAMP.unpack_from(b)[0])
+
+
+def origin_time_ns(attachment: zenoh.ZBytes | None) -> int | None:
+    """For a packet the relay forwarded: when its origin (the site) sent it (the attachment's second
+    stamp), or None."""
+    if attachment is None:
+        return None
+    b = attachment.to_bytes()
+    return int(_STAMP2.unpack(b)[1]) if len(b) == _STAMP2.size else None
 
 
 class Publisher:
@@ -189,8 +201,13 @@ class Publisher:
             self._pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP)
         self.key = key
 
-    def put(self, payload: bytes) -> None:
-        self._pub.put(payload, attachment=_STAMP.pack(time.time_ns()))
+    def put(self, payload: bytes, origin_ns: int | None = None) -> None:
+        """Put, stamped with now; a relay passes the origin's stamp too, so every hop of a packet can be
+        timed from any subscriber (attachment: now, or (now, origin), int64 ns)."""
+        if origin_ns is None:
+            self._pub.put(payload, attachment=_STAMP.pack(time.time_ns()))
+        else:
+            self._pub.put(payload, attachment=_STAMP2.pack(time.time_ns(), origin_ns))
 
     def put_obj(self, obj: dict[str, Any]) -> None:
         self.put(encode(obj))

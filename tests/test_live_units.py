@@ -50,8 +50,8 @@ def test_relay_core_is_the_simulators_channel(sets: list[str]) -> None:
     sent = {TO_SLAVE: res.u_m, TO_MASTER: res.v_s}
     released: dict[int, list[tuple[int, int, float, list[float]]]] = {TO_SLAVE: [], TO_MASTER: []}
 
-    def take(tick: int, out: list[tuple[int, bytes]]) -> None:
-        for d, payload in out:
+    def take(tick: int, out: list[tuple[int, bytes, int]]) -> None:
+        for d, payload, _origin in out:
             pkt = decode_wave(payload, s.n_joints)
             assert pkt is not None
             released[d].append((pkt.seq, tick, pkt.L, pkt.wave))
