@@ -2,7 +2,7 @@
 ``--dashboard`` adds the dashboard) at ``--rate-hz``, then, in the same run, the bare-Zenoh baseline
 (``bench_zenoh_baseline.py``) so the stack's latency overhead is a ratio.
 
-    python bench/bench_rig.py [--rates 1000,2000,4000] [--duration 30] [--rt-priority 10] [--spin-us 50]
+    python bench/bench_rig.py [--rates 1000,2000,4000] [--duration 30] [--rt-priority 10|0] [--spin-us 50]
 
 Measured per rate, over the steady part of the run (rig time 2 s to the end − 1 s):
 
@@ -57,6 +57,10 @@ def probe(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
+    if args.rt_priority:  # like the sites: the probe stands in for the slave's receiving side
+        from shared.ticker import set_realtime
+
+        set_realtime(args.rt_priority)
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')
     conf.insert_json5("scouting/multicast/enabled", "false")
@@ -172,8 +176,7 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
         up_argv.append("--no-dashboard")
     else:
         up_argv += ["--port", str(args.port)]
-    if args.rt_priority:
-        up_argv += ["--rt-priority", str(args.rt_priority)]
+    up_argv += ["--rt-priority", str(args.rt_priority)]  # explicit: up's own default is 10
     if args.spin_us is not None:
         up_argv += ["--spin-us", str(args.spin_us)]
     flag = "1" if args.express else "0"
@@ -208,6 +211,8 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
                     relay_ep,
                     "--out",
                     str(probe_out),
+                    "--rt-priority",
+                    str(args.rt_priority),
                 ],
                 cwd=REPO,
                 env=env,
@@ -340,6 +345,7 @@ def main(argv: list[str] | None = None) -> int:
         pp.add_argument("--rig", required=True)
         pp.add_argument("--connect", action="append", default=[])
         pp.add_argument("--out", required=True)
+        pp.add_argument("--rt-priority", type=int, default=0)
         return probe(pp.parse_args(argv[1:]))
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--rates", default="1000", help="comma-separated rates in Hz (default 1000)")
@@ -348,7 +354,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--baseline", choices=("concurrent", "after", "none"), default="after")
     p.add_argument("--dashboard", action="store_true", help="also run the dashboard (port --port)")
     p.add_argument("--port", type=int, default=18480)
-    p.add_argument("--rt-priority", type=int, default=0)
+    p.add_argument("--rt-priority", type=int, default=10, help="SCHED_FIFO for sites and relay (0: normal)")
     p.add_argument("--spin-us", type=float, help="the sites' spin before each deadline (default: theirs, 200)")
     p.add_argument("--express", action="store_true", help="express (unbatched) data path, rig and baseline")
     p.add_argument("--max-load", type=float, default=0.7, help="refuse to start above this 1-min load")

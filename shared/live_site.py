@@ -199,9 +199,9 @@ def add_site_arguments(p: argparse.ArgumentParser, role: str) -> None:
     p.add_argument(
         "--spin-us",
         type=float,
-        default=200.0,
+        default=50.0,
         metavar="US",
-        help="spin this long before each deadline instead of sleeping (default 200)",
+        help="spin this long before each deadline instead of sleeping (default 50)",
     )
     p.add_argument(
         "--rt-priority",

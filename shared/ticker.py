@@ -3,7 +3,9 @@
 Tick k is due at ``epoch_ns + k·period`` (wall clock, shared by every process of the rig, see
 :mod:`shared.epoch`). The epoch is mapped once onto the monotonic clock, so a wall-clock step during
 a run does not move the deadlines. Waiting sleeps until ``spin_us`` before the deadline and then
-spins: on these machines a plain sleep starts ~60–100 µs late, sleep + 200 µs of spin ≈ 1 µs (NOTES.md).
+spins: a plain sleep starts ~15–100 µs late here (timer slack shortened to 10 µs), sleep + 50 µs of
+spin ≈ 1 µs when the core is free. Spinning longer (NOTES.md's 200 µs) bought nothing in the whole rig:
+two spinning sites took the CPU the relay and recorder need, and misses went up (docs/live.md).
 
 A tick is never skipped while the process is less than ``max_behind_s`` (1 s) behind: late ticks run
 back to back (so senders' ``seq`` has no gaps and the simulated robot stays on the simulator's grid);
@@ -46,7 +48,7 @@ def set_realtime(priority: int) -> str:
 class Ticker:
     """Deadlines of tick k on the rig axis; ``wait(k)`` returns how late tick k started, in ns."""
 
-    def __init__(self, epoch_ns: int, rate_hz: float, spin_us: float = 200.0, max_behind_s: float = 1.0) -> None:
+    def __init__(self, epoch_ns: int, rate_hz: float, spin_us: float = 50.0, max_behind_s: float = 1.0) -> None:
         self.epoch_ns = epoch_ns
         self.rate_hz = rate_hz
         self.period_ns = 1e9 / rate_hz

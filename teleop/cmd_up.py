@@ -61,11 +61,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--rt-priority",
         type=int,
-        default=0,
+        default=10,
         metavar="N",
-        help="SCHED_FIFO priority for the sites and the relay, if allowed (default 0: normal)",
+        help="SCHED_FIFO priority for the sites and the relay where allowed (default 10; 0: normal scheduling)",
     )
-    p.add_argument("--spin-us", type=float, metavar="US", help="the sites' spin before each deadline (default 200)")
+    p.add_argument("--spin-us", type=float, metavar="US", help="the sites' spin before each deadline (default 50)")
     p.add_argument(
         "--start-timeout",
         type=float,
@@ -151,9 +151,11 @@ def run(args: argparse.Namespace) -> int:
     common = ["--rig", rig] + (["--zenoh-config", args.zenoh_config] if args.zenoh_config else [])
     sets = [f"--set={x}" for x in args.set]
     router_ep = args.router or args.router_listen or free_endpoint()
-    ep = {r: free_endpoint() for r in ("channel", "slave", "master", "recorder")}
+    # The master starts seconds after the others: it listens on a port the kernel picks when it opens
+    # (a port chosen now could be taken by then) and connects to everyone; nobody needs its address.
+    ep = {r: free_endpoint() for r in ("channel", "slave", "recorder")} | {"master": "tcp/127.0.0.1:0"}
     dur = ["--duration", repr(args.duration)] if args.duration is not None else []
-    rt = ["--rt-priority", str(args.rt_priority)] if args.rt_priority else []
+    rt = ["--rt-priority", str(args.rt_priority)]
     spin = ["--spin-us", repr(args.spin_us)] if args.spin_us is not None else []
 
     def bus(role: str) -> list[str]:
@@ -161,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
         each pair is linked as soon as the second of the two opens, so no link appears mid-run)."""
         out = ["--listen", ep[role], "--connect", router_ep]
         for other, e in ep.items():
-            if other != role:
+            if other not in (role, "master"):
                 out += ["--connect", e]
         return out
 
