@@ -3,6 +3,7 @@ with SIGKILL and restarted, a recorder is killed and its file recovered."""
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import time
@@ -11,6 +12,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import zenoh
 
 from tests.live_util import (
     TELEOP,
@@ -36,6 +38,18 @@ WATCHDOG_S = 0.05
 def _start(r: Rig, role: str, name: str, router: str, ep: dict[str, str]) -> Proc:
     rate = f"--set=run.rate_hz={RATE_HZ}"
     return r.start(role, role, "paper_loss2", rate, "--rig", name, *mesh(ep, role, router))
+
+
+def _query(router: str, key: str, payload: str) -> dict[str, Any]:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", json.dumps([router]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    with zenoh.open(conf) as z:
+        replies = [r.ok.payload.to_bytes() for r in z.get(key, payload=payload, timeout=5.0) if r.ok]
+    assert len(replies) == 1, replies
+    out: dict[str, Any] = json.loads(replies[0])
+    return out
 
 
 def _rig_t(epoch_ns: int) -> float:
@@ -119,7 +133,15 @@ def test_kill_restart_relay_master_slave_and_recorder(tmp_path: Path) -> None:
         time.sleep(1.5)
 
         assert "joined the running rig" in master.stderr(), master.stderr()
-        marks["stop"] = _rig_t(epoch_ns)
+        marks["stop"] = _rig_t(epoch_ns)  # (the coupling checks end here)
+
+        # 5. A loss change at run time, through the queryable: answered, applied, logged.
+        change = {"model": "bernoulli", "apply": "drop", "p": 0.3, "id": "f5"}
+        marks["change_from"] = _rig_t(epoch_ns)
+        reply = _query(router, f"teleop/{name}/channel/set", json.dumps(change))
+        assert reply["ok"] is True and reply["id"] == "f5" and reply["loss"]["model"] == "bernoulli", reply
+        marks["change"] = _rig_t(epoch_ns)
+        time.sleep(1.0)
         rcs = {
             p.name: p.stop(sig, 30)
             for p, sig in ((master, signal.SIGTERM), (slave, signal.SIGINT), (chan, signal.SIGTERM))
@@ -160,6 +182,17 @@ def test_kill_restart_relay_master_slave_and_recorder(tmp_path: Path) -> None:
     for st in (m, s):
         tail = (st["t"] > marks["stop"] - 0.6) & (st["t"] < marks["stop"] - 0.1)
         assert not st["gone"][tail].any() and np.mean(st["rx"][tail] >= 0) > 0.8  # coupled again
+
+    # 5. The loss change took effect and is in the log.
+    changed = events(log, name, "channel", "settings changed")
+    assert len(changed) == 1 and changed[0]["detail"]["request"]["id"] == "f5"
+    stats = payloads(log, f"teleop/{name}/channel/stats")
+    before = [x for x in stats if x["t"] < marks["change_from"] - 0.2]
+    after = [x for x in stats if x["t"] > marks["change"] + 0.3]
+    assert before[-1]["model"] == "pulse" and after[-1]["model"] == "bernoulli"
+    dropped = after[-1]["dropped"] - after[0]["dropped"]
+    decided = dropped + after[-1]["delivered"] - after[0]["delivered"]
+    assert 0.15 < dropped / decided < 0.45, (dropped, decided)
 
     # 2. The killed recorder's file: all but (about) the last second comes back.
     out = subprocess.run(
