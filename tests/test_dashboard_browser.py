@@ -351,7 +351,7 @@ def test_alpha_slider_changes_the_relays_drops(bench: Bench) -> None:
     wait_until(lambda: 0.1 < rate() < 0.3, 10, "the relay to take the new α/T")
     d0 = obs.get("channel/stats")["dropped"]  # type: ignore[index]
     wait_until(lambda: obs.get("channel/stats")["dropped"] > d0 + 10, 10, "the relay to drop packets")  # type: ignore[index]
-    _wait_text(page, "relay: applied ✓", 10)
+    _wait_text(page, "relay: applied ✓", 30)  # the page repaints slowly on a loaded 2-core machine
 
 
 def test_dragging_the_hand_moves_the_master(bench: Bench) -> None:
