@@ -3,8 +3,6 @@ figure scenarios are what docs/figures.md says they are and behave as it says (D
 
 from __future__ import annotations
 
-import os
-import signal
 import subprocess
 from pathlib import Path
 from typing import Any
@@ -17,28 +15,13 @@ from shared.loss import loss_form
 from shared.sim import SimResult, simulate
 from teleop.cmd_figures import FIGURES
 from teleop.scenarios import DIR
+from tests.cli_util import teleop as run_teleop
 
-ROOT = Path(__file__).resolve().parents[1]
-TELEOP = str(ROOT / ".venv" / "bin" / "teleop")
 ALL = ["sim1", "sim2", "sim3", "sim4", "sim5", "sim6", "sim7", "forms"]
 
 
 def teleop(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess[str]:
-    p = subprocess.Popen(
-        [TELEOP, *args],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        start_new_session=True,
-    )
-    try:
-        out, err = p.communicate(timeout=timeout)
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait()
-    return subprocess.CompletedProcess(p.args, p.returncode, out, err)
+    return run_teleop(*args, timeout=timeout)
 
 
 def assert_real_png(path: Path) -> None:

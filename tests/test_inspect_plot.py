@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import signal
 import subprocess
 from pathlib import Path
 from typing import Any
@@ -16,9 +15,8 @@ import pytest
 
 from shared.mcaplog import LogWriter
 from shared.messages import encode, topics
+from tests.cli_util import teleop as run_teleop
 
-ROOT = Path(__file__).resolve().parents[1]
-TELEOP = str(ROOT / ".venv" / "bin" / "teleop")
 SUMMARY_KEYS = (
     "duration_s",
     "ticks",
@@ -35,23 +33,7 @@ SUMMARY_KEYS = (
 
 
 def teleop(*args: str, timeout: float = 120.0, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
-    """Run the real CLI in its own session; killed by PID if it outlives the timeout."""
-    p = subprocess.Popen(
-        [TELEOP, *args],
-        cwd=ROOT,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        start_new_session=True,
-    )
-    try:
-        out, err = p.communicate(timeout=timeout)
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait()
-    return subprocess.CompletedProcess(p.args, p.returncode, out, err)
+    return run_teleop(*args, timeout=timeout, env=env)
 
 
 def ok(*args: str, env: dict[str, str] | None = None) -> str:

@@ -1,0 +1,31 @@
+"""Run the real ``teleop`` command from tests: its own session, killed by PID if it outlives the timeout."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+TELEOP = str(ROOT / ".venv" / "bin" / "teleop")
+
+
+def teleop(*args: str, timeout: float = 120.0, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    """Run ``teleop ARGS...`` in the repo root and return its exit code and output."""
+    p = subprocess.Popen(
+        [TELEOP, *args],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        out, err = p.communicate(timeout=timeout)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+    return subprocess.CompletedProcess(p.args, p.returncode, out, err)
