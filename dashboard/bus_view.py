@@ -120,6 +120,7 @@ class RigView:
         self.stats: Stats | None = None
         self.stats_prev: Stats | None = None
         self.settings: dict[str, Any] | None = None
+        self.reply: dict[str, Any] | None = None  # the relay's newest answer to a request (has an ``id``)
         self.epoch: dict[str, Any] | None = None
         self.recorder: dict[str, Any] | None = None
         self.events: deque[dict[str, Any]] = deque(maxlen=6)
@@ -251,6 +252,8 @@ class RigView:
                     continue
                 if isinstance(d, dict):
                     setattr(self, sink, d)
+                    if sink == "settings" and d.get("id") is not None:  # the 1 Hz broadcast must not hide it
+                        self.reply = d
         for data in self._drain("events"):
             try:
                 ev = _any_dec.decode(data)

@@ -95,7 +95,7 @@ class Controls:
     # ------------------------------------------------------------ incoming
 
     def mirror(self, settings: dict[str, Any]) -> None:
-        """Show the relay's current settings (and its answer to our last request)."""
+        """Show the relay's current settings in the widgets."""
         loss = settings.get("loss", {})
         if not isinstance(loss, dict):
             return
@@ -110,12 +110,16 @@ class Controls:
         d = settings.get("delay_s")
         if isinstance(d, int | float):
             self.delay.value = min(max(float(d) * 1000.0, self.delay.min), self.delay.max)
-        sid = settings.get("id", "")
+
+    def answer(self, reply: dict[str, Any]) -> None:
+        """Show the relay's answer (a ``channel/settings`` message carrying an ``id``) if it answers our
+        newest request."""
+        sid = reply.get("id", "")
         with self._lock:
             mine = self.last_request is not None and sid == self.last_request.get("id")
         if mine:
-            ok = settings.get("ok", True)
-            text = "relay: applied ✓" if ok else f"relay: rejected — {settings.get('error', '')}"
+            ok = reply.get("ok", True)
+            text = "relay: applied ✓" if ok else f"relay: rejected — {reply.get('error', '')}"
             if text != self.last_reply:
                 self.last_reply = text
                 self.reply.content = text

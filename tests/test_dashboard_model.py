@@ -4,8 +4,10 @@ offline simulator, the loss level, the rolling buffers, the arm's kinematics aga
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -229,3 +231,49 @@ def test_spring_points_run_from_a_to_b() -> None:
     assert np.allclose(pts[0, 0], (0, 0, 0)) and np.allclose(pts[-1, 1], (2, 0, 0))
     assert np.allclose(pts[1:, 0], pts[:-1, 1])  # one connected line
     assert np.abs(pts[..., 2]).max() == pytest.approx(0.1)  # the zig-zag is across the axis
+
+
+def _peer(listen: str | None = None, connect: str | None = None) -> Any:
+    import json
+
+    import zenoh
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps([listen] if listen else []))
+    conf.insert_json5("connect/endpoints", json.dumps([connect] if connect else []))
+    return zenoh.open(conf)
+
+
+def test_relays_answer_survives_the_broadcast_that_follows_it() -> None:
+    """The relay answers a request on channel/settings and also broadcasts its settings at 1 Hz; when
+    both arrive between two dashboard frames, the answer must still reach the page (it was lost before)."""
+    from dashboard.bus_view import RigView
+    from shared.bus import free_port
+    from shared.messages import encode
+    from tests.live_util import wait_until
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with _peer(listen=endpoint) as a, _peer(connect=endpoint) as b:
+        view = RigView(a, "replyrig")
+        pub = b.declare_publisher("teleop/replyrig/channel/settings")
+        time.sleep(0.5)  # let the subscription reach the other peer
+        base = {"t": 1.0, "ok": True, "error": "", "loss": {"model": "pulse", "rate": 0.2}, "delay_s": 0.0}
+        pub.put(encode(base | {"id": "dashboard-7"}))
+        pub.put(encode(base | {"t": 1.5, "id": None}))
+
+        def both() -> bool:
+            view.poll()
+            return view.settings is not None and view.settings["t"] == 1.5
+
+        wait_until(both, 5, "both settings messages")
+        assert view.reply is not None and view.reply["id"] == "dashboard-7"
+        pub.put(encode(base | {"t": 2.0, "id": "dashboard-8", "ok": False, "error": "rate out of range"}))
+
+        def answered() -> bool:
+            view.poll()
+            return view.reply is not None and view.reply["id"] == "dashboard-8"
+
+        wait_until(answered, 5, "the second answer")
+        assert view.reply is not None and view.reply["ok"] is False
