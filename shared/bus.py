@@ -20,11 +20,11 @@ import json
 import os
 import random
 import re
+import select
 import signal
 import socket
 import struct
 import sys
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -349,26 +349,47 @@ class Bus:
 
 class StopFlag:
     """SIGINT/SIGTERM set a flag the loops poll, so every ``finally`` runs (sessions close, MCAP
-    files finish) and the process exits 0. A second signal while stopping exits at once (status 1)."""
+    files finish) and the process exits 0. A second SIGINT/SIGTERM while stopping exits at once
+    (status 1); SIGHUP only ever stops cleanly.
+
+    The handler takes no lock: a Python signal handler runs on the main thread between two bytecodes,
+    so one that took a lock (``threading.Event.set`` does) deadlocks when the signal lands while the
+    main thread holds it — seen as a process that never stopped after two quick signals. ``wait``
+    sleeps on a self-pipe the handler writes to (``os.write`` is safe there) instead."""
 
     def __init__(self) -> None:
-        self._event = threading.Event()
+        self._flag = False
         self.signal: int | None = None
+        self._r, self._w = os.pipe()
+        os.set_blocking(self._w, False)
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._handler)
+        signal.signal(signal.SIGHUP, self._on_hangup)
 
     def _handler(self, signum: int, frame: FrameType | None) -> None:
-        if self._event.is_set():
+        if self._flag:
             raise SystemExit(1)
         self.signal = signum
-        self._event.set()
+        self.set()
+
+    def _on_hangup(self, signum: int, frame: FrameType | None) -> None:
+        """SIGHUP (terminal closed, or ``teleop up`` died: teleop.cli.die_with_parent) stops cleanly,
+        however often it comes: the kernel sends the parent-death signal once per exiting thread of
+        a multi-threaded parent, so repeats must not count as a second Ctrl-C."""
+        if not self._flag:
+            self.signal = signum
+        self.set()
 
     def set(self) -> None:
-        self._event.set()
+        self._flag = True
+        with contextlib.suppress(OSError):  # full (already set) or closed
+            os.write(self._w, b"x")
 
     def __bool__(self) -> bool:
-        return self._event.is_set()
+        return self._flag
 
     def wait(self, timeout_s: float) -> bool:
-        """Sleep up to ``timeout_s``; True if stopping (wakes early on a signal)."""
-        return self._event.wait(timeout_s)
+        """Sleep up to ``timeout_s``; True if stopping (wakes early on a signal or ``set()``)."""
+        if not self._flag:
+            select.select([self._r], [], [], max(0.0, timeout_s))
+        return self._flag

@@ -7,7 +7,10 @@ modules import their heavy dependencies inside ``run`` so ``teleop --help`` stay
 from __future__ import annotations
 
 import argparse
+import ctypes
 import importlib
+import os
+import signal
 import sys
 
 from shared.config import ConfigError
@@ -31,6 +34,29 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+PARENT_ENV = "TELEOP_PARENT_PID"  # set by ``teleop up`` for its children
+_PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent() -> bool:
+    """A child of ``teleop up`` (``TELEOP_PARENT_PID`` set): have the kernel send SIGHUP when ``up``
+    dies, however it dies, so a SIGKILLed ``up`` leaves no rig running (each child then stops
+    cleanly, see shared.bus.StopFlag: the recorder finishes its file). Linux only; returns whether
+    it was armed."""
+    pid = os.environ.pop(PARENT_ENV, None)  # not inherited further
+    if not pid or not pid.isdigit():
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        if int(libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGHUP), 0, 0, 0)) != 0:
+            return False
+    except (OSError, AttributeError):
+        return False
+    if os.getppid() != int(pid):  # up died before the request was in place
+        os.kill(os.getpid(), signal.SIGHUP)
+    return True
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="teleop",
@@ -46,6 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    die_with_parent()
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "_module", None):

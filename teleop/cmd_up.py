@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib
+import os
 import signal
 import subprocess
 import sys
@@ -26,6 +27,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from teleop.cli import PARENT_ENV
 
 STOP_ORDER = (("master", "slave", "channel", "dashboard"), ("recorder",), ("router",))
 
@@ -91,7 +94,9 @@ class Child:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def start(self) -> None:
-        self.proc = subprocess.Popen(self.argv, start_new_session=True, stdin=subprocess.DEVNULL)
+        # The child asks the kernel for SIGHUP if this process dies, even by SIGKILL (teleop.cli).
+        env = {**os.environ, PARENT_ENV: str(os.getpid())}
+        self.proc = subprocess.Popen(self.argv, start_new_session=True, stdin=subprocess.DEVNULL, env=env)
 
     def poll(self) -> int | None:
         if self.proc is not None and self.rc is None:

@@ -210,3 +210,35 @@ def test_kill_restart_relay_master_slave_and_recorder(tmp_path: Path) -> None:
         want = {msg["seq"] for lt, _pt, msg in log[topic] if lt < cutoff and lt > log[topic][0][0] + 1e9}
         have = {msg["seq"] for _lt, _pt, msg in got[topic]}
         assert want <= have, (topic, len(want - have))
+
+
+def test_up_killed_takes_its_rig_with_it(tmp_path: Path) -> None:
+    """``teleop up`` SIGKILLed (no chance to stop anyone): every child gets SIGHUP from the kernel,
+    stops cleanly (the recorder finishes its file, with its summary) and exits; nothing is orphaned."""
+    import psutil
+    from mcap.reader import make_reader
+
+    name = rig_name("orphan")
+    log = tmp_path / "killed_up.mcap"
+    with rig(tmp_path) as r:
+        up = r.start(
+            "up", "up", "paper_loss2", "--no-dashboard", "--rig", name, "--router-listen", endpoint(), "--log", str(log)
+        )
+        wait_until(lambda: "all processes are up" in up.stderr() or not up.alive(), 90, "the rig to come up")
+        assert up.alive(), r.stderr()
+        kids = {c.pid: c for c in psutil.Process(up.pid).children(recursive=True)}
+        assert len(kids) >= 5, kids  # router, recorder, relay, slave, master
+        wait_until(lambda: "peer ok" in up.stderr(), 30, "the sites to couple")
+        time.sleep(2.0)  # ≈ 2000 ticks: 6 topics at 1 kHz in the log
+        up.send_signal(signal.SIGKILL)
+        up.wait(10)
+
+        def gone() -> bool:
+            return all(not c.is_running() or c.status() == psutil.STATUS_ZOMBIE for c in kids.values())
+
+        wait_until(gone, 30, "every child of the killed up to exit")
+    with open(log, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None, "the recorder did not finish its file"
+        assert summary.statistics.message_count > 5000

@@ -191,3 +191,36 @@ def test_epoch_message() -> None:
     ):
         assert parse_epoch(bad) is None
     assert not Epoch(5, 1000.0, 1).plausible() and Epoch(e.epoch_ns, 1000.0, 1).plausible(e.epoch_ns + 10**9)
+
+
+def test_stop_flag_signals() -> None:
+    """SIGTERM stops; a second one exits at once; SIGHUP (the parent-death signal, which the kernel
+    may repeat) only ever stops; ``wait`` wakes on the signal instead of sleeping its timeout out."""
+    import os
+    import signal
+    import threading
+    import time
+
+    from shared.bus import StopFlag
+
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    try:
+        stop = StopFlag()
+        assert not stop and not stop.wait(0.01)
+        for _ in range(3):
+            os.kill(os.getpid(), signal.SIGHUP)
+        assert stop and stop.signal == signal.SIGHUP
+        with pytest.raises(SystemExit):
+            os.kill(os.getpid(), signal.SIGTERM)  # stopping already: a second SIGINT/SIGTERM exits
+
+        stop = StopFlag()
+        threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGTERM)).start()
+        t0 = time.monotonic()
+        assert stop.wait(30.0)
+        assert time.monotonic() - t0 < 25.0 and stop.signal == signal.SIGTERM
+        stop2 = StopFlag()
+        threading.Timer(0.1, stop2.set).start()  # set() from another thread wakes it too
+        assert stop2.wait(30.0)
+    finally:
+        for s, h in saved.items():
+            signal.signal(s, h)
