@@ -177,8 +177,17 @@ def run(args: argparse.Namespace) -> int:
 
             return callback
 
-        for d, name in _SOURCES.items():
-            bus.subscribe(name, on_wave(d))
+        # One subscriber for both sites' waves: zenoh-python gives each callback subscriber its own
+        # Python thread, and two of them arriving together fought over the interpreter lock (measured:
+        # relay CPU 42–49 % → 35–38 %, one-way p50 and p99 lower, docs/live.md).
+        by_key = {bus.key(name): on_wave(d) for d, name in _SOURCES.items()}
+
+        def on_any_wave(sample: Any) -> None:
+            cb = by_key.get(str(sample.key_expr))
+            if cb is not None:  # some other */wave key: not ours
+                cb(sample)
+
+        bus.subscribe("*/wave", on_any_wave)
         ticker = clock["ticker"]
         k = ticker.first_tick()
         events.emit(k * dt, "started", {"tick": k, "epoch_ns": epoch.epoch_ns, "scheduling": sched})
