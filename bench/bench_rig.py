@@ -24,6 +24,7 @@ unless ``--force``. Results: ``bench/results/rig_<rate>hz[_tag].json``, and a su
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import signal
@@ -307,6 +308,21 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
             "tick_to_wave_sent_p50_us": (stopped.get(site) or {}).get("wave_sent_p50_us"),
             "tick_to_wave_sent_p99_us": (stopped.get(site) or {}).get("wave_sent_p99_us"),
         }
+    # The sites' own summaries (their "stopped" line on up's stderr) cover every tick, also when the
+    # recorder, at normal priority, was starved and its log is incomplete (2 and 4 kHz).
+    expected = rate * (args.duration - 3.0)
+    for site, own in _own_summaries(tmp / "up.stderr").items():
+        if site in sites:
+            sites[site]["own_summary"] = {
+                "ticks": own.get("ticks"),
+                "late_p99_us": own.get("late_p99_us"),
+                "misses": own.get("misses"),
+                "misses_per_10k": round(1e4 * own["misses"] / own["ticks"], 2) if own.get("ticks") else None,
+            }
+            sites[site]["tick_to_wave_sent_p50_us"] = own.get("wave_sent_p50_us")
+            sites[site]["tick_to_wave_sent_p99_us"] = own.get("wave_sent_p99_us")
+    for site in sites:
+        sites[site]["log_fraction"] = round(sites[site]["ticks"] / expected, 3) if expected > 0 else None
     rows = json.loads((tmp / "probe.json").read_text())
     lat = {
         "master_to_slave": _latency(rows, "channel/to_slave", t0_ns, t1_ns),
@@ -335,6 +351,20 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
         res["overhead_ratio_p50"] = round(lat["master_to_slave"]["p50_us"] / base["one_way_p50_us"], 2)
         res["overhead_ratio_p99"] = round(lat["master_to_slave"]["p99_us"] / base["one_way_p99_us"], 2)
     return res
+
+
+def _own_summaries(stderr: Path) -> dict[str, dict[str, Any]]:
+    """site → the JSON of its ``[site] t=… stopped: {…}`` line (all of its ticks, start-up included)."""
+    out: dict[str, dict[str, Any]] = {}
+    if not stderr.exists():
+        return out
+    for line in stderr.read_text(errors="replace").splitlines():
+        for site in ("master", "slave"):
+            head = f"[{site}] "
+            if line.startswith(head) and " stopped: {" in line:
+                with contextlib.suppress(ValueError):
+                    out[site] = json.loads(line.split(" stopped: ", 1)[1])
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
