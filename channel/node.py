@@ -259,6 +259,7 @@ def run(args: argparse.Namespace) -> int:
             summary = {
                 "delivered": core.delivered,
                 "dropped": core.dropped,
+                "lost": core.lost,
                 "bad": core.bad + watch.bad,
                 "stale": core.stale,
                 "in_flight": len(core.heap),

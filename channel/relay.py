@@ -149,6 +149,7 @@ class RelayCore:
         self.generated = 0.0
         self.delivered = 0
         self.dropped = 0
+        self.lost = 0  # dropped, or delivered with L = 0 (scale mode): the wave did not get through
         self.bad = 0
         self.stale = 0
         self.last_bad = ""
@@ -203,7 +204,10 @@ class RelayCore:
         d.level = level
         if not delivered:
             self.dropped += 1
+            self.lost += 1
             return []
+        if factor == 0.0:
+            self.lost += 1
         if not self.ch.reorder:
             arrive = max(arrive, d.last_arrive)
             d.last_arrive = arrive
@@ -255,6 +259,7 @@ class RelayCore:
             "L_to_master": self.dirs[TO_MASTER].level,
             "delivered": self.delivered,
             "dropped": self.dropped,
+            "lost": self.lost,
             "energy": self.energy,
             "generated": self.generated,
             "model": loss.model,

@@ -168,8 +168,8 @@ class Dashboard:
             st = v.stats
             if st is not None:
                 lines.append(
-                    f"**relay** delivered {st.delivered:,}, dropped {st.dropped:,} · L {st.L:.2f} → slave, "
-                    f"{st.L_to_master:.2f} → master · in flight {st.in_flight}"
+                    f"**relay** delivered {st.delivered:,}, dropped {st.dropped:,}, lost {st.lost:,} · "
+                    f"L {st.L:.2f} → slave, {st.L_to_master:.2f} → master · in flight {st.in_flight}"
                 )
                 lines.append("")
             loss_txt = _settings_text(v.settings, st)

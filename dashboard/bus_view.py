@@ -60,6 +60,7 @@ class Stats(msgspec.Struct):
     period_s: float = 0.0
     delay_s: float = 0.0
     in_flight: int = 0
+    lost: int = 0
 
 
 class Wave(msgspec.Struct):

@@ -64,6 +64,7 @@ STATS_SCHEMA = _obj(
         "L_to_master": _num,
         "delivered": _int,
         "dropped": _int,
+        "lost": _int,
         "energy": _num,
         "generated": _num,
         "model": {"type": "string"},

@@ -92,6 +92,7 @@ class _Stats(msgspec.Struct):
     L_to_master: float
     delivered: int
     dropped: int
+    lost: int
     energy: float
     generated: float
     model: str
@@ -184,6 +185,7 @@ def _families(res: SimResult) -> dict[str, tuple[NDArray[np.int64], list[bytes]]
         res.to_master.level.tolist(),
         res.delivered.tolist(),
         res.dropped.tolist(),
+        res.lost.tolist(),
         res.energy.tolist(),
         res.generated.tolist(),
         itertools.repeat(loss.model),
@@ -314,7 +316,7 @@ def _iter_messages(res: SimResult, rig: str) -> Iterator[tuple[int, str, bytes]]
             for k in range(n)
         )
     lv, lvm = res.to_slave.level.tolist(), res.to_master.level.tolist()
-    dl, dr, en, ge = (a.tolist() for a in (res.delivered, res.dropped, res.energy, res.generated))
+    dl, dr, ls, en, ge = (a.tolist() for a in (res.delivered, res.dropped, res.lost, res.energy, res.generated))
     topic = top["channel/stats"]
     yield from (
         (
@@ -327,6 +329,7 @@ def _iter_messages(res: SimResult, rig: str) -> Iterator[tuple[int, str, bytes]]
                     "L_to_master": lvm[k],
                     "delivered": dl[k],
                     "dropped": dr[k],
+                    "lost": ls[k],
                     "energy": en[k],
                     "generated": ge[k],
                     "model": loss.model,

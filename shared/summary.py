@@ -24,6 +24,8 @@ class Summary:
     delivered: int
     dropped: int
     drop_fraction: float
+    lost: int  # dropped + delivered with L = 0: in ``scale`` mode the loss shows here, not in ``dropped``
+    lost_fraction: float
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -36,7 +38,8 @@ class Summary:
             f"({'passive' if self.energy_min >= -1e-12 else 'ACTIVE: the channel generated energy'})",
             f"generated       {self.generated:.4g}",
             f"packets         delivered {self.delivered}  dropped {self.dropped}  "
-            f"({100 * self.drop_fraction:.2f} % dropped)",
+            f"({100 * self.drop_fraction:.2f} % dropped)  lost {self.lost} "
+            f"({100 * self.lost_fraction:.2f} %: dropped or L = 0)",
         ]
 
 
@@ -48,6 +51,7 @@ def summarize(
     generated: float,
     delivered: int,
     dropped: int,
+    lost: int,
 ) -> Summary:
     """Tracking error is the joint-space distance |q_m − q_s| at each tick."""
     err = np.linalg.norm(np.atleast_2d(q_m) - np.atleast_2d(q_s), axis=-1) if len(t) else np.zeros(0)
@@ -64,4 +68,6 @@ def summarize(
         delivered=int(delivered),
         dropped=int(dropped),
         drop_fraction=dropped / total if total else 0.0,
+        lost=int(lost),
+        lost_fraction=lost / total if total else 0.0,
     )

@@ -53,7 +53,7 @@ def rig_summary(rig: RigLog) -> Summary:
     t, q_m, q_s = pos if pos is not None else (np.zeros(0), np.zeros((0, 1)), np.zeros((0, 1)))
     st = rig.get("channel/stats")
     energy = np.zeros(0)
-    generated, delivered, dropped = math.nan, 0, 0
+    generated, delivered, dropped, lost = math.nan, 0, 0, 0
     if st is not None:
         if st.has("energy"):
             e = st.num("energy")
@@ -61,7 +61,8 @@ def rig_summary(rig: RigLog) -> Summary:
         generated = _last(st, "generated", math.nan)
         delivered = int(_last(st, "delivered", 0))
         dropped = int(_last(st, "dropped", 0))
-    return summarize(t, q_m, q_s, energy, generated, delivered, dropped)
+        lost = int(_last(st, "lost", dropped))  # logs from before ``lost`` existed: only the drops are known
+    return summarize(t, q_m, q_s, energy, generated, delivered, dropped, lost)
 
 
 def _last(s: Stream, name: str, default: float) -> float:

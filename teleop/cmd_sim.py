@@ -45,7 +45,14 @@ def run(args: argparse.Namespace) -> int:
         n_msgs = write_log(res, args.log, rig=args.rig, scenario_path=str(args.scenario))
     wall = time.perf_counter() - t0
     summ = summarize(
-        res.t, res.q_m, res.q_s, res.energy, float(res.generated[-1]), int(res.delivered[-1]), int(res.dropped[-1])
+        res.t,
+        res.q_m,
+        res.q_s,
+        res.energy,
+        float(res.generated[-1]),
+        int(res.delivered[-1]),
+        int(res.dropped[-1]),
+        int(res.lost[-1]),
     )
     if args.json:
         d = summ.as_dict() | {

@@ -196,8 +196,13 @@ def test_periodic_loss_is_passive_bounded_and_recovers(form: str, apply: str, de
     ch = res.to_slave
     if apply == "scale":
         assert ch.factor.min() < 0.7  # the windows are there
+        assert res.dropped[-1] == 0  # scale mode delivers every packet ...
+        zero = int(np.sum(ch.factor == 0.0) + np.sum(res.to_master.factor == 0.0))
+        assert res.lost[-1] == zero  # ... and the L = 0 ones are the lost ones (pulse: > 0; fejer: 0)
+        assert (zero > 0) is (form == "pulse")
     else:
         assert res.dropped[-1] > 0
+        assert res.lost[-1] == res.dropped[-1]
     assert passive(res)
     assert res.generated[-1] == 0.0
     e = error(res)
@@ -273,7 +278,14 @@ def test_fourier_generation_is_reported(tmp_path: Path, capsys: pytest.CaptureFi
     for form, positive in (("fourier", True), ("fejer", False)):
         res = run(_driven(form))
         summ = summarize(
-            res.t, res.q_m, res.q_s, res.energy, float(res.generated[-1]), int(res.delivered[-1]), int(res.dropped[-1])
+            res.t,
+            res.q_m,
+            res.q_s,
+            res.energy,
+            float(res.generated[-1]),
+            int(res.delivered[-1]),
+            int(res.dropped[-1]),
+            int(res.lost[-1]),
         )
         assert (summ.generated > 0.0) is positive
         assert any(line.startswith("generated") for line in summ.lines())

@@ -70,10 +70,13 @@ def test_relay_core_is_the_simulators_channel(sets: list[str]) -> None:
             assert f == tr.factor[k]
             assert w == (tr.factor[k] * sent[d][k]).tolist()
     assert core.delivered == int(res.delivered[-1]) and core.dropped == int(res.dropped[-1])
+    assert core.lost == int(res.lost[-1])
     assert core.energy == pytest.approx(float(res.energy[-1]), rel=1e-9, abs=1e-12)
     assert core.generated == pytest.approx(float(res.generated[-1]), rel=1e-9, abs=1e-12)
     if "fourier" in " ".join(sets):
         assert core.generated > 0  # the active form is reported, not hidden
+    if not sets:  # the demo: pulse in scale mode, every packet delivered, the L = 0 ones lost
+        assert core.dropped == 0 and core.lost > 0
 
 
 def test_relay_core_rejects_and_counts() -> None:
