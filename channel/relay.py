@@ -8,7 +8,8 @@ Per packet made at tick k (``seq`` = k, ``t`` = k·dt) arriving from a site:
   counted in ``bad`` and dropped; not newer than the newest seen from that sender: ``stale``, dropped;
 - energy in: dt·|w|²/2 (:func:`shared.energy.wave_energy`), booked on receipt;
 - (factor, delivered, level) from :meth:`shared.loss.LossStage.decide` — keyed by (seed, direction,
-  seq, t) only, so exactly the simulator's decision for that packet; a dropped packet counts in ``dropped``;
+  seq, t) only, so exactly the simulator's decision for that packet; a dropped packet counts in ``dropped``
+  and ``lost``, a delivered one with factor 0 (``scale`` mode) in ``lost``;
 - arrival tick from :func:`shared.link.arrival_ticks` (delay + jitter), kept first-in-first-out unless
   ``channel.reorder``; the packet is released at the start of tick arrive − 1 (rig time), so it is at
   the receiver for tick ``arrive`` as in the simulator; energy out dt·|L w|²/2 and ``generated``

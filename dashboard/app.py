@@ -137,8 +137,8 @@ class Dashboard:
             self.status_md.content = self.status_text(status, now)
             if v.settings is not None:
                 self.controls.mirror(v.settings)
-            if v.reply is not None:
-                self.controls.answer(v.reply)
+            if v.replies:
+                self.controls.answer(v.replies)
 
     def status_text(self, status: str, now: float) -> str:
         v = self.view

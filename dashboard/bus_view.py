@@ -121,7 +121,9 @@ class RigView:
         self.stats: Stats | None = None
         self.stats_prev: Stats | None = None
         self.settings: dict[str, Any] | None = None
-        self.reply: dict[str, Any] | None = None  # the relay's newest answer to a request (has an ``id``)
+        # The relay's recent answers to requests (settings messages with an ``id``), any dashboard's:
+        # kept apart from its 1 Hz broadcast, which would otherwise hide them before a frame looks.
+        self.replies: deque[dict[str, Any]] = deque(maxlen=16)
         self.epoch: dict[str, Any] | None = None
         self.recorder: dict[str, Any] | None = None
         self.events: deque[dict[str, Any]] = deque(maxlen=6)
@@ -253,8 +255,8 @@ class RigView:
                     continue
                 if isinstance(d, dict):
                     setattr(self, sink, d)
-                    if sink == "settings" and d.get("id") is not None:  # the 1 Hz broadcast must not hide it
-                        self.reply = d
+                    if sink == "settings" and d.get("id"):
+                        self.replies.append(d)
         for data in self._drain("events"):
             try:
                 ev = _any_dec.decode(data)

@@ -10,9 +10,10 @@ The widgets mirror the relay's current settings: each ``channel/settings`` messa
 from __future__ import annotations
 
 import itertools
+import secrets
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 from shared.config import LOSS_APPLY, LOSS_MODELS
@@ -29,6 +30,7 @@ class Controls:
         self.publish = publish
         self.n_task = n_task
         self._ids = itertools.count(1)
+        self._id_prefix = f"dashboard-{secrets.token_hex(3)}"  # two dashboards never share an id
         self._lock = threading.Lock()
         self.last_request: dict[str, Any] | None = None
         self.last_reply: str = ""
@@ -61,7 +63,7 @@ class Controls:
     def _set(self, event: Any, change: dict[str, Any]) -> None:
         if event.client is None:  # a mirror update from channel/settings, not a person
             return
-        req = {**change, "id": f"dashboard-{next(self._ids)}"}
+        req = {**change, "id": f"{self._id_prefix}-{next(self._ids)}"}
         with self._lock:
             self.last_request = req
         self.publish("channel/set", req)
@@ -111,13 +113,13 @@ class Controls:
         if isinstance(d, int | float):
             self.delay.value = min(max(float(d) * 1000.0, self.delay.min), self.delay.max)
 
-    def answer(self, reply: dict[str, Any]) -> None:
-        """Show the relay's answer (a ``channel/settings`` message carrying an ``id``) if it answers our
-        newest request."""
-        sid = reply.get("id", "")
+    def answer(self, replies: Iterable[dict[str, Any]]) -> None:
+        """Show the relay's answer to our newest request, if it is among ``replies`` (the relay's
+        recent ``channel/settings`` messages that answer a request: they carry its ``id``)."""
         with self._lock:
-            mine = self.last_request is not None and sid == self.last_request.get("id")
-        if mine:
+            want = self.last_request.get("id") if self.last_request is not None else None
+        reply = next((r for r in reversed(list(replies)) if want and r.get("id") == want), None)
+        if reply is not None:
             ok = reply.get("ok", True)
             text = "relay: applied ✓" if ok else f"relay: rejected — {reply.get('error', '')}"
             if text != self.last_reply:

@@ -34,6 +34,7 @@ from typing import Any
 import zenoh
 
 from shared.messages import encode
+from teleop.cli import PARENT_DEATH_SIGNAL
 from teleop.errors import UserError
 
 __all__ = [
@@ -350,21 +351,28 @@ class Bus:
 class StopFlag:
     """SIGINT/SIGTERM set a flag the loops poll, so every ``finally`` runs (sessions close, MCAP
     files finish) and the process exits 0. A second SIGINT/SIGTERM while stopping exits at once
-    (status 1); SIGHUP only ever stops cleanly.
+    (status 1). SIGHUP (the terminal went away; left alone when ignored, as under ``nohup``) and
+    ``teleop.cli.PARENT_DEATH_SIGNAL`` only ever stop cleanly: the kernel sends the parent-death signal once per
+    exiting thread of a multi-threaded parent, so repeats must not count as a second Ctrl-C.
 
-    The handler takes no lock: a Python signal handler runs on the main thread between two bytecodes,
+    The handlers take no lock: a Python signal handler runs on the main thread between two bytecodes,
     so one that took a lock (``threading.Event.set`` does) deadlocks when the signal lands while the
     main thread holds it — seen as a process that never stopped after two quick signals. ``wait``
-    sleeps on a self-pipe the handler writes to (``os.write`` is safe there) instead."""
+    sleeps on a self-pipe the handler writes to (``os.write`` is safe there) instead, in slices of at
+    most ``_SLICE_S`` (a signal that lands just before the ``select`` call is seen by the next slice)."""
+
+    _SLICE_S = 0.05
 
     def __init__(self) -> None:
         self._flag = False
         self.signal: int | None = None
-        self._r, self._w = os.pipe()
+        self._r, self._w = os.pipe()  # not inheritable: children never see it
         os.set_blocking(self._w, False)
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._handler)
-        signal.signal(signal.SIGHUP, self._on_hangup)
+        signal.signal(PARENT_DEATH_SIGNAL, self._on_gone)
+        if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:
+            signal.signal(signal.SIGHUP, self._on_gone)
 
     def _handler(self, signum: int, frame: FrameType | None) -> None:
         if self._flag:
@@ -372,10 +380,7 @@ class StopFlag:
         self.signal = signum
         self.set()
 
-    def _on_hangup(self, signum: int, frame: FrameType | None) -> None:
-        """SIGHUP (terminal closed, or ``teleop up`` died: teleop.cli.die_with_parent) stops cleanly,
-        however often it comes: the kernel sends the parent-death signal once per exiting thread of
-        a multi-threaded parent, so repeats must not count as a second Ctrl-C."""
+    def _on_gone(self, signum: int, frame: FrameType | None) -> None:
         if not self._flag:
             self.signal = signum
         self.set()
@@ -390,6 +395,10 @@ class StopFlag:
 
     def wait(self, timeout_s: float) -> bool:
         """Sleep up to ``timeout_s``; True if stopping (wakes early on a signal or ``set()``)."""
-        if not self._flag:
-            select.select([self._r], [], [], max(0.0, timeout_s))
+        deadline = time.monotonic() + timeout_s
+        while not self._flag:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            select.select([self._r], [], [], min(left, self._SLICE_S))
         return self._flag

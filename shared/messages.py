@@ -3,7 +3,7 @@
 Every payload is one JSON object. Wave packets: ``seq``, ``t``, ``wave`` (+ ``L`` after the relay).
 States: ``t``, ``q``, ``qd``, ``r``, ``tau``, ``f_ext``, ``late_us``, ``rx_age_us``, ``rx_seq`` (+ ``seq``,
 ``x`` task position, ``stored`` = ½ rᵀ M r). Channel stats: ``t``, ``L``, ``delivered``, ``dropped``,
-``energy``, ``generated`` (+ the current loss settings). The schemas avoid ``$ref`` so Foxglove reads them.
+``energy``, ``generated`` (+ ``lost``, the current loss settings). The schemas avoid ``$ref`` so Foxglove reads them.
 """
 
 from __future__ import annotations

@@ -24,7 +24,7 @@ class Summary:
     delivered: int
     dropped: int
     drop_fraction: float
-    lost: int  # dropped + delivered with L = 0: in ``scale`` mode the loss shows here, not in ``dropped``
+    lost: int  # dropped + delivered with L = 0 (``scale`` mode's loss shows here, not in ``dropped``); -1: unknown
     lost_fraction: float
 
     def as_dict(self) -> dict[str, Any]:
@@ -38,8 +38,12 @@ class Summary:
             f"({'passive' if self.energy_min >= -1e-12 else 'ACTIVE: the channel generated energy'})",
             f"generated       {self.generated:.4g}",
             f"packets         delivered {self.delivered}  dropped {self.dropped}  "
-            f"({100 * self.drop_fraction:.2f} % dropped)  lost {self.lost} "
-            f"({100 * self.lost_fraction:.2f} %: dropped or L = 0)",
+            f"({100 * self.drop_fraction:.2f} % dropped)  "
+            + (
+                f"lost {self.lost} ({100 * self.lost_fraction:.2f} %: dropped or L = 0)"
+                if self.lost >= 0
+                else "lost n/a (the log predates the count)"
+            ),
         ]
 
 
@@ -69,5 +73,5 @@ def summarize(
         dropped=int(dropped),
         drop_fraction=dropped / total if total else 0.0,
         lost=int(lost),
-        lost_fraction=lost / total if total else 0.0,
+        lost_fraction=(lost / total if total else 0.0) if lost >= 0 else float("nan"),
     )

@@ -35,25 +35,26 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 
 PARENT_ENV = "TELEOP_PARENT_PID"  # set by ``teleop up`` for its children
+PARENT_DEATH_SIGNAL = signal.SIGUSR1  # what they get when up dies (shared.bus.StopFlag: a clean stop)
 _PR_SET_PDEATHSIG = 1
 
 
 def die_with_parent() -> bool:
-    """A child of ``teleop up`` (``TELEOP_PARENT_PID`` set): have the kernel send SIGHUP when ``up``
-    dies, however it dies, so a SIGKILLed ``up`` leaves no rig running (each child then stops
-    cleanly, see shared.bus.StopFlag: the recorder finishes its file). Linux only; returns whether
-    it was armed."""
+    """A child of ``teleop up`` (``TELEOP_PARENT_PID`` set): have the kernel send
+    ``PARENT_DEATH_SIGNAL`` (SIGUSR1) when ``up`` dies, however it dies, so a SIGKILLed
+    ``up`` leaves no rig running (each child then stops cleanly, see ``shared.bus.StopFlag``: the
+    recorder finishes its file). Linux only; returns whether it was armed."""
     pid = os.environ.pop(PARENT_ENV, None)  # not inherited further
     if not pid or not pid.isdigit():
         return False
     try:
         libc = ctypes.CDLL(None, use_errno=True)
-        if int(libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGHUP), 0, 0, 0)) != 0:
+        if int(libc.prctl(_PR_SET_PDEATHSIG, int(PARENT_DEATH_SIGNAL), 0, 0, 0)) != 0:
             return False
     except (OSError, AttributeError):
         return False
     if os.getppid() != int(pid):  # up died before the request was in place
-        os.kill(os.getpid(), signal.SIGHUP)
+        os.kill(os.getpid(), PARENT_DEATH_SIGNAL)
     return True
 
 

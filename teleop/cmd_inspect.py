@@ -61,7 +61,7 @@ def rig_summary(rig: RigLog) -> Summary:
         generated = _last(st, "generated", math.nan)
         delivered = int(_last(st, "delivered", 0))
         dropped = int(_last(st, "dropped", 0))
-        lost = int(_last(st, "lost", dropped))  # logs from before ``lost`` existed: only the drops are known
+        lost = int(_last(st, "lost", -1))  # -1: a log from before ``lost`` existed
     return summarize(t, q_m, q_s, energy, generated, delivered, dropped, lost)
 
 

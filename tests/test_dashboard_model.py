@@ -260,20 +260,54 @@ def test_relays_answer_survives_the_broadcast_that_follows_it() -> None:
         pub = b.declare_publisher("teleop/replyrig/channel/settings")
         time.sleep(0.5)  # let the subscription reach the other peer
         base = {"t": 1.0, "ok": True, "error": "", "loss": {"model": "pulse", "rate": 0.2}, "delay_s": 0.0}
-        pub.put(encode(base | {"id": "dashboard-7"}))
-        pub.put(encode(base | {"t": 1.5, "id": None}))
+        pub.put(encode(base | {"id": "dashboard-ab12cd-7"}))
+        pub.put(encode(base | {"t": 1.5, "id": None}))  # the relay's broadcast
+        pub.put(encode(base | {"t": 1.6, "id": ""}))  # a replayed log's broadcast
 
         def both() -> bool:
             view.poll()
-            return view.settings is not None and view.settings["t"] == 1.5
+            return view.settings is not None and view.settings["t"] == 1.6
 
-        wait_until(both, 5, "both settings messages")
-        assert view.reply is not None and view.reply["id"] == "dashboard-7"
-        pub.put(encode(base | {"t": 2.0, "id": "dashboard-8", "ok": False, "error": "rate out of range"}))
+        wait_until(both, 5, "the settings messages")
+        assert [r["id"] for r in view.replies] == ["dashboard-ab12cd-7"]
+        pub.put(encode(base | {"t": 2.0, "id": "dashboard-ffffff-1", "ok": False, "error": "rate out of range"}))
 
         def answered() -> bool:
             view.poll()
-            return view.reply is not None and view.reply["id"] == "dashboard-8"
+            return len(view.replies) == 2
 
-        wait_until(answered, 5, "the second answer")
-        assert view.reply is not None and view.reply["ok"] is False
+        wait_until(answered, 5, "another dashboard's answer")
+        assert view.replies[-1]["ok"] is False and view.replies[0]["id"] == "dashboard-ab12cd-7"
+
+
+def test_controls_show_only_their_own_answer() -> None:
+    """Two dashboards on one rig: each shows the relay's answer to its own newest request, found among
+    the recent answers, and never another dashboard's (their ids differ by a random prefix)."""
+    import viser
+
+    from dashboard.controls import Controls
+    from shared.bus import free_port
+
+    class _Person:  # a GUI event that came from a browser (a mirror update has client None)
+        client = object()
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        sent: list[tuple[str, dict[str, Any]]] = []
+        mine, theirs = (Controls(server, lambda k, d: sent.append((k, d)), 1) for _ in range(2))
+        mine._set(_Person(), {"rate": 0.2})
+        theirs._set(_Person(), {"rate": 0.4})
+        (k1, req1), (_k2, req2) = sent
+        assert k1 == "channel/set" and req1["id"] != req2["id"]
+        ok = {"ok": True, "error": "", "loss": {"rate": 0.2}}
+        bad = {"ok": False, "error": "rate 0.4: too high", "loss": {"rate": 0.2}}
+        mine.answer([ok | {"id": req1["id"]}, bad | {"id": req2["id"]}])  # theirs is the newest
+        theirs.answer([ok | {"id": req1["id"]}, bad | {"id": req2["id"]}])
+        assert mine.reply.content == "relay: applied ✓"
+        assert theirs.reply.content == "relay: rejected — rate 0.4: too high"
+        before = mine.reply.content
+        mine._set(_Person(), {"rate": 0.3})  # a newer request: the old answer is not its answer
+        mine.answer([bad | {"id": req1["id"]}])
+        assert mine.reply.content == before
+    finally:
+        server.stop()

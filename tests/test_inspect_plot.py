@@ -29,6 +29,8 @@ SUMMARY_KEYS = (
     "delivered",
     "dropped",
     "drop_fraction",
+    "lost",
+    "lost_fraction",
 )
 
 
@@ -44,8 +46,9 @@ def ok(*args: str, env: dict[str, str] | None = None) -> str:
 
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """Two sim logs: fourier loss (energy generated) on rig "sim", and pulse loss in drop mode with the
-    window mid-run (dropped packets, seq gaps) on a rig named "lab7"."""
+    """Three sim logs: fourier loss (energy generated) on rig "sim", pulse loss in drop mode with the
+    window mid-run (dropped packets, seq gaps) on a rig named "lab7", and the demo's pulse in scale
+    mode (nothing dropped, the L = 0 packets lost) on "scale"."""
     d = tmp_path_factory.mktemp("logs")
     runs = {
         "fourier": ["forms_fourier", "--duration", "2", "--set", "channel.loss.phase_s=1.0"],
@@ -60,6 +63,7 @@ def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
             "--set",
             "channel.loss.phase_s=1.0",
         ],
+        "scale": ["paper_loss2", "--duration", "2.5", "--rig", "scale"],
     }
     out: dict[str, Any] = {"dir": d}
     for name, args in runs.items():
@@ -72,7 +76,7 @@ def inspect_json(path: Path, *extra: str) -> dict[str, Any]:
     return json.loads(ok("inspect", str(path), "--json", *extra))
 
 
-@pytest.mark.parametrize("name,rig", [("fourier", "sim"), ("drop", "lab7")])
+@pytest.mark.parametrize("name,rig", [("fourier", "sim"), ("drop", "lab7"), ("scale", "scale")])
 def test_inspect_summary_equals_sim(logs: dict[str, Any], name: str, rig: str) -> None:
     path, sim, _args = logs[name]
     rep = inspect_json(path)
@@ -81,7 +85,12 @@ def test_inspect_summary_equals_sim(logs: dict[str, Any], name: str, rig: str) -
     for k in SUMMARY_KEYS:
         assert got[k] == pytest.approx(sim[k], rel=1e-12, abs=1e-15), k
     # The runs are not trivial: something was generated or dropped.
-    assert (sim["generated"] > 0) if name == "fourier" else (sim["dropped"] > 0)
+    if name == "fourier":
+        assert sim["generated"] > 0
+    elif name == "drop":
+        assert sim["dropped"] > 0 and sim["lost"] == sim["dropped"]
+    else:  # scale mode delivers the window's packets as zero waves: lost, not dropped
+        assert sim["dropped"] == 0 and sim["lost"] == 400  # 2 directions × the 0.2 s window at 1 kHz
 
 
 def test_inspect_topics_rates_and_seq_gaps(logs: dict[str, Any]) -> None:

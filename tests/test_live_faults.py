@@ -3,6 +3,7 @@ with SIGKILL and restarted, a recorder is killed and its file recovered."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import signal
 import subprocess
@@ -213,30 +214,52 @@ def test_kill_restart_relay_master_slave_and_recorder(tmp_path: Path) -> None:
 
 
 def test_up_killed_takes_its_rig_with_it(tmp_path: Path) -> None:
-    """``teleop up`` SIGKILLed (no chance to stop anyone): every child gets SIGHUP from the kernel,
-    stops cleanly (the recorder finishes its file, with its summary) and exits; nothing is orphaned."""
+    """``teleop up`` SIGKILLed (no chance to stop anyone): every child gets the parent-death signal
+    from the kernel, stops cleanly (the recorder finishes its file, with its summary) and exits;
+    nothing is orphaned."""
     import psutil
     from mcap.reader import make_reader
 
     name = rig_name("orphan")
     log = tmp_path / "killed_up.mcap"
-    with rig(tmp_path) as r:
-        up = r.start(
-            "up", "up", "paper_loss2", "--no-dashboard", "--rig", name, "--router-listen", endpoint(), "--log", str(log)
-        )
-        wait_until(lambda: "all processes are up" in up.stderr() or not up.alive(), 90, "the rig to come up")
-        assert up.alive(), r.stderr()
-        kids = {c.pid: c for c in psutil.Process(up.pid).children(recursive=True)}
-        assert len(kids) >= 5, kids  # router, recorder, relay, slave, master
-        wait_until(lambda: "peer ok" in up.stderr(), 30, "the sites to couple")
-        time.sleep(2.0)  # ≈ 2000 ticks: 6 topics at 1 kHz in the log
-        up.send_signal(signal.SIGKILL)
-        up.wait(10)
+    kids: list[psutil.Process] = []
 
-        def gone() -> bool:
-            return all(not c.is_running() or c.status() == psutil.STATUS_ZOMBIE for c in kids.values())
+    def gone() -> bool:
+        for c in kids:
+            try:
+                if c.is_running() and c.status() != psutil.STATUS_ZOMBIE:
+                    return False
+            except psutil.NoSuchProcess:
+                pass
+        return True
 
-        wait_until(gone, 30, "every child of the killed up to exit")
+    try:
+        with rig(tmp_path) as r:
+            up = r.start(
+                "up",
+                "up",
+                "paper_loss2",
+                "--no-dashboard",
+                "--rig",
+                name,
+                "--router-listen",
+                endpoint(),
+                "--log",
+                str(log),
+            )
+            wait_until(lambda: "all processes are up" in up.stderr() or not up.alive(), 90, "the rig to come up")
+            assert up.alive(), r.stderr()
+            kids = psutil.Process(up.pid).children(recursive=True)
+            assert len(kids) >= 5, kids  # router, recorder, relay, slave, master
+            wait_until(lambda: "peer ok" in up.stderr(), 30, "the sites to couple")
+            time.sleep(2.0)  # ≈ 2000 ticks: 6 topics at 1 kHz in the log
+            up.send_signal(signal.SIGKILL)
+            up.wait(10)
+            wait_until(gone, 30, "every child of the killed up to exit")
+    finally:  # the children are in sessions of their own: if the test failed, end them here, by PID
+        for c in kids:
+            with contextlib.suppress(psutil.NoSuchProcess):
+                c.kill()
     with open(log, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()

@@ -197,26 +197,35 @@ def test_epoch_message() -> None:
 
 
 def test_stop_flag_signals() -> None:
-    """SIGTERM stops; a second one exits at once; SIGHUP (the parent-death signal, which the kernel
-    may repeat) only ever stops; ``wait`` wakes on the signal instead of sleeping its timeout out."""
+    """SIGTERM stops; a second one exits at once; the parent-death signal (which the kernel may
+    repeat) and SIGHUP only ever stop; an ignored SIGHUP (nohup) stays ignored; ``wait`` wakes on the
+    signal instead of sleeping its timeout out."""
     import os
     import signal
     import threading
     import time
 
     from shared.bus import StopFlag
+    from teleop.cli import PARENT_DEATH_SIGNAL
 
-    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    sigs = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, PARENT_DEATH_SIGNAL)
+    saved = {s: signal.getsignal(s) for s in sigs}
     try:
-        stop = StopFlag()
-        assert not stop and not stop.wait(0.01)
-        for _ in range(3):
-            os.kill(os.getpid(), signal.SIGHUP)
-        assert stop and stop.signal == signal.SIGHUP
-        with pytest.raises(SystemExit):
-            os.kill(os.getpid(), signal.SIGTERM)  # stopping already: a second SIGINT/SIGTERM exits
+        for repeated in (PARENT_DEATH_SIGNAL, signal.SIGHUP):
+            stop = StopFlag()
+            assert not stop and not stop.wait(0.01)
+            for _ in range(3):
+                os.kill(os.getpid(), repeated)
+            assert stop and stop.signal == repeated
+            with pytest.raises(SystemExit):
+                os.kill(os.getpid(), signal.SIGTERM)  # stopping already: a second SIGINT/SIGTERM exits
 
+        signal.signal(signal.SIGHUP, signal.SIG_IGN)  # as under nohup
         stop = StopFlag()
+        assert signal.getsignal(signal.SIGHUP) is signal.SIG_IGN
+        os.kill(os.getpid(), signal.SIGHUP)
+        assert not stop
+
         threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGTERM)).start()
         t0 = time.monotonic()
         assert stop.wait(30.0)
@@ -224,6 +233,7 @@ def test_stop_flag_signals() -> None:
         stop2 = StopFlag()
         threading.Timer(0.1, stop2.set).start()  # set() from another thread wakes it too
         assert stop2.wait(30.0)
+        assert not StopFlag().wait(0.12)  # and without a signal it sleeps its time out
     finally:
         for s, h in saved.items():
             signal.signal(s, h)
