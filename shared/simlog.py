@@ -235,7 +235,13 @@ def encode_log(res: SimResult, rig: str = "sim") -> LogBatch:
 
 
 def _metadata(res: SimResult, rig: str, scenario_path: str) -> dict[str, str]:
-    return {"source": "teleop sim", "scenario": scenario_path, "rig": rig, "rate_hz": str(res.scenario.run.rate_hz)}
+    return {
+        "source": "teleop sim",
+        "scenario": scenario_path,
+        "rig": rig,
+        "rate_hz": str(res.scenario.run.rate_hz),
+        "receiver_rules": "live" if res.live_rules else "lockstep",
+    }
 
 
 def write_log(

@@ -20,6 +20,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, metavar="S", help="override run.duration_s")
     p.add_argument("--rig", default="sim", help="rig name used in the log's topics (default: sim)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument(
+        "--live-rules",
+        action="store_true",
+        help="receivers follow the live sites' rules (live.grace_ticks, then on_missing; peer gone after "
+        "live.watchdog_ms): predicts the rig where packets stay away for long (drop windows, hold)",
+    )
 
 
 def overrides(args: argparse.Namespace) -> list[str]:
@@ -38,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
 
     s = load_scenario(scenario_path(args.scenario), overrides(args))
     t0 = time.perf_counter()
-    res = simulate(s)
+    res = simulate(s, live_rules=args.live_rules)
     t_sim = time.perf_counter() - t0
     n_msgs = 0
     if args.log:
@@ -61,10 +67,13 @@ def run(args: argparse.Namespace) -> int:
             "steps_per_s": len(res.t) / t_sim,
             "messages": n_msgs,
             "energy_ports_min": float(res.energy_ports.min()),
+            "receiver_rules": "live" if res.live_rules else "lockstep",
         }
         print(json.dumps(d))
         return 0
     print(f"scenario        {args.scenario}" + (f"  ({s.title})" if s.title else ""))
+    if res.live_rules:
+        print(f"receivers       live rules (grace {s.live.grace_ticks} ticks, watchdog {s.live.watchdog_ms:g} ms)")
     for line in summ.lines():
         print(line)
     print(f"port energy     min {res.energy_ports.min():.4g} (robots' view, incl. on_missing={s.channel.on_missing})")

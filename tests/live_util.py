@@ -186,18 +186,19 @@ def sim_agreement(
     overrides: list[str],
     duration_s: float,
     scenario: str = "paper_loss2",
+    live_rules: bool = False,
 ) -> dict[str, dict[str, float]]:
     """Per site: RMS of q_live − q_sim over the ticks the log has (matched by state seq), the RMS of
-    q_sim itself, and ``on_time``: the fraction of ticks that used the packet of the previous tick
-    (or the one before), i.e. ran as the lockstep simulator does."""
+    q_sim itself, and ``on_time``: of the ticks where the simulator used a packet, the fraction that
+    used the packet of the previous tick (or the one before), i.e. ran as the lockstep simulator does."""
     from shared.config import load_scenario
     from shared.sim import simulate
     from teleop.scenarios import path as scenario_path
 
     s = load_scenario(scenario_path(scenario), [*overrides, f"run.duration_s={duration_s}"])
-    res = simulate(s)
+    res = simulate(s, live_rules=live_rules)
     out = {}
-    for site, q_sim in (("master", res.q_m), ("slave", res.q_s)):
+    for site, q_sim, rx_sim in (("master", res.q_m, res.rx_seq_m), ("slave", res.q_s, res.rx_seq_s)):
         st = payloads(log, f"teleop/{rig}/{site}/state")
         seq = np.array([m["seq"] for m in st])
         rx = np.array([m["rx_seq"] for m in st])
@@ -205,11 +206,12 @@ def sim_agreement(
         ok = seq < q_sim.shape[0]
         d = q[ok] - q_sim[seq[ok]]
         lag = (seq - rx)[ok]
+        expected = rx_sim[seq[ok]] >= 0  # ticks where the simulator had a packet too (not in a loss window)
         out[site] = {
             "rms": float(np.sqrt(np.mean(d**2))),
             "signal_rms": float(np.sqrt(np.mean(q_sim**2))),
             "max": float(np.max(np.abs(d))),
-            "on_time": float(np.mean((rx[ok] >= 0) & (lag <= 2))),
+            "on_time": float(np.mean(((rx[ok] >= 0) & (lag <= 2))[expected])) if expected.any() else 0.0,
             "ticks": int(ok.sum()),
         }
     return out

@@ -53,8 +53,8 @@ def scenario(edits: dict[str, Any] | None = None) -> Scenario:
     return parse_scenario(merge(BASE, edits or {}))
 
 
-def run(edits: dict[str, Any] | None = None) -> SimResult:
-    return simulate(scenario(edits))
+def run(edits: dict[str, Any] | None = None, live_rules: bool = False) -> SimResult:
+    return simulate(scenario(edits), live_rules=live_rules)
 
 
 def error(res: SimResult) -> F64:
@@ -489,3 +489,40 @@ def test_planar2r_arms_synchronise() -> None:
     assert np.abs(alone.q_m[-1]).max() < 0.01 and np.abs(alone.q_s[-1]).max() < 0.01
     assert np.abs(res.q_m[-1]).max() > 0.3
     assert error(alone)[at(alone, 5.0)] > 3.0 * e[at(res, 5.0)]
+
+
+@pytest.mark.parametrize("on_missing", ["hold", "zero"])
+def test_live_rules_grace_then_watchdog(on_missing: str) -> None:
+    """``simulate(live_rules=True)``: in a drop window the receiver keeps the last packet for
+    ``live.grace_ticks`` ticks, then applies ``on_missing``, and from ``watchdog_ms`` on it uses a zero
+    wave and no packet (the peer is gone), until packets return; the lockstep rules keep holding (hold)
+    or zero at once (zero), never a grace."""
+    from shared.sim import watchdog_ticks
+
+    over = {
+        "run": {"duration_s": 2.0},
+        "channel": {
+            "on_missing": on_missing,
+            "loss": {"model": "pulse", "apply": "drop", "rate": 0.05, "phase_s": 1.0},
+        },
+    }
+    lock, live = run(over), run(over, live_rules=True)
+    s = live.scenario
+    w, g = watchdog_ticks(s), s.live.grace_ticks
+    hz = round(s.run.rate_hz)
+    assert w == round(0.05 * hz) and g == 3
+    k0, k1 = hz, round(1.5 * hz)  # the window drops seqs k0 … k1 − 1; tick k0 still uses seq k0 − 1
+    for res in (lock, live):
+        assert res.rx_seq_m[k0] == k0 - 1
+    since = np.arange(k0 + 1, k1) - k0  # ticks since the last new packet
+    rx_live = live.rx_seq_m[k0 + 1 : k1]
+    rx_lock = lock.rx_seq_m[k0 + 1 : k1]
+    if on_missing == "hold":
+        assert np.all(rx_lock == k0 - 1)  # lockstep: held through the whole window
+        assert np.all(rx_live[since < w] == k0 - 1) and np.all(rx_live[since >= w] == -1)
+    else:
+        assert np.all(rx_lock == -1)  # lockstep: zero at once
+        assert np.all(rx_live[since <= g] == k0 - 1) and np.all(rx_live[since > g] == -1)
+    assert np.all(live.v_m[k0 + 1 : k1][rx_live == -1] == 0.0)
+    assert live.rx_seq_m[k1 + 1] == k1 and lock.rx_seq_m[k1 + 1] == k1  # packets are back
+    assert live.live_rules and not lock.live_rules

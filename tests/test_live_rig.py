@@ -163,3 +163,41 @@ def test_two_rigs_and_drop_decisions(tmp_path: Path) -> None:
     q_s0 = payloads(lb, f"teleop/{b}/slave/state")[0]
     assert q_s0["seq"] == 0 and q_s0["q"] == [0.25]
     assert seq_gaps(payloads(lb, f"teleop/{b}/master/state")) == 0
+
+
+def test_sim_with_live_rules_predicts_a_hold_window(tmp_path: Path) -> None:
+    """Drop mode, ``hold``, a 0.5 s window: the rig's watchdog cuts the held wave off after 50 ms, the
+    lockstep simulator holds it through the window. ``teleop sim --live-rules`` follows the rig's
+    receivers, so it is the prediction of this run, by far the closer one (on a machine that kept time)."""
+    name = rig_name("hold")
+    log_path = tmp_path / "hold.mcap"
+    duration = 5.0
+    sets = ["channel.loss.apply=drop", "channel.on_missing=hold", "channel.loss.rate=0.05", "channel.loss.phase_s=1.5"]
+    with rig(tmp_path) as r:
+        up = r.start(
+            "up",
+            "up",
+            "paper_loss2",
+            "--duration",
+            str(duration),
+            "--log",
+            str(log_path),
+            "--no-dashboard",
+            "--rig",
+            name,
+            *[f"--set={x}" for x in sets],
+        )
+        assert up.wait(120) == 0, r.stderr()
+    log = read_log(log_path)
+    for site in ("master", "slave"):  # the watchdog fired in the window and the sites resumed after it
+        assert any(1.5 < e["t"] < 2.0 for e in events(log, name, site, "peer gone")), site
+        assert any(2.0 <= e["t"] < 2.3 for e in events(log, name, site, "peer resumed")), site
+    live = sim_agreement(log, name, sets, duration, live_rules=True)
+    lockstep = sim_agreement(log, name, sets, duration)
+    print("sim --live-rules vs live:", live, "\nlockstep sim vs live:", lockstep)
+    assert_agrees(live)
+    for site in ("master", "slave"):
+        if live[site]["on_time"] >= 0.95:
+            assert live[site]["rms"] < 0.3 * lockstep[site]["rms"], (site, live[site], lockstep[site])
+        else:
+            print(f"note: {site} kept time at only {live[site]['on_time']:.0%} of its ticks; ratio not checked")
