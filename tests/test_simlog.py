@@ -295,8 +295,8 @@ def test_typescript_reader_agrees(
     assert [(c["id"], c["topic"], c["message_encoding"], c["schema_name"]) for c in ts["channels"]] == [
         (c.id, c.topic, c.message_encoding, summary.schemas[c.schema_id].name) for c in summary.channels.values()
     ]
-    assert ts["metadata"] == [{"name": "teleop", "metadata": {"source": "teleop sim", "scenario": name, "rig": "t",
-                                                              "rate_hz": "1000.0"}}]  # fmt: skip
+    meta = {"source": "teleop sim", "scenario": name, "rig": "t", "rate_hz": "1000.0", "receiver_rules": "lockstep"}
+    assert ts["metadata"] == [{"name": "teleop", "metadata": meta}]
     assert ts["stream"]["done"] and ts["stream"]["messages"] == st.message_count
     assert ts["stream"]["digest"] == file_order.hexdigest()
     assert {t: v["count"] for t, v in ts["topics"].items()} == dict(counts)
