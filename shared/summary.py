@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Summary", "summarize"]
+if TYPE_CHECKING:
+    from shared.sim import SimResult
+
+__all__ = ["Summary", "summarize", "summarize_sim"]
 
 
 @dataclass(frozen=True)
@@ -74,4 +77,18 @@ def summarize(
         drop_fraction=dropped / total if total else 0.0,
         lost=int(lost),
         lost_fraction=(lost / total if total else 0.0) if lost >= 0 else float("nan"),
+    )
+
+
+def summarize_sim(res: SimResult) -> Summary:
+    """:func:`summarize` of a simulation's arrays (the counters at the last tick)."""
+    return summarize(
+        res.t,
+        res.q_m,
+        res.q_s,
+        res.energy,
+        float(res.generated[-1]),
+        int(res.delivered[-1]),
+        int(res.dropped[-1]),
+        int(res.lost[-1]),
     )

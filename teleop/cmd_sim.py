@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     from shared.config import load_scenario
     from shared.sim import simulate
     from shared.simlog import write_log
-    from shared.summary import summarize
+    from shared.summary import summarize_sim
     from teleop.scenarios import path as scenario_path
 
     s = load_scenario(scenario_path(args.scenario), overrides(args))
@@ -50,16 +50,7 @@ def run(args: argparse.Namespace) -> int:
     if args.log:
         n_msgs = write_log(res, args.log, rig=args.rig, scenario_path=str(args.scenario))
     wall = time.perf_counter() - t0
-    summ = summarize(
-        res.t,
-        res.q_m,
-        res.q_s,
-        res.energy,
-        float(res.generated[-1]),
-        int(res.delivered[-1]),
-        int(res.dropped[-1]),
-        int(res.lost[-1]),
-    )
+    summ = summarize_sim(res)
     if args.json:
         d = summ.as_dict() | {
             "wall_s": wall,

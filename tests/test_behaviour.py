@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from shared.config import Scenario, parse_scenario
 from shared.loss import loss_form
 from shared.sim import SimResult, simulate
-from shared.summary import summarize
+from shared.summary import summarize_sim
 
 F64 = NDArray[np.float64]
 REPO = Path(__file__).resolve().parent.parent
@@ -277,16 +277,7 @@ def test_fourier_generation_is_reported(tmp_path: Path, capsys: pytest.CaptureFi
 
     for form, positive in (("fourier", True), ("fejer", False)):
         res = run(_driven(form))
-        summ = summarize(
-            res.t,
-            res.q_m,
-            res.q_s,
-            res.energy,
-            float(res.generated[-1]),
-            int(res.delivered[-1]),
-            int(res.dropped[-1]),
-            int(res.lost[-1]),
-        )
+        summ = summarize_sim(res)
         assert (summ.generated > 0.0) is positive
         assert any(line.startswith("generated") for line in summ.lines())
         path = tmp_path / f"{form}.toml"

@@ -4,6 +4,7 @@ relay makes the simulator's per-packet decisions, two rigs on one network do not
 from __future__ import annotations
 
 import signal
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,8 @@ from shared.loss import TO_MASTER, TO_SLAVE
 from shared.sim import channel_trace
 from teleop.scenarios import path as scenario_path
 from tests.live_util import (
+    Proc,
+    Rig,
     assert_agrees,
     endpoint,
     events,
@@ -30,6 +33,12 @@ from tests.live_util import (
 pytestmark = pytest.mark.live
 
 
+def _up(r: Rig, proc: str, name: str, log: Path, *extra: str, sets: Sequence[str] = ()) -> Proc:
+    """``teleop up paper_loss2 --no-dashboard`` of rig ``name`` into ``log``, with ``--set`` overrides."""
+    return r.start(proc, "up", "paper_loss2", "--log", str(log), "--no-dashboard", "--rig", name, *extra,
+                   *[f"--set={x}" for x in sets])  # fmt: skip
+
+
 def _descendants_gone(pid_list: list[int]) -> bool:
     return not [p for p in pid_list if psutil.pid_exists(p) and psutil.Process(p).status() != psutil.STATUS_ZOMBIE]
 
@@ -41,18 +50,7 @@ def test_up_agrees_with_sim(tmp_path: Path) -> None:
     log_path = tmp_path / "live.mcap"
     duration = 10.0
     with rig(tmp_path) as r:
-        up = r.start(
-            "up",
-            "up",
-            "paper_loss2",
-            "--duration",
-            str(duration),
-            "--log",
-            str(log_path),
-            "--no-dashboard",
-            "--rig",
-            name,
-        )
+        up = _up(r, "up", name, log_path, "--duration", str(duration))
         wait_until(lambda: len(psutil.Process(up.pid).children()) >= 5 or not up.alive(), 60, "up's children")
         kids = [c.pid for c in psutil.Process(up.pid).children(recursive=True)]
         rc = up.wait(120)
@@ -119,35 +117,9 @@ def test_two_rigs_and_drop_decisions(tmp_path: Path) -> None:
     log_a, log_b = tmp_path / "a.mcap", tmp_path / "b.mcap"
     duration = 5.0
     with rig(tmp_path) as r:
-        up_a = r.start(
-            "up_a",
-            "up",
-            "paper_loss2",
-            "--duration",
-            str(duration),
-            "--log",
-            str(log_a),
-            "--no-dashboard",
-            "--rig",
-            a,
-            "--router-listen",
-            router,
-            *[f"--set={x}" for x in sets_a],
-        )
+        up_a = _up(r, "up_a", a, log_a, "--duration", str(duration), "--router-listen", router, sets=sets_a)
         wait_until(lambda: "router" in up_a.stderr() or not up_a.alive(), 60, "rig A's router")
-        up_b = r.start(
-            "up_b",
-            "up",
-            "paper_loss2",
-            "--log",
-            str(log_b),
-            "--no-dashboard",
-            "--rig",
-            b,
-            "--router",
-            router,
-            *[f"--set={x}" for x in sets_b],
-        )
+        up_b = _up(r, "up_b", b, log_b, "--router", router, sets=sets_b)
         assert up_a.wait(120) == 0, r.stderr()
         wait_until(lambda: "all processes are up" in up_b.stderr() or not up_b.alive(), 60, "rig B up")
         kids = [c.pid for c in psutil.Process(up_b.pid).children(recursive=True)]
@@ -174,19 +146,7 @@ def test_sim_with_live_rules_predicts_a_hold_window(tmp_path: Path) -> None:
     duration = 5.0
     sets = ["channel.loss.apply=drop", "channel.on_missing=hold", "channel.loss.rate=0.05", "channel.loss.phase_s=1.5"]
     with rig(tmp_path) as r:
-        up = r.start(
-            "up",
-            "up",
-            "paper_loss2",
-            "--duration",
-            str(duration),
-            "--log",
-            str(log_path),
-            "--no-dashboard",
-            "--rig",
-            name,
-            *[f"--set={x}" for x in sets],
-        )
+        up = _up(r, "up", name, log_path, "--duration", str(duration), sets=sets)
         assert up.wait(120) == 0, r.stderr()
     log = read_log(log_path)
     for site in ("master", "slave"):  # the watchdog fired in the window and the sites resumed after it
