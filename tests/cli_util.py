@@ -1,4 +1,5 @@
-"""Run the real ``teleop`` command from tests: its own session, killed by PID if it outlives the timeout."""
+"""Run the real ``teleop`` command (or any child) from tests: its own session, killed by PID if it
+outlives the timeout."""
 
 from __future__ import annotations
 
@@ -13,8 +14,13 @@ TELEOP = str(ROOT / ".venv" / "bin" / "teleop")
 
 def teleop(*args: str, timeout: float = 120.0, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
     """Run ``teleop ARGS...`` in the repo root and return its exit code and output."""
+    return run([TELEOP, *args], timeout, env)
+
+
+def run(argv: list[str], timeout: float = 120.0, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    """Run ``argv`` in the repo root in a session of its own; return its exit code and output."""
     p = subprocess.Popen(
-        [TELEOP, *args],
+        argv,
         cwd=ROOT,
         env=env,
         stdout=subprocess.PIPE,

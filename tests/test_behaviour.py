@@ -11,8 +11,6 @@ from __future__ import annotations
 import itertools
 import json
 import os
-import signal
-import subprocess
 import sys
 from pathlib import Path
 from typing import Any
@@ -25,9 +23,9 @@ from shared.config import Scenario, parse_scenario
 from shared.loss import loss_form
 from shared.sim import SimResult, simulate
 from shared.summary import summarize_sim
+from tests.cli_util import run as run_child
 
 F64 = NDArray[np.float64]
-REPO = Path(__file__).resolve().parent.parent
 DELAYS = [0.0, 0.05, 0.2]
 E_TOL = 1e-12  # rounding of the ledger's running sum
 
@@ -428,23 +426,9 @@ def test_printed_master_sign_is_unstable() -> None:
     Shipped: the stored energy ½ rᵀM r only falls and |q| stays within the initial offset. Printed: the
     stored energy grows without bound and the positions run away."""
     env = dict(os.environ, TELEOP_NO_JIT="1")
-    proc = subprocess.Popen(
-        [sys.executable, "-c", PRINTED_SIGN],
-        cwd=REPO,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        start_new_session=True,
-    )
-    try:
-        out, err = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    assert proc.returncode == 0, err
-    runs = json.loads(out)
+    proc = run_child([sys.executable, "-c", PRINTED_SIGN], env=env)
+    assert proc.returncode == 0, proc.stderr
+    runs = json.loads(proc.stdout)
     for delay_s in (0.0, 0.2):
         good, bad = runs[f"erratum@{delay_s}"], runs[f"printed@{delay_s}"]
         assert good["stored"][-1] < good["stored"][0] and good["max_q"] <= 0.5 + 1e-12

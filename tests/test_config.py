@@ -3,18 +3,13 @@ prints that one line and exits 2."""
 
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
-import sys
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 
 from shared.config import ConfigError, Scenario, load_scenario, parse_scenario
-
-REPO = Path(__file__).resolve().parent.parent
+from tests.cli_util import teleop
 
 GOOD = """
 [run]
@@ -235,22 +230,8 @@ def test_config_is_frozen(load_toml: Callable[..., Scenario]) -> None:
 
 
 def _teleop(*args: str) -> tuple[int, str, str]:
-    exe = Path(sys.executable).parent / "teleop"
-    proc = subprocess.Popen(
-        [str(exe), *args],
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        start_new_session=True,
-    )
-    try:
-        out, err = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    return proc.returncode, out, err
+    r = teleop(*args)
+    return r.returncode, r.stdout, r.stderr
 
 
 def test_cli_reports_a_bad_scenario_in_one_line(scenario_file: Callable[..., Path]) -> None:
