@@ -15,7 +15,9 @@ Measured per rate, over the steady part of the run (rig time 2 s to the end − 
   clock), so the path splits into its two hops;
 - CPU per process (psutil, % of one core);
 - the baseline's one-way latency (run right after the rig, ``--baseline after``; ``concurrent`` runs it
-  alongside, which loads the machine with three more 1 kHz processes), and the ratio rig / baseline.
+  alongside, at the rig's scheduling and in phase with it — each bare packet leaves ``--align-offset-us``
+  after a tick, when the master puts its wave — which loads the machine with three more 1 kHz
+  processes), and the ratio rig / baseline.
 
 Run it when the machine is quiet (``uptime``): it refuses to start above a load of ``--max-load``
 unless ``--force``. Results: ``bench/results/rig_<rate>hz[_tag].json``, and a summary on stdout.
@@ -224,7 +226,10 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
             time.sleep(0.2)
             kids = _children(up.pid)
         base_out = tmp / "baseline.json"
+        epoch_ns = _epoch_from(tmp / "up.stderr", up, deadline)
         if args.baseline == "concurrent":
+            # In phase with the rig: each bare packet leaves when the master puts its wave (its
+            # tick-to-put p50 in the last runs), so both compete for the same cores at the same moment.
             extra.append(
                 subprocess.Popen(
                     [
@@ -233,7 +238,13 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
                         "--rate-hz",
                         str(rate),
                         "--duration",
-                        str(max(5.0, args.duration - 6)),
+                        str(max(5.0, args.duration - 4)),
+                        "--rt-priority",
+                        str(args.rt_priority),
+                        "--align-epoch-ns",
+                        str(epoch_ns),
+                        "--align-offset-us",
+                        str(args.align_offset_us),
                         "--out",
                         str(base_out),
                     ],
@@ -243,7 +254,6 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
                     stdout=subprocess.DEVNULL,
                 )
             )
-        epoch_ns = _epoch_from(tmp / "up.stderr", up, deadline)
         t0_ns, t1_ns = epoch_ns + 2_000_000_000, epoch_ns + round((args.duration - 1.0) * 1e9)
         time.sleep(max(0.0, (t0_ns - time.time_ns()) / 1e9))  # the steady part: t from 2 s to D − 1 s
         kids = _children(up.pid)
@@ -382,6 +392,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=30.0, help="seconds of rig time per rate (default 30)")
     p.add_argument("--scenario", default="paper_loss2")
     p.add_argument("--baseline", choices=("concurrent", "after", "none"), default="after")
+    p.add_argument("--align-offset-us", type=float, default=85.0, help="concurrent baseline: µs after each tick")
     p.add_argument("--dashboard", action="store_true", help="also run the dashboard (port --port)")
     p.add_argument("--port", type=int, default=18480)
     p.add_argument("--rt-priority", type=int, default=10, help="SCHED_FIFO for sites and relay (0: normal)")
