@@ -155,6 +155,11 @@ def _epoch_from(stderr: Path, up: subprocess.Popen[bytes], deadline: float) -> i
     raise RuntimeError(f"no epoch in {stderr}")
 
 
+def _baseline_argv(rate: float, duration: float, out: Path, extra: list[str]) -> list[str]:
+    cmd = [sys.executable, str(HERE / "bench_zenoh_baseline.py"), "--rate-hz", str(rate)]
+    return [*cmd, "--duration", str(duration), "--out", str(out), *extra]
+
+
 def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
     from shared.mcaplog import iter_json
 
@@ -230,30 +235,10 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
         if args.baseline == "concurrent":
             # In phase with the rig: each bare packet leaves when the master puts its wave (its
             # tick-to-put p50 in the last runs), so both compete for the same cores at the same moment.
-            extra.append(
-                subprocess.Popen(
-                    [
-                        sys.executable,
-                        str(HERE / "bench_zenoh_baseline.py"),
-                        "--rate-hz",
-                        str(rate),
-                        "--duration",
-                        str(max(5.0, args.duration - 4)),
-                        "--rt-priority",
-                        str(args.rt_priority),
-                        "--align-epoch-ns",
-                        str(epoch_ns),
-                        "--align-offset-us",
-                        str(args.align_offset_us),
-                        "--out",
-                        str(base_out),
-                    ],
-                    cwd=REPO,
-                    env=env,
-                    start_new_session=True,
-                    stdout=subprocess.DEVNULL,
-                )
-            )
+            aligned = ["--rt-priority", str(args.rt_priority), "--align-epoch-ns", str(epoch_ns)]
+            aligned += ["--align-offset-us", str(args.align_offset_us)]
+            argv = _baseline_argv(rate, max(5.0, args.duration - 4), base_out, aligned)
+            extra.append(subprocess.Popen(argv, cwd=REPO, env=env, start_new_session=True, stdout=subprocess.DEVNULL))
         t0_ns, t1_ns = epoch_ns + 2_000_000_000, epoch_ns + round((args.duration - 1.0) * 1e9)
         time.sleep(max(0.0, (t0_ns - time.time_ns()) / 1e9))  # the steady part: t from 2 s to D − 1 s
         kids = _children(up.pid)
@@ -272,22 +257,8 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
             p.wait(120)
         up_err.close()
     if args.baseline == "after":
-        subprocess.run(
-            [
-                sys.executable,
-                str(HERE / "bench_zenoh_baseline.py"),
-                "--rate-hz",
-                str(rate),
-                "--duration",
-                str(args.duration),
-                "--out",
-                str(base_out),
-            ],
-            cwd=REPO,
-            env=env,
-            check=True,
-            stdout=subprocess.DEVNULL,
-        )
+        argv = _baseline_argv(rate, args.duration, base_out, [])
+        subprocess.run(argv, cwd=REPO, env=env, check=True, stdout=subprocess.DEVNULL)
     cpu = {r: round(100.0 * (cpu1[r] - cpu0[r]) / (w1 - w0), 1) for r in cpu0 if r in cpu1}
     sites: dict[str, Any] = {}
     late: dict[str, list[float]] = {"master": [], "slave": []}
