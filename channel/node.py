@@ -93,24 +93,11 @@ class Settings:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from shared.bus import add_zenoh_arguments
+    from teleop.scenarios import add_process_arguments, add_scenario_arguments
 
-    p.add_argument("scenario", help="scenario TOML file, or the name of a shipped one (e.g. paper_loss2)")
-    p.add_argument(
-        "--set",
-        metavar="KEY=VALUE",
-        action="append",
-        default=[],
-        help="override a scenario field, e.g. --set channel.loss.rate=0.05 (repeatable)",
-    )
+    add_scenario_arguments(p)
     p.add_argument("--duration", type=float, metavar="S", help="stop by itself at rig time S")
-    p.add_argument(
-        "--rt-priority",
-        type=int,
-        default=0,
-        metavar="N",
-        help="SCHED_FIFO priority N for the relay if allowed (default 0: normal)",
-    )
-    p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
+    add_process_arguments(p, "the relay")
     add_zenoh_arguments(p)
 
 

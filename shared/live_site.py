@@ -176,15 +176,9 @@ class SiteModel:
 
 def add_site_arguments(p: argparse.ArgumentParser, role: str) -> None:
     from shared.bus import add_zenoh_arguments
+    from teleop.scenarios import add_process_arguments, add_scenario_arguments
 
-    p.add_argument("scenario", help="scenario TOML file, or the name of a shipped one (e.g. paper_loss2)")
-    p.add_argument(
-        "--set",
-        metavar="KEY=VALUE",
-        action="append",
-        default=[],
-        help="override a scenario field, e.g. --set run.rate_hz=500 (repeatable)",
-    )
+    add_scenario_arguments(p, "run.rate_hz=500")
     p.add_argument(
         "--duration", type=float, metavar="S", help="stop by itself at rig time S (default: run until SIGINT/SIGTERM)"
     )
@@ -203,14 +197,7 @@ def add_site_arguments(p: argparse.ArgumentParser, role: str) -> None:
         metavar="US",
         help="spin this long before each deadline instead of sleeping (default 50)",
     )
-    p.add_argument(
-        "--rt-priority",
-        type=int,
-        default=0,
-        metavar="N",
-        help="run the loop with SCHED_FIFO priority N if allowed (default 0: normal)",
-    )
-    p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
+    add_process_arguments(p, "the loop")
     add_zenoh_arguments(p)
 
 

@@ -8,15 +8,10 @@ import time
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", help="scenario TOML file, or the name of a shipped one (e.g. paper_loss2)")
+    from teleop.scenarios import add_scenario_arguments
+
+    add_scenario_arguments(p)
     p.add_argument("--log", metavar="OUT.mcap", help="write every topic of every tick to this MCAP file")
-    p.add_argument(
-        "--set",
-        metavar="KEY=VALUE",
-        action="append",
-        default=[],
-        help="override a scenario field, e.g. --set channel.loss.rate=0.05 (repeatable)",
-    )
     p.add_argument("--duration", type=float, metavar="S", help="override run.duration_s")
     p.add_argument("--rig", default="sim", help="rig name used in the log's topics (default: sim)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
