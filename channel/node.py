@@ -38,7 +38,7 @@ from shared.loss import TO_MASTER, TO_SLAVE
 from shared.messages import encode
 from shared.ticker import Ticker, set_realtime, set_timer_slack
 
-__all__ = ["SETTABLE", "Settings", "add_arguments", "run"]
+__all__ = ["SETTABLE", "Settings", "run"]
 
 SETTABLE = {f.name for f in fields(LossCfg)} | {"delay_s", "jitter_s"}
 _SOURCES = {TO_SLAVE: "master/wave", TO_MASTER: "slave/wave"}
@@ -89,16 +89,6 @@ class Settings:
             "delay_s": ch.delay_s,
             "jitter_s": ch.jitter_s,
         }
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    from shared.bus import add_zenoh_arguments
-    from teleop.scenarios import add_process_arguments, add_scenario_arguments
-
-    add_scenario_arguments(p)
-    p.add_argument("--duration", type=float, metavar="S", help="stop by itself at rig time S")
-    add_process_arguments(p, "the relay")
-    add_zenoh_arguments(p)
 
 
 def _decode(data: bytes) -> Any:

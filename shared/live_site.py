@@ -39,7 +39,7 @@ from shared.messages import decode_wave, encode
 from shared.step import environment_params, receive, site_tick, slave_env_force, stored_energy
 from shared.ticker import Ticker, set_realtime, set_timer_slack
 
-__all__ = ["Receiver", "SiteModel", "add_site_arguments", "run_site"]
+__all__ = ["Receiver", "SiteModel", "run_site"]
 
 F64 = NDArray[np.float64]
 NS_PER_MS = 1_000_000
@@ -172,33 +172,6 @@ class SiteModel:
         self.task_state()
         self.step(z, np.zeros(self.m))
         self.q, self.qd = q, qd
-
-
-def add_site_arguments(p: argparse.ArgumentParser, role: str) -> None:
-    from shared.bus import add_zenoh_arguments
-    from teleop.scenarios import add_process_arguments, add_scenario_arguments
-
-    add_scenario_arguments(p, "run.rate_hz=500")
-    p.add_argument(
-        "--duration", type=float, metavar="S", help="stop by itself at rig time S (default: run until SIGINT/SIGTERM)"
-    )
-    if role == "master":
-        p.add_argument(
-            "--start-delay",
-            type=float,
-            default=1.0,
-            metavar="S",
-            help="a new rig starts S seconds after the master announces it (default 1)",
-        )
-    p.add_argument(
-        "--spin-us",
-        type=float,
-        default=50.0,
-        metavar="US",
-        help="spin this long before each deadline instead of sleeping (default 50)",
-    )
-    add_process_arguments(p, "the loop")
-    add_zenoh_arguments(p)
 
 
 def load_live_scenario(args: argparse.Namespace) -> Scenario:

@@ -6,9 +6,9 @@ import argparse
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from channel.node import add_arguments as add
+    from teleop.rig_args import add_relay_arguments
 
-    add(p)
+    add_relay_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:

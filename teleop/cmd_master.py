@@ -6,7 +6,7 @@ import argparse
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from shared.live_site import add_site_arguments
+    from teleop.rig_args import add_site_arguments
 
     add_site_arguments(p, "master")
 

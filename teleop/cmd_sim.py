@@ -8,7 +8,7 @@ import time
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from teleop.scenarios import add_scenario_arguments
+    from teleop.rig_args import add_scenario_arguments
 
     add_scenario_arguments(p)
     p.add_argument("--log", metavar="OUT.mcap", help="write every topic of every tick to this MCAP file")
