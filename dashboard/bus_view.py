@@ -24,6 +24,7 @@ import numpy as np
 
 from dashboard.model import ImpliedMaster, Percentile, RigInfo, slave_received_wave
 from shared.bus import send_time_ns
+from shared.epoch import parse_epoch
 from shared.messages import encode
 
 __all__ = ["RigView", "SiteView", "State"]
@@ -229,21 +230,17 @@ class RigView:
         """Drain everything that arrived since the last frame."""
         now = time.monotonic() if now is None else now
         for data in self._drain("epoch"):
-            try:
-                ep = _any_dec.decode(data)
-            except msgspec.DecodeError:
+            parsed = parse_epoch(data)  # the sites' own check: a garbage epoch changes nothing here
+            if parsed is None:
                 self.bad += 1
                 continue
-            if not isinstance(ep, dict):
-                continue
-            if self.epoch is None or ep.get("epoch_ns") != self.epoch.get("epoch_ns"):
+            ep = {"epoch_ns": parsed.epoch_ns, "rate_hz": parsed.rate_hz, "n_joints": parsed.n_joints}
+            if self.epoch is None or ep["epoch_ns"] != self.epoch.get("epoch_ns"):
                 self.epoch = ep
-                rate = ep.get("rate_hz")
-                rate_hz = float(rate) if isinstance(rate, int | float) and rate > 0 else self.info.rate_hz
                 if self.fixed_info is None:
-                    self.info = RigInfo.guess(int(ep.get("n_joints", 1)), rate_hz)
+                    self.info = RigInfo.guess(parsed.n_joints, parsed.rate_hz)
                 else:  # the epoch's rate is the rig's; the scenario file may predate a --set
-                    self.info = replace(self.fixed_info, rate_hz=rate_hz)
+                    self.info = replace(self.fixed_info, rate_hz=parsed.rate_hz)
                 self._new_run()
             self.epoch = ep
         for name, sink in (("channel/settings", "settings"), ("recorder/status", "recorder")):

@@ -12,7 +12,6 @@ the simulator uses (same t grid, same numbers) so a tick costs a row lookup.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import msgspec
@@ -21,6 +20,7 @@ from numpy.typing import NDArray
 
 from shared.config import OperatorCfg
 from shared.forces import OperatorForce
+from shared.numbers import finite_float, short_repr
 
 __all__ = ["BadCommand", "OperatorInput", "parse_command"]
 
@@ -42,10 +42,10 @@ def _vector(v: Any, m: int, name: str) -> F64:
         v = v * m
     if len(v) != m:
         raise BadCommand(f"{name}: must have {m} entries, got {len(v)}")
-    out = np.array(v, dtype=np.float64)
-    if not np.all(np.isfinite(out)):
+    xs = [finite_float(x) for x in v]
+    if any(x is None for x in xs):
         raise BadCommand(f"{name}: must be finite")
-    return out
+    return np.array(xs, dtype=np.float64)
 
 
 def parse_command(data: bytes, m: int) -> dict[str, Any]:
@@ -60,9 +60,10 @@ def parse_command(data: bytes, m: int) -> dict[str, Any]:
     kind = d.get("kind")
     if kind == "pulse":
         w = d.get("width_s", 1.0)
-        if isinstance(w, bool) or not isinstance(w, int | float) or not math.isfinite(w) or not 0 < w <= MAX_WIDTH_S:
-            raise BadCommand(f"width_s: must be in (0, {MAX_WIDTH_S:g}], got {w!r}")
-        return {"kind": "pulse", "amplitude": _vector(d.get("amplitude", 1.0), m, "amplitude"), "width_s": float(w)}
+        wf = finite_float(w)
+        if wf is None or not 0 < wf <= MAX_WIDTH_S:
+            raise BadCommand(f"width_s: must be in (0, {MAX_WIDTH_S:g}], got {short_repr(w)}")
+        return {"kind": "pulse", "amplitude": _vector(d.get("amplitude", 1.0), m, "amplitude"), "width_s": wf}
     if kind == "handle":
         active = d.get("active", True)
         if not isinstance(active, bool):

@@ -7,11 +7,12 @@ Nothing here touches the network or a clock; reading the TOML file is the only I
 
 from __future__ import annotations
 
-import math
 import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
+
+from shared.numbers import finite_float, short_repr
 
 __all__ = [
     "ChannelCfg",
@@ -203,33 +204,33 @@ def _check_keys(d: dict[str, Any], allowed: set[str], path: str) -> None:
 def _num(d: dict[str, Any], key: str, path: str, default: float) -> float:
     v = d.get(key, default)
     if isinstance(v, bool) or not isinstance(v, int | float):
-        raise ConfigError(_dotted(path, key), f"must be a number, got {v!r}")
-    v = float(v)
-    if not math.isfinite(v):
-        raise ConfigError(_dotted(path, key), f"must be finite, got {v!r}")
-    return v
+        raise ConfigError(_dotted(path, key), f"must be a number, got {short_repr(v)}")
+    f = finite_float(v)
+    if f is None:
+        raise ConfigError(_dotted(path, key), f"must be finite, got {short_repr(v)}")
+    return f
 
 
 def _int(d: dict[str, Any], key: str, path: str, default: int) -> int:
     v = d.get(key, default)
     if isinstance(v, bool) or not isinstance(v, int):
-        raise ConfigError(_dotted(path, key), f"must be an integer, got {v!r}")
+        raise ConfigError(_dotted(path, key), f"must be an integer, got {short_repr(v)}")
     return v
 
 
 def _str(d: dict[str, Any], key: str, path: str, default: str, choices: tuple[str, ...] = ()) -> str:
     v = d.get(key, default)
     if not isinstance(v, str):
-        raise ConfigError(_dotted(path, key), f"must be a string, got {v!r}")
+        raise ConfigError(_dotted(path, key), f"must be a string, got {short_repr(v)}")
     if choices and v not in choices:
-        raise ConfigError(_dotted(path, key), f"must be one of {' | '.join(choices)}, got {v!r}")
+        raise ConfigError(_dotted(path, key), f"must be one of {' | '.join(choices)}, got {short_repr(v)}")
     return v
 
 
 def _bool(d: dict[str, Any], key: str, path: str, default: bool) -> bool:
     v = d.get(key, default)
     if not isinstance(v, bool):
-        raise ConfigError(_dotted(path, key), f"must be true or false, got {v!r}")
+        raise ConfigError(_dotted(path, key), f"must be true or false, got {short_repr(v)}")
     return v
 
 
@@ -240,12 +241,13 @@ def _vec(d: dict[str, Any], key: str, path: str, default: tuple[float, ...] | No
     if isinstance(v, int | float) and not isinstance(v, bool):
         v = [v]
     if not isinstance(v, list) or not v:
-        raise ConfigError(_dotted(path, key), f"must be a non-empty list of numbers, got {v!r}")
+        raise ConfigError(_dotted(path, key), f"must be a non-empty list of numbers, got {short_repr(v)}")
     out = []
     for i, x in enumerate(v):
-        if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(float(x)):
-            raise ConfigError(f"{_dotted(path, key)}[{i}]", f"must be a finite number, got {x!r}")
-        out.append(float(x))
+        f = finite_float(x)
+        if f is None:
+            raise ConfigError(f"{_dotted(path, key)}[{i}]", f"must be a finite number, got {short_repr(x)}")
+        out.append(f)
     return tuple(out)
 
 
@@ -260,7 +262,8 @@ def _range(
         rb = ")" if hi_open else "]"
         lo_s = "-inf" if lo is None else f"{lo:g}"
         hi_s = "inf" if hi is None else f"{hi:g}"
-        raise ConfigError(path, f"must be in {lb}{lo_s}, {hi_s}{rb}, got {v:g}")
+        got = short_repr(v) if finite_float(v) is None else f"{v:g}"
+        raise ConfigError(path, f"must be in {lb}{lo_s}, {hi_s}{rb}, got {got}")
 
 
 def _robot(d: dict[str, Any], path: str, base: RobotCfg | None) -> RobotCfg:

@@ -27,7 +27,6 @@ Protocol on ``teleop/<rig>/epoch`` (payload ``{"epoch_ns", "rate_hz", "n_joints"
 
 from __future__ import annotations
 
-import math
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -37,6 +36,7 @@ import msgspec
 
 from shared.bus import Bus, Publisher, RingQueryable, RingSubscriber, StopFlag, say
 from shared.messages import encode
+from shared.numbers import finite_float
 from teleop.errors import UserError
 
 __all__ = ["Epoch", "EpochService", "EpochWatch", "parse_epoch", "resolve_master_epoch", "wait_for_epoch"]
@@ -68,6 +68,9 @@ class Epoch:
             )
 
 
+MAX_JOINTS = 16  # the robots have 1 or 2; more in an epoch message is garbage
+
+
 def parse_epoch(data: bytes) -> Epoch | None:
     """A valid epoch message, or None (malformed, wrong types, non-finite or non-positive values)."""
     try:
@@ -79,11 +82,12 @@ def parse_epoch(data: bytes) -> Epoch | None:
     e, r, n = d.get("epoch_ns"), d.get("rate_hz"), d.get("n_joints")
     if not isinstance(e, int) or isinstance(e, bool) or e <= 0:
         return None
-    if isinstance(r, bool) or not isinstance(r, int | float) or not math.isfinite(r) or r <= 0:
+    rf = finite_float(r)
+    if rf is None or rf <= 0:
         return None
-    if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+    if not isinstance(n, int) or isinstance(n, bool) or not 1 <= n <= MAX_JOINTS:
         return None
-    return Epoch(epoch_ns=e, rate_hz=float(r), n_joints=n)
+    return Epoch(epoch_ns=e, rate_hz=rf, n_joints=n)
 
 
 def _query(bus: Bus, timeout_s: float) -> list[Epoch]:

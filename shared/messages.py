@@ -117,16 +117,17 @@ class WavePacket(msgspec.Struct):
 
 
 _wave_decoder = msgspec.json.Decoder(WavePacket)
+MAX_SEQ = 1 << 53  # a tick index: 285 000 years at 1 kHz, and exact as a float (seq·dt must not overflow)
 
 
 def decode_wave(data: bytes, n: int) -> WavePacket | None:
     """A validated wave packet with ``n`` finite components, or None for anything malformed
-    (not JSON, truncated, wrong types, wrong length, non-finite values, negative seq)."""
+    (not JSON, truncated, wrong types, wrong length, non-finite values, seq negative or ≥ 2⁵³)."""
     try:
         pkt = _wave_decoder.decode(data)
     except (msgspec.DecodeError, msgspec.ValidationError):
         return None
-    if len(pkt.wave) != n or pkt.seq < 0 or not math.isfinite(pkt.t) or not math.isfinite(pkt.L):
+    if len(pkt.wave) != n or not 0 <= pkt.seq < MAX_SEQ or not math.isfinite(pkt.t) or not math.isfinite(pkt.L):
         return None
     if not all(math.isfinite(x) for x in pkt.wave):
         return None

@@ -133,6 +133,10 @@ BAD: list[tuple[str, str, str, str]] = [
     ("trace without file", "[operator]\nkind = 'trace'\n", "operator.file", "required"),
     ("trace file missing", "[operator]\nkind = 'trace'\nfile = 'nope.csv'\n", "operator.file", "no such file"),
     ("title not a string", "title = 5\n", "title", "must be a string"),
+    # TOML integers have any number of digits; float() of this one raises OverflowError.
+    ("huge integer", f"[channel]\ndelay_s = 1{'0' * 400}\n", "channel.delay_s", "must be finite, got an integer of"),
+    ("huge integer count", f"[channel.loss]\nterms = 1{'0' * 400}\n", "channel.loss.terms", "must be in [1, 10000]"),
+    ("huge integer entry", f"[master]\nq0 = [-1{'0' * 400}]\n", "master.q0[0]", "finite number"),
 ]
 
 

@@ -30,6 +30,7 @@ from tests.live_util import (
 pytestmark = pytest.mark.live
 
 RATE_HZ = 500
+BIG = b"1" + b"0" * 400  # a JSON integer no float holds: float() of it raises OverflowError
 
 WAVE_GARBAGE = [
     b"\xff\xfe\x00 not json",
@@ -43,6 +44,8 @@ WAVE_GARBAGE = [
     b'{"seq": 900000000, "t": 1800000.0, "wave": [0.1]}',  # far in the future
     b'{"seq": -3, "t": -0.006, "wave": [0.1]}',
     b'{"seq": 0, "t": 0.0, "wave": [0.0]}',  # valid but stale
+    b'{"seq": %s, "t": 0.0, "wave": [0.1]}' % BIG,
+    b'{"seq": 12, "t": %s, "wave": [%s]}' % (BIG, BIG),
     b"[1, 2, 3]",
     b'"a string"',
 ]
@@ -53,6 +56,9 @@ OTHER_GARBAGE = {
         b'{"kind": "pulse", "amplitude": [1e999], "width_s": 1}',
         b'{"kind": "pulse", "amplitude": [1, 2, 3]}',
         b'{"kind": "handle", "active": "yes"}',
+        b'{"kind": "pulse", "width_s": %s}' % BIG,
+        b'{"kind": "pulse", "amplitude": [%s]}' % BIG,
+        b'{"kind": "handle", "target": -%s}' % BIG,
         b"[]",
     ],
     "channel/set": [
@@ -63,12 +69,16 @@ OTHER_GARBAGE = {
         b'{"bogus": 1}',
         b"7",
         b'{"terms": 2.5}',
+        b'{"rate": %s}' % BIG,
+        b'{"terms": %s, "delay_s": %s}' % (BIG, BIG),
     ],
     "epoch": [
         b"garbage",
         b'{"epoch_ns": "soon"}',
         b'{"epoch_ns": 5, "rate_hz": 0, "n_joints": 1}',
         b'{"epoch_ns": 5, "rate_hz": 1000, "n_joints": 9}',
+        b'{"epoch_ns": 5, "rate_hz": %s, "n_joints": 1}' % BIG,
+        b'{"epoch_ns": %s, "rate_hz": 1000, "n_joints": %s}' % (BIG, BIG),
     ],
 }
 

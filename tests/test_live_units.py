@@ -91,9 +91,11 @@ def test_relay_core_rejects_and_counts() -> None:
         b'{"seq": 11, "t": 7.0, "wave": [1]}',
         b'{"seq": 99999999, "t": 99999.999, "wave": [1]}',
         b'{"seq": 11, "t": 0.011, "wave": [1, 2]}',
+        b'{"seq": 1%s, "t": 0.011, "wave": [1]}' % (b"0" * 400),  # seq * dt would raise OverflowError
+        b'{"seq": 11, "t": 0.011, "wave": [1%s]}' % (b"0" * 400),
     ):
         assert core.receive(TO_SLAVE, bad, 11) == []
-    assert core.bad == 6
+    assert core.bad == 8
     assert core.receive(TO_SLAVE, good, 11) == [] and core.stale == 1
 
 
@@ -115,6 +117,8 @@ def test_receiver_uses_last_ticks_packet_and_holds_early_ones() -> None:
     seq, _t, _w, _ok = rx.take(6, 6 * ms)
     assert seq == 5
     assert not rx.offer(_pkt(3), 6, 6 * ms) and rx.counts["stale"] == 1
+    huge = b'{"seq": 1%s, "t": 0.0, "wave": [1]}' % (b"0" * 400)  # seq * dt would raise OverflowError
+    assert not rx.offer(huge, 6, 6 * ms) and rx.counts["bad"] == 1
 
 
 @pytest.mark.parametrize("hold", [False, True])
@@ -172,6 +176,9 @@ def test_operator_commands() -> None:
         b'{"kind": "pulse", "amplitude": [1, 2]}',
         b'{"kind": "pulse", "width_s": -1}',
         b'{"kind": "handle", "target": [1e999]}',
+        b'{"kind": "pulse", "width_s": 1%s}' % (b"0" * 400),  # float() of it raises OverflowError
+        b'{"kind": "pulse", "amplitude": [1%s]}' % (b"0" * 400),
+        b'{"kind": "handle", "target": -1%s}' % (b"0" * 400),
     ):
         with pytest.raises(BadCommand):
             parse_command(bad, 1)
@@ -191,6 +198,8 @@ def test_epoch_message() -> None:
         b'{"epoch_ns": 1, "rate_hz": -1, "n_joints": 1}',
         b'{"epoch_ns": 1, "rate_hz": 1000, "n_joints": 0}',
         b'{"epoch_ns": true, "rate_hz": 1000, "n_joints": 1}',
+        b'{"epoch_ns": 1, "rate_hz": 1%s, "n_joints": 1}' % (b"0" * 400),
+        b'{"epoch_ns": 1, "rate_hz": 1000, "n_joints": 17}',
     ):
         assert parse_epoch(bad) is None
     assert not Epoch(5, 1000.0, 1).plausible() and Epoch(e.epoch_ns, 1000.0, 1).plausible(e.epoch_ns + 10**9)
