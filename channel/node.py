@@ -201,12 +201,13 @@ def run(args: argparse.Namespace) -> int:
             # Settings, operator, epoch: between packets, applied from the next one on.
             for smp in set_sub.drain():
                 _apply(settings, core, lock, _decode(smp.payload.to_bytes()), t, settings_pub, events)
-            for query in set_q.drain():
+
+            def answer(query: Any, t: float = t) -> bytes:
                 pl = query.payload
-                msg = _apply(
-                    settings, core, lock, _decode(pl.to_bytes()) if pl is not None else None, t, settings_pub, events
-                )
-                query.reply(bus.key("channel/set"), encode(msg))
+                d = _decode(pl.to_bytes()) if pl is not None else None
+                return encode(_apply(settings, core, lock, d, t, settings_pub, events))
+
+            set_q.serve(answer)
             if h // settings_every != last_settings:
                 last_settings = h // settings_every
                 settings_pub.put(encode(settings.message(t, True, "", None)))

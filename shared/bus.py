@@ -26,7 +26,7 @@ import socket
 import struct
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -243,12 +243,21 @@ class RingQueryable:
         self._q = session.declare_queryable(key, zenoh.handlers.RingChannel(capacity))
         self.key = key
 
-    def drain(self) -> Iterator[zenoh.Query]:
+    def serve(self, answer: Callable[[zenoh.Query], bytes]) -> int:
+        """Answer every waiting query with ``answer(query)``, then finalize it (``drop``): Zenoh sends a
+        query's final reply only when the query is dropped, and until then the asker's ``get`` waits for
+        its whole timeout and ends with a timeout error (a query kept alive by a loop variable, as
+        here before). Returns how many were answered."""
+        n = 0
         while True:
             q = self._q.try_recv()
             if q is None:
-                return
-            yield q
+                return n
+            try:
+                q.reply(self.key, answer(q))
+            finally:
+                q.drop()
+            n += 1
 
     def undeclare(self) -> None:
         self._q.undeclare()

@@ -153,7 +153,6 @@ class EpochService:
     def __init__(self, bus: Bus, epoch: Epoch, announce: bool, period_s: float = 1.0) -> None:
         self.epoch = epoch
         self._payload = epoch.to_bytes()
-        self._key = bus.key("epoch")
         self._q: RingQueryable = bus.queryable("epoch", 8)
         self._pub: Publisher | None = bus.publisher("epoch") if announce else None
         self._period_ns = int(period_s * 1e9)
@@ -167,8 +166,7 @@ class EpochService:
         self._payload = epoch.to_bytes()
 
     def poll(self) -> None:
-        for q in self._q.drain():
-            q.reply(self._key, self._payload)
+        self._q.serve(lambda q: self._payload)
         if self._pub is not None:
             now = time.monotonic_ns()
             if now >= self._next_ns:

@@ -47,9 +47,10 @@ def _query(router: str, key: str, payload: str) -> dict[str, Any]:
     conf.insert_json5("connect/endpoints", json.dumps([router]))
     conf.insert_json5("scouting/multicast/enabled", "false")
     with zenoh.open(conf) as z:
-        replies = [r.ok.payload.to_bytes() for r in z.get(key, payload=payload, timeout=5.0) if r.ok]
-    assert len(replies) == 1, replies
-    out: dict[str, Any] = json.loads(replies[0])
+        # Every reply, errors too: a query the relay never finalized ends with a timeout error.
+        replies = [(r.ok, r.err) for r in z.get(key, payload=payload, timeout=5.0)]
+    assert len(replies) == 1 and replies[0][0] is not None, [e.payload.to_bytes() for _, e in replies if e]
+    out: dict[str, Any] = json.loads(replies[0][0].payload.to_bytes())
     return out
 
 
