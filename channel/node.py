@@ -140,6 +140,10 @@ def run(args: argparse.Namespace) -> int:
         service = EpochService(bus, epoch, announce=False)
         watch = EpochWatch(bus, epoch)
         clock = {"ticker": Ticker(epoch.epoch_ns, s.run.rate_hz, spin_us=0.0)}
+        # The loop sleeps until the next tick it has work for; a callback that holds a packet due
+        # before that tick wakes it (delay, jitter, or a sender whose clock runs ahead of ours).
+        woken = threading.Event()
+        wake_before = [0]
 
         def on_wave(direction: int) -> Any:
             pub_for = pubs
@@ -151,6 +155,8 @@ def run(args: argparse.Namespace) -> int:
                 with lock:
                     for d, payload, t0 in core.receive(direction, data, tick, origin):
                         pub_for[d].put(payload, t0 or None)
+                    if core.heap and core.heap[0].release < wake_before[0]:
+                        woken.set()  # held, and due before the loop would wake: wake it
 
             return callback
 
@@ -180,13 +186,18 @@ def run(args: argparse.Namespace) -> int:
             while not stop:
                 with lock:
                     nxt = core.heap[0].release if core.heap else None
-                if nxt is None or nxt > h:
-                    break
-                ticker.wait(nxt, stop)
-                with lock:
-                    for d, payload, t0 in core.due(max(nxt, ticker.current_tick())):
-                        pubs[d].put(payload, t0 or None)
-            ticker.wait(h, stop, phase=0.5)
+                    release = nxt is not None and nxt <= h
+                    wake_before[0] = nxt if release and nxt is not None else h + 1
+                    woken.clear()
+                if not release:
+                    if ticker.sleep_until(h, woken, stop, phase=0.5):
+                        break
+                    continue  # a packet due before h came in
+                assert nxt is not None
+                if ticker.sleep_until(nxt, woken, stop):
+                    with lock:
+                        for d, payload, t0 in core.due(max(nxt, ticker.current_tick())):
+                            pubs[d].put(payload, t0 or None)
             if stop:
                 break
             t = h * dt

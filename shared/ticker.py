@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import ctypes
 import os
+import threading
 import time
 
 __all__ = ["Ticker", "set_realtime", "set_timer_slack"]
@@ -100,6 +101,19 @@ class Ticker:
         while (now := time.monotonic_ns()) < deadline:
             pass
         return now - deadline
+
+    def sleep_until(self, k: int, wake: threading.Event, stop: object = None, phase: float = 0.0) -> bool:
+        """Sleep until tick k (+ ``phase`` of a period) is due — True — or until ``wake`` is set or
+        ``stop`` is true — False. No spin: for a loop that must react to other threads' news."""
+        deadline = self.deadline_mono_ns(k) + round(phase * self.period_ns)
+        while True:
+            remaining = deadline - time.monotonic_ns()
+            if remaining <= 0:
+                return True
+            if stop is not None and stop:
+                return False
+            if wake.wait(min(remaining, 50_000_000) / 1e9):
+                return False
 
     def next(self, k: int) -> tuple[int, int]:
         """(next tick, ticks skipped): k + 1 unless more than ``max_behind_s`` behind."""

@@ -189,8 +189,9 @@ def sim_agreement(
     live_rules: bool = False,
 ) -> dict[str, dict[str, float]]:
     """Per site: RMS of q_live − q_sim over the ticks the log has (matched by state seq), the RMS of
-    q_sim itself, and ``on_time``: of the ticks where the simulator used a packet, the fraction that
-    used the packet of the previous tick (or the one before), i.e. ran as the lockstep simulator does."""
+    q_sim itself, and, of the ticks where the simulator used a packet: ``on_time``, the fraction that
+    used the simulator's packet or the one before it (a packet one tick late), and ``same_packet``, the
+    fraction that used exactly the simulator's packet."""
     from shared.config import load_scenario
     from shared.sim import simulate
     from teleop.scenarios import path as scenario_path
@@ -205,13 +206,16 @@ def sim_agreement(
         q = np.array([m["q"] for m in st])
         ok = seq < q_sim.shape[0]
         d = q[ok] - q_sim[seq[ok]]
-        lag = (seq - rx)[ok]
-        expected = rx_sim[seq[ok]] >= 0  # ticks where the simulator had a packet too (not in a loss window)
+        rx_s = rx_sim[seq[ok]]
+        expected = rx_s >= 0  # ticks where the simulator had a packet too (not in a loss window)
+        used = rx[ok]
+        on_time = (used >= 0) & (used >= rx_s - 1)
         out[site] = {
             "rms": float(np.sqrt(np.mean(d**2))),
             "signal_rms": float(np.sqrt(np.mean(q_sim**2))),
             "max": float(np.max(np.abs(d))),
-            "on_time": float(np.mean(((rx[ok] >= 0) & (lag <= 2))[expected])) if expected.any() else 0.0,
+            "on_time": float(np.mean(on_time[expected])) if expected.any() else 0.0,
+            "same_packet": float(np.mean((used == rx_s)[expected])) if expected.any() else 0.0,
             "ticks": int(ok.sum()),
         }
     return out

@@ -161,3 +161,24 @@ def test_sim_with_live_rules_predicts_a_hold_window(tmp_path: Path) -> None:
             assert live[site]["rms"] < 0.3 * lockstep[site]["rms"], (site, live[site], lockstep[site])
         else:
             print(f"note: {site} kept time at only {live[site]['on_time']:.0%} of its ticks; ratio not checked")
+
+
+def test_delayed_packets_go_out_on_their_tick(tmp_path: Path) -> None:
+    """A 2 ms delay at 1 kHz: the relay holds each packet and sends it at the start of its release tick
+    (the next one: it arrives in the tick after it was made), so each site uses, tick by tick, the
+    packet the simulator uses (made 3 ticks before). The relay's loop once slept until its next 10 ms
+    housekeeping tick when nothing was held, and a packet that came in meanwhile waited for it: most
+    left several ticks late, and the sites used older ones."""
+    name = rig_name("delay")
+    log_path = tmp_path / "delay.mcap"
+    duration = 5.0
+    sets = ["channel.delay_s=0.002"]
+    with rig(tmp_path) as r:
+        up = _up(r, "up", name, log_path, "--duration", str(duration), sets=sets)
+        assert up.wait(120) == 0, r.stderr()
+    log = read_log(log_path)
+    agreement = sim_agreement(log, name, sets, duration)
+    print("sim vs live, 2 ms delay:", agreement)
+    for site, a in agreement.items():
+        assert a["same_packet"] > 0.5, (site, a)  # 0.1–0.3 with the late releases; ≈ 0.99 on a quiet host
+    assert_agrees(agreement)
