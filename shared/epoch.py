@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import msgspec
+import zenoh
 
 from shared.bus import Bus, Publisher, RingQueryable, RingSubscriber, StopFlag, say
 from shared.messages import encode
@@ -92,7 +93,8 @@ def parse_epoch(data: bytes) -> Epoch | None:
 
 def _query(bus: Bus, timeout_s: float) -> list[Epoch]:
     out = []
-    for reply in bus.session.get(bus.key("epoch"), timeout=timeout_s):
+    # Every process's answer (Zenoh's default consolidation would keep one of them: no vote).
+    for reply in bus.session.get(bus.key("epoch"), timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE):
         if reply.ok is not None:
             ep = parse_epoch(reply.ok.payload.to_bytes())
             if ep is not None and ep.plausible():

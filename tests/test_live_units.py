@@ -246,3 +246,44 @@ def test_stop_flag_signals() -> None:
     finally:
         for s, h in saved.items():
             signal.signal(s, h)
+
+
+def test_master_joins_the_epoch_most_processes_follow() -> None:
+    """Three real sessions serve the rig's epoch, two of them A and one B (a process left over from an
+    earlier run): a master that starts takes A. Each answer counts (without NONE consolidation, Zenoh
+    hands the asker one of them, and the vote sees a single epoch)."""
+    import argparse
+    import threading
+    import time
+
+    from shared.bus import Bus, free_port
+    from shared.epoch import EpochService, resolve_master_epoch
+
+    now = time.time_ns()
+    a, b = Epoch(now - 10**9, 1000.0, 1), Epoch(now - 2 * 10**9, 1000.0, 1)
+    hub = f"tcp/127.0.0.1:{free_port()}"
+
+    def bus(role: str, listen: list[str], connect: list[str]) -> Bus:
+        return Bus(argparse.Namespace(rig="vote", mode="peer", connect=connect, listen=listen), role)
+
+    buses = [bus("hub", [hub], [])] + [bus(f"p{i}", [], [hub]) for i in range(3)]
+    services = [EpochService(x, e, announce=False) for x, e in zip(buses[:3], (a, a, b), strict=True)]
+    stop = threading.Event()
+
+    def serve() -> None:
+        while not stop.is_set():
+            for sv in services:
+                sv.poll()
+            time.sleep(0.002)
+
+    th = threading.Thread(target=serve)
+    th.start()
+    try:
+        time.sleep(1.0)  # let the queryables reach the asker
+        picks = [resolve_master_epoch(buses[3], 1000.0, 1, 1.0, query_timeout_s=1.0) for _ in range(3)]
+    finally:
+        stop.set()
+        th.join(5)
+        for x in buses:
+            x.close()
+    assert all(p == (a, True) for p in picks), picks
