@@ -169,8 +169,12 @@ class RelayCore:
         self.heap.clear()
 
     def reset_ledger(self) -> None:
+        """Zero the ledger (an operator ``reset``) but keep the packets in flight: E_ch restarts at the
+        energy they hold, Σ dt·|w|²/2 over the heap, since they entered before the reset and are
+        booked out after it (zeroing it outright let their release drive E_ch below 0)."""
         self.settle()
-        self.energy = 0.0
+        held = [h.wave_in for h in self.heap]
+        self.energy = float(np.sum(wave_energy(np.array(held), self.dt))) if held else 0.0
         self.generated = 0.0
 
     def prefetch(self) -> None:

@@ -287,3 +287,21 @@ def test_master_joins_the_epoch_most_processes_follow() -> None:
         for x in buses:
             x.close()
     assert all(p == (a, True) for p in picks), picks
+
+
+def test_reset_keeps_the_energy_of_packets_in_flight() -> None:
+    """An operator reset with 100 ms of packets held (lossless channel): once they are out, E_ch is 0
+    again (a lossless channel stores nothing), not minus their energy."""
+    s = load_scenario(scenario_path("paper_loss2"), ["channel.delay_s=0.1", "channel.loss.model='none'"])
+    core = RelayCore(s.channel, 0, 1000.0, 1)
+    for k in range(200):
+        core.due(k)
+        core.receive(TO_SLAVE, encode({"seq": k, "t": k / 1000, "wave": [1.0]}), k)
+        core.prefetch()
+    assert len(core.heap) >= 99
+    core.reset_ledger()
+    assert core.energy == pytest.approx(len(core.heap) * 0.5e-3)  # dt·|w|²/2 each
+    for k in range(200, 400):
+        core.due(k)
+    core.settle()
+    assert not core.heap and core.energy == pytest.approx(0.0, abs=1e-12) and core.generated == 0.0
