@@ -34,16 +34,20 @@ STOP_ORDER = (("master", "slave", "channel", "dashboard"), ("recorder",), ("rout
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from teleop.rig_args import PORT, POSITIVE, RT_PRIORITY, SPIN_US
+
     p.add_argument(
         "scenario",
         nargs="?",
         default="paper_loss2",
         help="scenario TOML file or shipped name (default: paper_loss2, the paper's 2 %% loss demo)",
     )
-    p.add_argument("--duration", type=float, metavar="S", help="run for S seconds of rig time (default: until Ctrl-C)")
+    p.add_argument(
+        "--duration", type=POSITIVE, metavar="S", help="run for S seconds of rig time (default: until Ctrl-C)"
+    )
     p.add_argument("--log", metavar="PATH", help="MCAP log to write (default: runs/<rig>-<YYYYmmdd-HHMMSS>.mcap)")
     p.add_argument("--no-dashboard", action="store_true", help="do not start the dashboard")
-    p.add_argument("--port", type=int, default=8080, help="the dashboard's HTTP port (default: 8080)")
+    p.add_argument("--port", type=PORT, default=8080, help="the dashboard's HTTP port (default: 8080)")
     p.add_argument("--rig", default="demo", help="rig name: topics are teleop/<rig>/... (default: demo)")
     p.add_argument(
         "--set",
@@ -63,12 +67,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh-config", metavar="FILE.json5", help="zenoh configuration passed to every process")
     p.add_argument(
         "--rt-priority",
-        type=int,
+        type=RT_PRIORITY,
         default=10,
         metavar="N",
         help="SCHED_FIFO priority for the sites and the relay where allowed (default 10; 0: normal scheduling)",
     )
-    p.add_argument("--spin-us", type=float, metavar="US", help="the sites' spin before each deadline (default 50)")
+    p.add_argument("--spin-us", type=SPIN_US, metavar="US", help="the sites' spin before each deadline (default 50)")
     p.add_argument(
         "--start-timeout",
         type=float,
@@ -140,14 +144,11 @@ def run(args: argparse.Namespace) -> int:
     from shared.bus import StopFlag, check_rig, say
     from shared.config import load_scenario
     from teleop.cli import COMMANDS
-    from teleop.errors import UserError
     from teleop.scenarios import path as scenario_path
 
     rig = check_rig(args.rig)
     scen = scenario_path(args.scenario)
     s = load_scenario(scen, list(args.set))  # validate once here: a bad file is one line, exit 2
-    if args.duration is not None and args.duration <= 0:
-        raise UserError(f"--duration {args.duration}: must be > 0")
     log = Path(args.log) if args.log else Path("runs") / f"{rig}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
     dashboard = not args.no_dashboard and "dashboard" in COMMANDS
     stop = StopFlag()

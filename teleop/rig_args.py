@@ -4,8 +4,36 @@ processes run (numba, the control loops), so every ``teleop`` command starts fas
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 
 from shared.bus import add_zenoh_arguments
+from shared.numbers import finite_float
+
+
+def number(
+    lo: float, hi: float, lo_open: bool = False, hi_open: bool = False, integer: bool = False
+) -> Callable[[str], float]:
+    """An argparse ``type``: a finite number in [lo, hi] (or open at either end), else argparse's
+    one-line error naming the option and the range (NaN, ``inf`` and 1e999 included)."""
+    lb, rb = "(" if lo_open else "[", ")" if hi_open else "]"
+
+    def parse(text: str) -> float:
+        try:
+            v: float = int(text) if integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {'an integer' if integer else 'a number'}") from None
+        f = finite_float(v)
+        if f is None or f < lo or f > hi or (lo_open and f == lo) or (hi_open and f == hi):
+            raise argparse.ArgumentTypeError(f"{text!r}: must be in {lb}{lo:g}, {hi:g}{rb}")
+        return v
+
+    return parse
+
+
+POSITIVE = number(0.0, float("inf"), lo_open=True, hi_open=True)
+RT_PRIORITY = number(0, 99, integer=True)
+SPIN_US = number(0.0, 10_000.0)
+PORT = number(1, 65535, integer=True)
 
 
 def add_scenario_arguments(p: argparse.ArgumentParser, example: str = "channel.loss.rate=0.05") -> None:
@@ -25,7 +53,7 @@ def add_process_arguments(p: argparse.ArgumentParser, what: str) -> None:
     processes (the sites and the relay) take them."""
     p.add_argument(
         "--rt-priority",
-        type=int,
+        type=RT_PRIORITY,
         default=0,
         metavar="N",
         help=f"run {what} with SCHED_FIFO priority N if allowed (default 0: normal)",
@@ -37,19 +65,22 @@ def add_site_arguments(p: argparse.ArgumentParser, role: str) -> None:
     """``teleop master|slave``."""
     add_scenario_arguments(p, "run.rate_hz=500")
     p.add_argument(
-        "--duration", type=float, metavar="S", help="stop by itself at rig time S (default: run until SIGINT/SIGTERM)"
+        "--duration",
+        type=POSITIVE,
+        metavar="S",
+        help="stop by itself at rig time S (default: run until SIGINT/SIGTERM)",
     )
     if role == "master":
         p.add_argument(
             "--start-delay",
-            type=float,
+            type=number(0.0, 60.0, hi_open=True),  # followers ignore an epoch more than 60 s ahead
             default=1.0,
             metavar="S",
             help="a new rig starts S seconds after the master announces it (default 1)",
         )
     p.add_argument(
         "--spin-us",
-        type=float,
+        type=SPIN_US,
         default=50.0,
         metavar="US",
         help="spin this long before each deadline instead of sleeping (default 50)",
@@ -61,6 +92,6 @@ def add_site_arguments(p: argparse.ArgumentParser, role: str) -> None:
 def add_relay_arguments(p: argparse.ArgumentParser) -> None:
     """``teleop channel``."""
     add_scenario_arguments(p)
-    p.add_argument("--duration", type=float, metavar="S", help="stop by itself at rig time S")
+    p.add_argument("--duration", type=POSITIVE, metavar="S", help="stop by itself at rig time S")
     add_process_arguments(p, "the relay")
     add_zenoh_arguments(p)

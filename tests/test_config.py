@@ -246,3 +246,23 @@ def test_cli_reports_a_bad_scenario_in_one_line(scenario_file: Callable[..., Pat
     assert len(lines) == 1, err
     assert "channel.loss.rate" in lines[0] and "1.5" in lines[0]
     assert "Traceback" not in err and out == ""
+
+
+@pytest.mark.parametrize(
+    ("argv", "option"),
+    [
+        (("master", "paper_loss2", "--start-delay", "nan"), "--start-delay"),
+        (("master", "paper_loss2", "--start-delay", "61"), "--start-delay"),  # followers would never join
+        (("slave", "paper_loss2", "--duration", "-1"), "--duration"),
+        (("channel", "paper_loss2", "--duration", "inf"), "--duration"),
+        (("slave", "paper_loss2", "--spin-us", "1e999"), "--spin-us"),
+        (("up", "--duration", "nan"), "--duration"),
+        (("up", "--rt-priority", "200"), "--rt-priority"),
+        (("up", "--port", "0"), "--port"),
+    ],
+)
+def test_cli_rejects_out_of_range_options(argv: tuple[str, ...], option: str) -> None:
+    """Checked before anything starts: exit 2, and the last line names the option and its range."""
+    rc, _out, err = _teleop(*argv)
+    assert rc == 2, err
+    assert f"argument {option}: " in err.strip().splitlines()[-1] and "must be in" in err, err
