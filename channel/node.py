@@ -170,6 +170,7 @@ def run(args: argparse.Namespace) -> int:
             if cb is not None:  # some other */wave key: not ours
                 cb(sample)
 
+        core.prepare(clock["ticker"].current_tick())  # before the first packet, not in its callback
         bus.subscribe("*/wave", on_any_wave)
         ticker = clock["ticker"]
         k = ticker.first_tick()
@@ -268,8 +269,9 @@ def _apply(
     else:
         ok, err, rid = settings.change(d)
     if ok:
+        ready = core.precompute(settings.scenario.channel)  # off the lock: the packets keep flowing
         with lock:
-            core.reconfigure(settings.scenario.channel)
+            core.reconfigure(settings.scenario.channel, ready)
     msg = settings.message(t, ok, err, rid)
     pub.put(encode(msg))
     detail = {

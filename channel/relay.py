@@ -74,10 +74,28 @@ class Direction:
     def __post_init__(self) -> None:
         self.stage = LossStage(self.ch.loss, self.seed, self.direction)
 
-    def reconfigure(self, ch: ChannelCfg) -> None:
+    def reconfigure(self, ch: ChannelCfg, ready: tuple[LossStage, _Block] | None = None) -> None:
+        """New settings from the next packet on; ``ready``: their stage and first block, computed
+        beforehand by :meth:`precompute` (off the lock: a block can take tens of ms)."""
         self.ch = ch
-        self.stage = LossStage(ch.loss, self.seed, self.direction)
-        self.blocks.clear()
+        if ready is not None and ready[0].cfg == ch.loss:
+            self.stage, first = ready
+            self.blocks = [first]
+        else:
+            self.stage = LossStage(ch.loss, self.seed, self.direction)
+            self.blocks.clear()
+
+    def precompute(self, ch: ChannelCfg, seq0: int) -> tuple[LossStage, _Block]:
+        """The stage of settings ``ch`` and its block of decisions from ``seq0``, without touching this
+        direction (no lock needed)."""
+        fresh = Direction(self.direction, ch, self.seed, self.rate_hz, self.block_size)
+        return fresh.stage, fresh._compute(seq0)
+
+    def prepare(self, seq0: int) -> None:
+        """Decisions from ``seq0`` on, before any packet (a relay joining a running rig: the first
+        packet would otherwise pay for the block, e.g. a Gilbert–Elliott chain stepped from seq 0)."""
+        if not self.blocks:
+            self.blocks = [self._compute(max(0, seq0))]
 
     def restart(self) -> None:
         """A new epoch: seqs start again."""
@@ -158,10 +176,20 @@ class RelayCore:
         self._out_waves: list[list[float]] = []
         self._out_factors: list[float] = []
 
-    def reconfigure(self, ch: ChannelCfg) -> None:
+    def reconfigure(self, ch: ChannelCfg, ready: dict[int, tuple[LossStage, _Block]] | None = None) -> None:
         self.ch = ch
+        for k, d in self.dirs.items():
+            d.reconfigure(ch, (ready or {}).get(k))
+
+    def precompute(self, ch: ChannelCfg) -> dict[int, tuple[LossStage, _Block]]:
+        """For :meth:`reconfigure`: each direction's new stage and first block, from just after the
+        newest packet seen. Reads only ``last_seq``: call it without the lock, then reconfigure under it."""
+        return {k: d.precompute(ch, d.last_seq + 1) for k, d in self.dirs.items() if d.last_seq >= 0}
+
+    def prepare(self, tick: int) -> None:
+        """Decisions ready for the packets of a running rig at ``tick`` (from 100 ms before it)."""
         for d in self.dirs.values():
-            d.reconfigure(ch)
+            d.prepare(tick - round(0.1 * self.rate_hz))
 
     def restart(self) -> None:
         for d in self.dirs.values():

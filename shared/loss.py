@@ -60,6 +60,30 @@ def loss_form(form: str, t: ArrayLike, period_s: float, rate: float, terms: int 
     return out
 
 
+GE_RESTART_GAP = 1_000_000  # a jump of more seqs than this restarts the chain (a new sender)
+
+
+def ge_chain(u: F64, bad0: bool, p_gb: float, p_bg: float) -> NDArray[np.bool_]:
+    """The Gilbert–Elliott states after each transition draw u_1..u_n from state ``bad0``:
+    bad_j = (u_j ≥ p_bg) if bad_{j−1} else (u_j < p_gb), without a Python loop. Each draw either sets
+    the state whatever it was (bad if p_bg ≤ u < p_gb, good if p_gb ≤ u < p_bg), toggles it (u below
+    both) or keeps it (u at or above both); so bad_j is the value of the last setting draw up to j (or
+    bad0), flipped once per toggle since."""
+    to_bad = u < p_gb  # what a good state does
+    stay_bad = u >= p_bg  # what a bad state does
+    sets = to_bad == stay_bad  # both go the same way: the draw sets the state
+    toggles = to_bad & ~stay_bad
+    idx = np.arange(u.shape[0])
+    last_set = np.maximum.accumulate(np.where(sets, idx, -1))
+    n_toggles = np.cumsum(toggles)
+    had_set = last_set >= 0
+    at = np.maximum(last_set, 0)
+    base = np.where(had_set, to_bad[at], bad0)
+    since: NDArray[np.int64] = n_toggles - np.where(had_set, n_toggles[at], 0)
+    out: NDArray[np.bool_] = base ^ (since % 2 == 1)
+    return out
+
+
 class LossStage:
     """The loss stage of one direction of the channel: per packet, the factor L applied and whether
     the packet is delivered.
@@ -105,13 +129,22 @@ class LossStage:
         """Step the chain through every seq (good → bad w.p. p_gb, bad → good w.p. p_bg), then lose
         the packet with the state's probability."""
         c = self.cfg
-        out = np.empty(s.shape[0])
         u_loss = uniform(self.seed, self.direction, STREAM_GE_LOSS, s)
-        # Transition draws for the whole span at once (the common case: one ascending run).
+        steps = np.diff(s)
+        if s.size and 0 < s[0] - self._ge_seq <= GE_RESTART_GAP and np.all((steps > 0) & (steps <= GE_RESTART_GAP)):
+            # One ascending run (the simulator's whole run, a relay's block): the chain at once.
+            lo = self._ge_seq + 1
+            u_tr = uniform(self.seed, self.direction, STREAM_GE_TRANSITION, np.arange(lo, int(s[-1]) + 1))
+            chain = ge_chain(u_tr, self._ge_bad, c.p_gb, c.p_bg)
+            bad_at = chain[s - lo]
+            self._ge_seq, self._ge_bad = int(s[-1]), bool(chain[-1])
+            return np.where(u_loss < np.where(bad_at, c.loss_bad, c.loss_good), 0.0, 1.0)
+        out = np.empty(s.shape[0])
+        # Anything else (seqs that go back or jump far: restarts), one packet at a time.
         lo = self._ge_seq + 1 if s.size and s[0] > self._ge_seq else int(s.min(initial=0))
         u_tr = uniform(self.seed, self.direction, STREAM_GE_TRANSITION, np.arange(lo, int(s.max(initial=0)) + 1))
         for i, k in enumerate(s.tolist()):
-            if k <= self._ge_seq or k - self._ge_seq > 1_000_000:
+            if k <= self._ge_seq or k - self._ge_seq > GE_RESTART_GAP:
                 self._ge_seq, self._ge_bad = k - 1, False  # a restarted sender restarts the chain
             bad = self._ge_bad
             for j in range(self._ge_seq + 1, k + 1):

@@ -305,3 +305,28 @@ def test_reset_keeps_the_energy_of_packets_in_flight() -> None:
         core.due(k)
     core.settle()
     assert not core.heap and core.energy == pytest.approx(0.0, abs=1e-12) and core.generated == 0.0
+
+
+def test_precomputed_decisions_are_the_lazy_ones() -> None:
+    """A relay that prepares its decisions before the first packet (joining a running rig) and
+    precomputes them for a settings change forwards exactly what one computing them on demand does,
+    for a Gilbert–Elliott chain (stateful) as for a periodic form."""
+    s = load_scenario(scenario_path("paper_loss2"))
+    ge = replace(s.channel.loss, model="gilbert-elliott", apply="drop", p_gb=0.05, p_bg=0.3, loss_bad=0.9)
+    fejer = replace(s.channel.loss, model="fejer", rate=0.1)
+    outs = []
+    for eager in (False, True):
+        core = RelayCore(replace(s.channel, loss=ge), 3, 1000.0, 1)
+        if eager:
+            core.prepare(50_000)
+        got = []
+        for k in range(50_000, 51_500):
+            if k == 50_700:  # a change at run time, to a periodic form
+                ch = replace(s.channel, loss=fejer)
+                core.reconfigure(ch, core.precompute(ch) if eager else None)
+            for d in (TO_SLAVE, TO_MASTER):
+                got += core.receive(d, encode({"seq": k, "t": k / 1000, "wave": [1.0]}), k)
+            if k % 10 == 0:
+                core.prefetch()
+        outs.append(got)
+    assert outs[0] == outs[1] and len(outs[0]) > 1000

@@ -358,3 +358,26 @@ def test_gilbert_elliott_skipped_seqs_advance_the_chain() -> None:
     live = stage(seed=4, **cfg)
     seen = np.concatenate([live.decide(seq[k : k + 1], t[k : k + 1])[2] for k in keep])
     assert np.array_equal(seen, full[keep])
+
+
+def test_gilbert_elliott_chain_at_once_is_the_step_by_step_chain() -> None:
+    """The vectorised chain (``ge_chain``) equals stepping bad_j = (u ≥ p_bg) if bad else (u < p_gb)
+    one draw at a time, for any start state and both orders of p_gb and p_bg; and a stage deciding one
+    long run at once decides exactly what it decides packet by packet."""
+    from shared.loss import ge_chain
+
+    rng = np.random.default_rng(3)
+    for p_gb, p_bg, bad0 in ((0.05, 0.3, False), (0.3, 0.05, True), (0.5, 0.5, False), (0.9, 0.8, True)):
+        u = rng.random(5000)
+        ref, bad = [], bad0
+        for x in u:
+            bad = bool(x >= p_bg) if bad else bool(x < p_gb)
+            ref.append(bad)
+        assert ge_chain(u, bad0, p_gb, p_bg).tolist() == ref, (p_gb, p_bg, bad0)
+    cfg: dict[str, Any] = {"model": "gilbert-elliott", "p_gb": 0.05, "p_bg": 0.3, "loss_good": 0.1, "loss_bad": 0.9}
+    seq = np.arange(0, 20000, 3)
+    whole = stage(**cfg, seed=4).decide(seq, seq * 1e-3)
+    one = stage(**cfg, seed=4)
+    singles = [one.decide(np.array([k]), np.array([k * 1e-3])) for k in seq.tolist()]
+    for i, part in enumerate(whole):
+        assert np.array_equal(part, np.concatenate([sg[i] for sg in singles]))
