@@ -208,7 +208,7 @@ def run(args: argparse.Namespace) -> int:
                 for d, payload, t0 in core.due(h):
                     pubs[d].put(payload, t0 or None)
                 stats = core.stats(t)
-                core.prefetch()
+            core.prefetch(lock)
             stats_pub.put(encode(stats))
             # Settings, operator, epoch: between packets, applied from the next one on.
             for smp in set_sub.drain():

@@ -27,7 +27,9 @@ as in :class:`LossStage`).
 
 from __future__ import annotations
 
+import contextlib
 import heapq
+import threading
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -111,16 +113,34 @@ class Direction:
         arrive = arrival_ticks(self.ch, self.seed, self.direction, seq, self.rate_hz)
         return _Block(seq0, factor.tolist(), delivered.tolist(), level.tolist(), arrive.tolist())
 
-    def prefetch(self) -> None:
-        """Keep decisions ready for the next block of seqs (called from the relay's tick, off the packet path)."""
-        if self.last_seq < 0:
+    def prefetch(self, lock: threading.Lock | None = None) -> None:
+        """Keep decisions ready for the next block of seqs (called from the relay's tick, off the packet
+        path). With the callbacks' ``lock``, a stateless model's block (a periodic form with thousands
+        of terms takes up to 0.2 s) is computed without holding it; the Gilbert–Elliott chain, whose
+        stage the packets' off-grid decisions also advance, only under it (a block is 250 steps)."""
+        guard = lock if lock is not None else contextlib.nullcontext()
+        with guard:
+            if self.last_seq < 0:
+                return
+            end = self.blocks[-1].seq0 + self.block_size if self.blocks else None
+            if end is not None and self.last_seq + self.block_size // 2 < end:
+                start = None
+            else:
+                start = end if end is not None and end > self.last_seq else self.last_seq + 1
+            stage = self.stage
+            stateless = self.ch.loss.model != "gilbert-elliott"
+            if start is not None and not (stateless and lock is not None):
+                self.blocks.append(self._compute(start))
+                start = None
+            while len(self.blocks) > 1 and self.blocks[0].seq0 + self.block_size <= self.last_seq:
+                self.blocks.pop(0)
+        if start is None:
             return
-        end = self.blocks[-1].seq0 + self.block_size if self.blocks else None
-        if end is None or self.last_seq + self.block_size // 2 >= end:
-            start = end if end is not None and end > self.last_seq else self.last_seq + 1
-            self.blocks.append(self._compute(start))
-        while len(self.blocks) > 1 and self.blocks[0].seq0 + self.block_size <= self.last_seq:
-            self.blocks.pop(0)
+        block = self._compute(start)  # pure for these models: reads only the settings
+        with guard:  # unless reconfigured or re-blocked by a packet meanwhile
+            now_end = self.blocks[-1].seq0 + self.block_size if self.blocks else None
+            if self.stage is stage and now_end == end:
+                self.blocks.append(block)
 
     def decide(self, seq: int, t: float) -> tuple[float, bool, float, int]:
         """(factor, delivered, level, raw arrival tick) of one packet."""
@@ -205,9 +225,9 @@ class RelayCore:
         self.energy = float(np.sum(wave_energy(np.array(held), self.dt))) if held else 0.0
         self.generated = 0.0
 
-    def prefetch(self) -> None:
+    def prefetch(self, lock: threading.Lock | None = None) -> None:
         for d in self.dirs.values():
-            d.prefetch()
+            d.prefetch(lock)
 
     def _bad(self, why: str) -> None:
         self.bad += 1

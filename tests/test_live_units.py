@@ -330,3 +330,21 @@ def test_precomputed_decisions_are_the_lazy_ones() -> None:
                 core.prefetch()
         outs.append(got)
     assert outs[0] == outs[1] and len(outs[0]) > 1000
+
+
+def test_blocks_computed_off_the_lock_are_the_same() -> None:
+    """The relay computes a periodic form's next block without holding the callbacks' lock; what it
+    forwards is what it forwards computing them under the lock."""
+    import threading
+
+    s = load_scenario(scenario_path("paper_loss2"), ["channel.loss.model='fejer'", "channel.loss.terms=400"])
+    outs = []
+    for lock in (None, threading.Lock()):
+        core = RelayCore(s.channel, 3, 1000.0, 1)
+        got = []
+        for k in range(0, 2000):
+            got += core.receive(TO_SLAVE, encode({"seq": k, "t": k / 1000, "wave": [1.0]}), k)
+            if k % 10 == 0:
+                core.prefetch(lock)
+        outs.append(got)
+    assert outs[0] == outs[1] and len(outs[0]) == 2000
