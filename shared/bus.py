@@ -175,7 +175,8 @@ def send_time_ns(attachment: zenoh.ZBytes | None) -> int | None:
     b = attachment.to_bytes()
     if len(b) not in (_STAMP.size, _STAMP2.size):
         return None
-    return int(_STAMP.unpack_from(b)[0])
+    ns = int(_STAMP.unpack_from(b)[0])
+    return ns if ns > 0 else None  # a stamp before 1970 is garbage (and no MCAP time)
 
 
 def origin_time_ns(attachment: zenoh.ZBytes | None) -> int | None:
@@ -184,7 +185,8 @@ def origin_time_ns(attachment: zenoh.ZBytes | None) -> int | None:
     if attachment is None:
         return None
     b = attachment.to_bytes()
-    return int(_STAMP2.unpack(b)[1]) if len(b) == _STAMP2.size else None
+    ns = int(_STAMP2.unpack(b)[1]) if len(b) == _STAMP2.size else 0
+    return ns if ns > 0 else None
 
 
 class Publisher:

@@ -86,6 +86,10 @@ class LogWriter:
         return cid
 
     def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int) -> None:
+        """One message; times are MCAP's unsigned 64-bit ns (checked first: the writer would otherwise
+        fail halfway through the record and leave the open chunk corrupt)."""
+        if not (0 <= log_time_ns < 1 << 64 and 0 <= publish_time_ns < 1 << 64):
+            raise ValueError(f"{topic}: times must be in [0, 2^64) ns, got {log_time_ns}, {publish_time_ns}")
         cid = self.channel(topic)
         seq = self._seq[topic]
         self._seq[topic] = seq + 1

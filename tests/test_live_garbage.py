@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import signal
+import struct
 import time
 from pathlib import Path
 
@@ -49,6 +50,10 @@ WAVE_GARBAGE = [
     b"[1, 2, 3]",
     b'"a string"',
 ]
+# The send stamp in the attachment (the recorder's publish_time, the relay's origin stamp), garbled:
+# none, a stamp before 1970 (once a struct.error that killed the recorder and corrupted its chunk),
+# two stamps with a negative origin, the wrong size, the largest int64.
+ATTACHMENTS = [None, struct.pack("<q", -5), struct.pack("<qq", 5, -1), b"abc", struct.pack("<q", (1 << 63) - 1)]
 OTHER_GARBAGE = {
     "operator": [
         b"nope",
@@ -116,7 +121,7 @@ def test_garbage_everywhere_then_signals(tmp_path: Path) -> None:
             while time.monotonic() < t_end:
                 for short, key in keys.items():
                     pool = OTHER_GARBAGE.get(short, WAVE_GARBAGE)
-                    z.put(key, pool[i % len(pool)])
+                    z.put(key, pool[i % len(pool)], attachment=ATTACHMENTS[i % len(ATTACHMENTS)])
                 if i % 50 == 0:  # the queryable side of channel/set too
                     pool = OTHER_GARBAGE["channel/set"]
                     replies += [
