@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 
@@ -18,12 +19,17 @@ def run(args: argparse.Namespace) -> int:
     src, dst = Path(args.broken), Path(args.out)
     if not src.is_file():
         raise UserError(f"{src}: no such file")
-    if src.resolve() == dst.resolve():
+    if src.resolve() == dst.resolve() or (dst.exists() and os.path.samefile(src, dst)):
         raise UserError("the output must be a different file")
+    if dst.is_dir():
+        raise UserError(f"-o {dst}: is a directory")
     with open(src, "rb") as f:
         if f.read(8) != b"\x89MCAP0\r\n":
             raise UserError(f"{src}: not an MCAP file")
-    rep = recover(src, dst)
+    try:
+        rep = recover(src, dst)
+    except OSError as e:
+        raise UserError(f"-o {dst}: cannot write: {e.strerror or e}") from None
     state = "complete (nothing was lost)" if rep.complete else f"truncated ({rep.stopped_at})"
     print(f"source          {src}: {state}")
     print(f"recovered       {rep.messages} messages on {rep.channels} channels from {rep.chunks} chunks")

@@ -12,6 +12,7 @@ Every problem reading the file (missing, not MCAP, truncated, corrupt chunk) is 
 from __future__ import annotations
 
 import struct
+from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,6 +22,7 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
+from shared.numbers import finite_float
 from teleop.errors import UserError
 
 __all__ = [
@@ -74,13 +76,23 @@ class Stream:
         return self.columns[name]
 
     def num(self, name: str) -> F64:
-        """A numeric column as float (NaN where missing); KeyError if the field never occurs."""
-        return np.asarray(self.columns[name], dtype=np.float64)
+        """A numeric column as float (NaN where missing or not a number: any JSON object can be on the
+        bus, so a log may hold odd values); KeyError if the field never occurs."""
+        a = self.columns[name]
+        if a.dtype != object:
+            return np.asarray(a, dtype=np.float64)
+        return np.array([_as_float(v) for v in a], dtype=np.float64)
 
     def vec(self, name: str) -> F64:
-        """A vector column as a 2-D float array (one row per message)."""
-        a = np.asarray(self.columns[name], dtype=np.float64)
-        return a[:, None] if a.ndim == 1 else a
+        """A vector column as a 2-D float array (one row per message); a row that is not a list of
+        numbers of the column's usual length is NaN."""
+        a = self.columns[name]
+        if a.dtype != object:
+            f = np.asarray(a, dtype=np.float64)
+            return f[:, None] if f.ndim == 1 else f
+        rows = [[_as_float(x) for x in v] if isinstance(v, list) else [_as_float(v)] for v in a]
+        width = Counter(len(r) for r in rows).most_common(1)[0][0] if rows else 1
+        return np.array([r if len(r) == width else [np.nan] * width for r in rows], dtype=np.float64)
 
     @property
     def t(self) -> F64:
@@ -245,6 +257,11 @@ def _decode_one(data: bytes) -> Any:
         return _decoder.decode(data)
     except msgspec.DecodeError:
         return None
+
+
+def _as_float(v: Any) -> float:
+    f = finite_float(v)
+    return f if f is not None else (float(v) if isinstance(v, float) else np.nan)  # keeps ±inf
 
 
 def _column(values: list[Any]) -> NDArray[Any]:

@@ -16,6 +16,7 @@ metadata) chunk by chunk, stops at the first truncated or corrupt one, and write
 
 from __future__ import annotations
 
+import os
 import time
 from collections import Counter
 from collections.abc import Iterable
@@ -99,7 +100,20 @@ class RecoverReport:
 
 
 def recover(src: str | Path, dst: str | Path) -> RecoverReport:
-    """Copy every readable record of ``src`` (possibly truncated) into a complete MCAP file ``dst``."""
+    """Copy every readable record of ``src`` (possibly truncated) into a complete MCAP file ``dst``.
+    It is written next to ``dst`` and renamed over it when complete: an existing ``dst`` (even one that
+    is ``src`` under another name, a hard link) is untouched until then."""
+    dst = Path(dst)
+    part = dst.with_name(f".{dst.name}.part")
+    try:
+        rep = _recover(src, part)
+        os.replace(part, dst)
+    finally:
+        part.unlink(missing_ok=True)
+    return rep
+
+
+def _recover(src: str | Path, dst: Path) -> RecoverReport:
     rep = RecoverReport()
     schema_ids: dict[int, int] = {}
     channel_ids: dict[int, int] = {}

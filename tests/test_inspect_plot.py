@@ -298,3 +298,47 @@ def test_logdata_columns(logs: dict[str, Any]) -> None:
     assert np.all(np.diff(st.log_time_ns) >= 0)
     ts = rig.get("channel/to_slave")
     assert ts is not None and math.isclose(float(ts.num("L").min()), 1.0)  # drop mode: delivered unscaled
+
+
+def test_odd_values_on_the_bus_do_not_break_inspect_or_plot(tmp_path: Path) -> None:
+    """The recorder writes any JSON object it hears, so a live log may hold a state with t a string, q
+    null, ragged or a dict, or stats with a string energy (a stray put): inspect and plot read the
+    rest, the odd values as NaN, and do not crash."""
+    src = tmp_path / "live.mcap"
+    live_log(src)
+    odd = tmp_path / "odd.mcap"
+    top = topics("demo")
+    ns = 1_700_000_000_500_000_000
+    with LogWriter(odd) as w:
+        _copy(src, w)
+        for i, bad in enumerate(
+            [{"t": "abc"}, {"q": None}, {"q": [1.0, 2.0]}, {"q": {"a": 1}}, {"q": [[1]]}, {"t": 1e999}, {"seq": 1.5}]
+        ):
+            w.write(top["master/state"], encode({"seq": 500 + i, "t": 0.5, "q": [0.0], "late_us": 1.0} | bad), ns, ns)
+        w.write(top["channel/stats"], encode({"t": 0.5, "energy": "x", "delivered": None}), ns, ns)
+    out = ok("inspect", str(odd))
+    assert "demo" in out
+    r = teleop("plot", str(odd), "-o", str(tmp_path / "odd.png"))
+    assert r.returncode == 0, r.stderr
+    assert_real_png(tmp_path / "odd.png")
+
+
+def test_recover_never_touches_its_input_or_a_half_written_output(logs: dict[str, Any], tmp_path: Path) -> None:
+    """``-o`` a hard link of the input is refused (it was truncated before being read); ``-o`` a
+    directory or an unwritable place is a one-line error; an existing output is replaced only by a
+    complete file."""
+    src = tmp_path / "in.mcap"
+    src.write_bytes(logs["scale"][0].read_bytes()[:-200])  # no footer: a killed writer's file
+    before = src.read_bytes()
+    link = tmp_path / "link.mcap"
+    os.link(src, link)
+    for out in (link, tmp_path, Path("/proc/nope.mcap")):
+        r = teleop("recover", str(src), "-o", str(out))
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, (out, r.stderr)
+        assert "Traceback" not in r.stderr
+    assert src.read_bytes() == before
+    dst = tmp_path / "fixed.mcap"
+    dst.write_bytes(b"an older file")
+    ok("recover", str(src), "-o", str(dst))
+    assert inspect_json(dst)["messages"] > 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fixed.mcap", "in.mcap", "link.mcap"]  # no .part left
