@@ -127,8 +127,17 @@ def make_config(args: argparse.Namespace) -> zenoh.Config:
             if json.loads(conf.get_json(key)) == 2:
                 conf.insert_json5(key, str(TX_QUEUE_BATCHES))
     except Exception as e:
-        raise UserError(f"zenoh configuration: {e}") from None
+        raise UserError(f"zenoh configuration: {zenoh_message(e)}") from None
     return conf
+
+
+def zenoh_message(e: BaseException) -> str:
+    """The human part of a Zenoh error: its ``msg``, without the Rust source locations around it."""
+    text = str(e)
+    m = re.search(r'msg: "(.*?)"', text)
+    if m:
+        text = m.group(1)
+    return re.sub(r" at /\S+\.rs:\d+\.?", "", text).strip()
 
 
 def open_session(args: argparse.Namespace) -> zenoh.Session:

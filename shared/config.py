@@ -315,6 +315,8 @@ def parse_scenario(raw: dict[str, Any], base_dir: str = ".") -> Scenario:
     _range("run.duration_s", run.duration_s, 0.0, 86400.0, lo_open=True)
     _range("run.rate_hz", run.rate_hz, 0.0, 20000.0, lo_open=True)
     _range("run.seed", run.seed, 0, 2**63 - 1)
+    if run.n_ticks < 1:
+        raise ConfigError("run.duration_s", f"shorter than one tick at run.rate_hz = {run.rate_hz:g} Hz")
 
     robot = _robot(_table(raw.get("robot", {}), "robot"), "robot", None)
     master = _site(_table(raw.get("master", {}), "master"), "master", robot)

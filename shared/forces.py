@@ -55,6 +55,8 @@ def load_trace(path: Path, n_task: int) -> NDArray[np.float64]:
         lines = path.read_text().splitlines()
     except OSError as e:
         raise ConfigError("operator.file", f"cannot read {path}: {e}") from None
+    except UnicodeDecodeError:
+        raise ConfigError("operator.file", f"{path}: not a text (UTF-8) file") from None
     rows: list[list[float]] = []
     for i, line in enumerate(lines, 1):
         if not line.strip() or line.lstrip().startswith("#"):

@@ -7,8 +7,9 @@ import argparse
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from shared.bus import add_zenoh_arguments
+    from teleop.rig_args import PORT, POSITIVE, number
 
-    p.add_argument("--port", type=int, default=8080, help="HTTP port of the page (default: 8080)")
+    p.add_argument("--port", type=PORT, default=8080, help="HTTP port of the page (default: 8080)")
     p.add_argument(
         "--host",
         default="127.0.0.1",
@@ -27,15 +28,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=[],
         help="override a field of --scenario, as the rig's processes were (repeatable)",
     )
-    p.add_argument("--rate-hz", type=float, default=30.0, help="scene update rate (default: 30)")
+    p.add_argument("--rate-hz", type=number(0.1, 240.0), default=30.0, help="scene update rate (default: 30)")
     p.add_argument(
         "--chart-hz",
-        type=float,
+        type=number(0.1, 30.0),
         default=2.0,
         help="chart refresh rate (default: 2; each refresh re-sends the 15 s window, and browsers without a "
         "GPU spend most of their time on it)",
     )
-    p.add_argument("--duration", type=float, metavar="S", help="exit after this many seconds (for benchmarks)")
+    p.add_argument("--duration", type=POSITIVE, metavar="S", help="exit after this many seconds (for benchmarks)")
     add_zenoh_arguments(p)
 
 

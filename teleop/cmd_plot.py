@@ -8,21 +8,29 @@ v_s vs v_m), L(t), and the channel's energy E_ch with what the loss stage genera
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
-from teleop.errors import UserError
+from teleop.errors import UserError, check_writable
+
+FORMATS = (".png", ".svg", ".pdf")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from teleop.rig_args import number
+
     p.add_argument("log", metavar="LOG.mcap", help="an MCAP log written by teleop sim or the live recorder")
     p.add_argument("-o", "--out", required=True, metavar="FIG.png", help="the PNG to write")
     p.add_argument("--rig", help="which rig to plot (needed only if the log holds several)")
-    p.add_argument("--dpi", type=int, default=110, help="PNG resolution (default 110)")
+    p.add_argument("--dpi", type=number(10, 1200, integer=True), default=110, help="PNG resolution (default 110)")
 
 
 def run(args: argparse.Namespace) -> int:
     from teleop.logdata import CONTRACT_TOPICS, load_log
     from teleop.plotting import log_overview, save
 
+    if Path(args.out).suffix.lower() not in FORMATS:
+        raise UserError(f"-o {args.out}: must end in {' | '.join(FORMATS)}")
+    check_writable(args.out, "-o")
     log = load_log(args.log)
     rigs = log.select_rigs(args.rig)
     if not rigs:

@@ -48,6 +48,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--flush-s {args.flush_s}: must be in (0, 1]")
     path = log_path(args)
     stop = StopFlag()
+    bus = Bus(args, "recorder")  # first: a bus that cannot open must not cost an existing file
     try:
         rec = Recorder(
             path,
@@ -55,8 +56,8 @@ def run(args: argparse.Namespace) -> int:
             flush_s=args.flush_s,
         )
     except OSError as e:
+        bus.close()
         raise UserError(f"cannot write {path}: {e}") from None
-    bus = Bus(args, "recorder")
     try:
         sub = bus.ring("**", RING)
         events = bus.events(quiet=args.quiet)

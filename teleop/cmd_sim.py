@@ -31,13 +31,18 @@ def overrides(args: argparse.Namespace) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from shared.bus import check_rig
     from shared.config import load_scenario
     from shared.sim import simulate
     from shared.simlog import write_log
     from shared.summary import summarize_sim
+    from teleop.errors import check_writable
     from teleop.scenarios import path as scenario_path
 
     s = load_scenario(scenario_path(args.scenario), overrides(args))
+    check_rig(args.rig)
+    if args.log:
+        check_writable(args.log, "--log")  # before the run, not after it
     t0 = time.perf_counter()
     res = simulate(s, live_rules=args.live_rules)
     t_sim = time.perf_counter() - t0

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from teleop.cli import PARENT_ENV
+from teleop.errors import check_writable
 
 STOP_ORDER = (("master", "slave", "channel", "dashboard"), ("recorder",), ("router",))
 
@@ -150,6 +151,7 @@ def run(args: argparse.Namespace) -> int:
     scen = scenario_path(args.scenario)
     s = load_scenario(scen, list(args.set))  # validate once here: a bad file is one line, exit 2
     log = Path(args.log) if args.log else Path("runs") / f"{rig}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
+    check_writable(log, "--log")  # before any process starts
     dashboard = not args.no_dashboard and "dashboard" in COMMANDS
     stop = StopFlag()
 

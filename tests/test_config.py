@@ -266,3 +266,30 @@ def test_cli_rejects_out_of_range_options(argv: tuple[str, ...], option: str) ->
     rc, _out, err = _teleop(*argv)
     assert rc == 2, err
     assert f"argument {option}: " in err.strip().splitlines()[-1] and "must be in" in err, err
+
+
+def test_cli_checks_its_output_and_run_before_working(tmp_path: Path) -> None:
+    """Each is one line and exit 2, before any work: an unwritable log for sim (it ran the whole
+    simulation first) and up (it started processes first), a run shorter than a tick, a non-text
+    trace, a bad rig name, a plot format; and ``record`` whose bus cannot open leaves an existing
+    log as it was (it was truncated)."""
+    binary = tmp_path / "trace.csv"
+    binary.write_bytes(b"\xff\xfe\x00 not text")
+    keep = tmp_path / "keep.mcap"
+    keep.write_bytes(b"\x89MCAP0\r\n an existing log")
+    cases = [
+        (("sim", "paper_loss2", "--log", str(tmp_path)), "is a directory"),
+        (("sim", "paper_loss2", "--log", "/proc/nope/x.mcap"), "cannot write"),
+        (("up", "--log", "/proc/nope/x.mcap", "--no-dashboard"), "cannot write"),
+        (("sim", "paper_loss2", "--duration", "0.0004"), "shorter than one tick"),
+        (("sim", "paper_loss2", "--set", "operator.kind='trace'", "--set", f"operator.file='{binary}'"), "not a text"),
+        (("sim", "paper_loss2", "--rig", "a/b"), "--rig"),
+        (("plot", str(keep), "-o", str(tmp_path / "fig.foo")), "must end in"),
+        (("record", "--log", str(keep), "--connect", "garbage"), "zenoh configuration"),
+    ]
+    for argv, phrase in cases:
+        rc, _out, err = _teleop(*argv)
+        lines = err.strip().splitlines()
+        assert rc == 2 and len(lines) == 1 and phrase in lines[0], (argv, err)
+    assert keep.read_bytes() == b"\x89MCAP0\r\n an existing log"
+    assert not list(tmp_path.glob("*.mcap"))[1:] and not (tmp_path / "fig.foo").exists()

@@ -311,10 +311,12 @@ def test_odd_values_on_the_bus_do_not_break_inspect_or_plot(tmp_path: Path) -> N
     ns = 1_700_000_000_500_000_000
     with LogWriter(odd) as w:
         _copy(src, w)
-        for i, bad in enumerate(
-            [{"t": "abc"}, {"q": None}, {"q": [1.0, 2.0]}, {"q": {"a": 1}}, {"q": [[1]]}, {"t": 1e999}, {"seq": 1.5}]
-        ):
-            w.write(top["master/state"], encode({"seq": 500 + i, "t": 0.5, "q": [0.0], "late_us": 1.0} | bad), ns, ns)
+        odd_fields: list[dict[str, Any]] = [
+            {"t": "abc"}, {"q": None}, {"q": [1.0, 2.0]}, {"q": {"a": 1}}, {"q": [[1]]}, {"t": 1e999}, {"seq": 1.5}
+        ]  # fmt: skip
+        for i, bad in enumerate(odd_fields):
+            state: dict[str, Any] = {"seq": 500 + i, "t": 0.5, "q": [0.0], "late_us": 1.0}
+            w.write(top["master/state"], encode(state | bad), ns, ns)
         w.write(top["channel/stats"], encode({"t": 0.5, "energy": "x", "delivered": None}), ns, ns)
     out = ok("inspect", str(odd))
     assert "demo" in out
