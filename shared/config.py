@@ -251,6 +251,10 @@ def _vec(d: dict[str, Any], key: str, path: str, default: tuple[float, ...] | No
     return tuple(out)
 
 
+def _one_or(n: int) -> str:
+    return "1" if n == 1 else f"1 or {n}"
+
+
 def _range(
     path: str, v: float, lo: float | None, hi: float | None, lo_open: bool = False, hi_open: bool = False
 ) -> None:
@@ -343,7 +347,7 @@ def parse_scenario(raw: dict[str, Any], base_dir: str = ".") -> Scenario:
     if len(amp) == 1:
         amp = amp * m
     if len(amp) != m:
-        raise ConfigError("operator.amplitude", f"must have 1 or {m} entries, got {len(amp)}")
+        raise ConfigError("operator.amplitude", f"must have {_one_or(m)} entries, got {len(amp)}")
     operator = OperatorCfg(
         kind=_str(d, "kind", "operator", "none", OPERATOR_KINDS),
         amplitude=amp,
@@ -373,7 +377,7 @@ def parse_scenario(raw: dict[str, Any], base_dir: str = ".") -> Scenario:
     if len(pos) == 1:
         pos = pos * ms
     if len(pos) != ms:
-        raise ConfigError("environment.position", f"must have 1 or {ms} entries, got {len(pos)}")
+        raise ConfigError("environment.position", f"must have {_one_or(ms)} entries, got {len(pos)}")
     environment = EnvironmentCfg(
         kind=_str(d, "kind", "environment", "free", ENVIRONMENT_KINDS),
         mass=_num(d, "mass", "environment", 0.0),
@@ -475,7 +479,10 @@ def apply_overrides(raw: dict[str, Any], assignments: list[str]) -> dict[str, An
             node = node.setdefault(part, {})
             if not isinstance(node, dict):
                 raise ConfigError(key, "is not a table")
-        node[parts[-1]] = _parse_value(value.strip())
+        v = _parse_value(value.strip())
+        if parts[-1] == "file" and isinstance(v, str) and v and not Path(v).is_absolute():
+            v = str(Path.cwd() / v)  # a file named on the command line is where the user stands
+        node[parts[-1]] = v
     return raw
 
 

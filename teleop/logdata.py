@@ -213,10 +213,16 @@ def load_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:
     except OSError as e:
         raise UserError(f"{p}: cannot read: {e.strerror or e}") from None
     except _mcap_errors() as e:
-        reason = str(e) or type(e).__name__
-        raise UserError(f"{p}: not a readable MCAP file (truncated or corrupt): {reason}") from None
+        reason = (str(e) or type(e).__name__).splitlines()[0][:120]
+        hint = f"; if its writer was killed, try: teleop recover {p} -o FIXED.mcap" if _is_mcap(p) else ""
+        raise UserError(f"{p}: not a readable MCAP file (truncated or corrupt): {reason}{hint}") from None
     streams = {topic: _columns(topic, *v) for topic, v in raw.items()}
     return LogData(path=p, size_bytes=p.stat().st_size, metadata=meta, streams=streams, message_counts=counts)
+
+
+def _is_mcap(p: Path) -> bool:
+    with open(p, "rb") as f:
+        return f.read(8) == b"\x89MCAP0\r\n"
 
 
 _decoder = msgspec.json.Decoder()

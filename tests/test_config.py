@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from shared.config import ConfigError, Scenario, load_scenario, parse_scenario
+from teleop.scenarios import path as scenario_path
 from tests.cli_util import teleop
 
 GOOD = """
@@ -293,3 +294,16 @@ def test_cli_checks_its_output_and_run_before_working(tmp_path: Path) -> None:
         assert rc == 2 and len(lines) == 1 and phrase in lines[0], (argv, err)
     assert keep.read_bytes() == b"\x89MCAP0\r\n an existing log"
     assert not list(tmp_path.glob("*.mcap"))[1:] and not (tmp_path / "fig.foo").exists()
+
+
+def test_a_file_named_by_set_is_relative_to_where_the_user_stands(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``--set operator.file=trace.csv`` with a shipped scenario means ./trace.csv, not a file next to
+    the shipped scenario (a file named inside a scenario stays relative to that scenario)."""
+    (tmp_path / "trace.csv").write_text("t,f\n0,0\n1,1\n")
+    monkeypatch.chdir(tmp_path)
+    s = load_scenario(
+        scenario_path("paper_loss2"), ["operator.kind='trace'", "operator.file='trace.csv'", "run.duration_s=1"]
+    )
+    assert Path(s.operator.file or "").resolve() == (tmp_path / "trace.csv").resolve()
