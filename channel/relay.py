@@ -28,6 +28,7 @@ as in :class:`LossStage`).
 from __future__ import annotations
 
 import contextlib
+import copy
 import heapq
 import threading
 from dataclasses import dataclass, field
@@ -128,7 +129,7 @@ class Direction:
             else:
                 start = end if end is not None and end > self.last_seq else self.last_seq + 1
             stage = self.stage
-            stateless = self.ch.loss.model != "gilbert-elliott"
+            stateless = self.ch.loss.model != "gilbert-elliott"  # the chain advances only here now
             if start is not None and not (stateless and lock is not None):
                 self.blocks.append(self._compute(start))
                 start = None
@@ -154,8 +155,11 @@ class Direction:
                 b = self._compute(seq)  # first packet, or a jump ahead: decide from here on, in order
                 self.blocks = [b]
                 return b.factor[0], b.delivered[0], b.level[0], b.arrive[0]
-        # Off the grid (or a seq behind every block): decide this one packet on its own.
-        f, d, lv = self.stage.decide(seq, t)  # periodic forms: stateless
+        # Off the grid (or a seq behind every block): decide this one packet on its own. A
+        # Gilbert–Elliott chain is stepped on a copy: this packet must not move the chain the blocks
+        # continue from (it would restart it, and every later decision would differ from the sim's).
+        stage = copy.copy(self.stage) if self.ch.loss.model == "gilbert-elliott" else self.stage
+        f, d, lv = stage.decide(seq, t)
         a = arrival_ticks(self.ch, self.seed, self.direction, np.array([seq], dtype=np.int64), self.rate_hz)
         return float(f[0]), bool(d[0]), float(lv[0]), int(a[0])
 

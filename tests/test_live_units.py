@@ -5,6 +5,7 @@ and the epoch message. Fast and exact; the timing-dependent parts are in the oth
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -348,3 +349,30 @@ def test_blocks_computed_off_the_lock_are_the_same() -> None:
                 core.prefetch(lock)
         outs.append(got)
     assert outs[0] == outs[1] and len(outs[0]) == 2000
+
+
+def test_an_old_packet_does_not_move_the_gilbert_elliott_chain() -> None:
+    """A packet behind every block of decisions (a site far behind when the relay joined) is decided
+    on its own, and the chain the blocks continue from stays the simulator's."""
+    s = load_scenario(scenario_path("paper_loss2"))
+    # p_gb = p_bg: no draw sets the state, so two chains never merge (with p_gb < p_bg they do within
+    # a few steps, and a moved chain would hide).
+    ge = replace(s.channel, loss=replace(s.channel.loss, model="gilbert-elliott", apply="drop", p_gb=0.1, p_bg=0.1))
+    for seed in range(6):  # the moved chain differs in state for about half of them
+        _check_old_packet(ge, seed)
+
+
+def _check_old_packet(ge: Any, seed: int) -> None:
+    outs = []
+    for with_old in (False, True):
+        core = RelayCore(ge, seed, 1000.0, 1)
+        core.prepare(10_000)  # decisions from seq 9900 on
+        if with_old:
+            core.receive(TO_MASTER, encode({"seq": 5_000, "t": 5.0, "wave": [1.0]}), 10_000)
+        got = []
+        for k in range(10_000, 11_000):
+            got += core.receive(TO_MASTER, encode({"seq": k, "t": k / 1000, "wave": [1.0]}), k)
+            if k % 10 == 0:
+                core.prefetch()
+        outs.append(got)
+    assert outs[0] == outs[1] and 300 < len(outs[0]) < 1000  # about half the packets dropped
