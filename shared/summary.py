@@ -29,6 +29,7 @@ class Summary:
     drop_fraction: float
     lost: int  # dropped + delivered with L = 0 (``scale`` mode's loss shows here, not in ``dropped``); -1: unknown
     lost_fraction: float
+    diverged_t: float = -1.0  # first rig time at which q_m or q_s is not finite; -1: never
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -37,8 +38,7 @@ class Summary:
         return [
             f"duration        {self.duration_s:.3f} s ({self.ticks} ticks)",
             f"tracking error  rms {self.rms_error:.4g}  max {self.max_error:.4g}  final {self.final_error:.4g}",
-            f"channel energy  min {self.energy_min:.4g}  final {self.energy_final:.4g}  "
-            f"({'passive' if self.energy_min >= -1e-12 else 'ACTIVE: the channel generated energy'})",
+            f"channel energy  min {self.energy_min:.4g}  final {self.energy_final:.4g}  ({self.verdict()})",
             f"generated       {self.generated:.4g}",
             f"packets         delivered {self.delivered}  dropped {self.dropped}  "
             f"({100 * self.drop_fraction:.2f} % dropped)  "
@@ -48,6 +48,11 @@ class Summary:
                 else "lost n/a (the log predates the count)"
             ),
         ]
+
+    def verdict(self) -> str:
+        if self.diverged_t >= 0:
+            return f"DIVERGED: the state is not finite from t = {self.diverged_t:.4g} s"
+        return "passive" if self.energy_min >= -1e-12 else "ACTIVE: the channel generated energy"
 
 
 def summarize(
@@ -60,13 +65,18 @@ def summarize(
     dropped: int,
     lost: int,
 ) -> Summary:
-    """Tracking error is the joint-space distance |q_m − q_s| at each tick."""
-    err = np.linalg.norm(np.atleast_2d(q_m) - np.atleast_2d(q_s), axis=-1) if len(t) else np.zeros(0)
+    """Tracking error is the joint-space distance |q_m − q_s| at each tick. A run whose state stopped
+    being finite (a numerically unstable setting) says when, instead of a verdict on its energy."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        err = np.linalg.norm(np.atleast_2d(q_m) - np.atleast_2d(q_s), axis=-1) if len(t) else np.zeros(0)
+        rms = float(np.sqrt(np.mean(err**2))) if err.size else float("nan")
+    bad = ~np.isfinite(err)
+    diverged_t = float(t[int(np.argmax(bad))]) if bad.any() else -1.0
     total = delivered + dropped
     return Summary(
         duration_s=float(t[-1] - t[0]) if len(t) else 0.0,
         ticks=len(t),
-        rms_error=float(np.sqrt(np.mean(err**2))) if err.size else float("nan"),
+        rms_error=rms,
         max_error=float(err.max()) if err.size else float("nan"),
         final_error=float(err[-1]) if err.size else float("nan"),
         energy_min=float(energy.min()) if energy.size else float("nan"),
@@ -77,6 +87,7 @@ def summarize(
         drop_fraction=dropped / total if total else 0.0,
         lost=int(lost),
         lost_fraction=(lost / total if total else 0.0) if lost >= 0 else float("nan"),
+        diverged_t=diverged_t,
     )
 
 

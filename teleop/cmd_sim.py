@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
+from typing import Any
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -61,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
             "receiver_rules": "live" if res.live_rules else "lockstep",
         }
         print(json.dumps(d))
-        return 0
+        return _diverged(summ)
     print(f"scenario        {args.scenario}" + (f"  ({s.title})" if s.title else ""))
     if res.live_rules:
         print(f"receivers       live rules (grace {s.live.grace_ticks} ticks, watchdog {s.live.watchdog_ms:g} ms)")
@@ -71,4 +73,16 @@ def run(args: argparse.Namespace) -> int:
     print(f"wall time       {wall:.2f} s  (simulation {t_sim:.2f} s, {len(res.t) / t_sim:,.0f} steps/s)")
     if args.log:
         print(f"log             {args.log}  ({n_msgs} messages)")
-    return 0
+    return _diverged(summ)
+
+
+def _diverged(summ: Any) -> int:
+    """1 (and why, on stderr) if the run blew up numerically: its numbers are not a result."""
+    if summ.diverged_t < 0:
+        return 0
+    print(
+        f"teleop sim: error: the simulation diverged at t = {summ.diverged_t:.4g} s (a numerically unstable "
+        "setting, e.g. control.b·dt/M above ~2, or a stiff environment at this run.rate_hz)",
+        file=sys.stderr,
+    )
+    return 1

@@ -501,3 +501,21 @@ def test_live_rules_grace_then_watchdog(on_missing: str) -> None:
     assert np.all(live.v_m[k0 + 1 : k1][rx_live == -1] == 0.0)
     assert live.rx_seq_m[k1 + 1] == k1 and lock.rx_seq_m[k1 + 1] == k1  # packets are back
     assert live.live_rules and not lock.live_rules
+
+
+def test_a_run_that_blows_up_says_so() -> None:
+    """b·dt/M far above 2: the sampled coupling is unstable and the state overflows. The summary says
+    when it stopped being finite (not "ACTIVE", which NaN energies once read as), and ``teleop sim``
+    exits 1 with a one-line reason."""
+    from shared.config import load_scenario
+    from teleop.scenarios import path as scenario_path
+    from tests.cli_util import teleop
+
+    s = load_scenario(scenario_path("paper_loss2"), ["control.b=3000", "run.duration_s=5"])
+    summ = summarize_sim(simulate(s))
+    assert 0 < summ.diverged_t < 5 and summ.verdict().startswith("DIVERGED"), summ
+    good = summarize_sim(simulate(load_scenario(scenario_path("paper_loss2"), ["run.duration_s=2"])))
+    assert good.diverged_t == -1.0 and good.verdict() == "passive"
+    r = teleop("sim", "paper_loss2", "--set", "control.b=3000", "--duration", "5")
+    assert r.returncode == 1 and "DIVERGED" in r.stdout, r.stdout
+    assert r.stderr.strip().splitlines() == [r.stderr.strip()] and "diverged at t =" in r.stderr, r.stderr
