@@ -9,6 +9,7 @@ GUI callbacks run on viser's thread pool and only publish. Nothing here runs ins
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from typing import Any
 
@@ -19,6 +20,7 @@ from dashboard.charts import Charts
 from dashboard.controls import Controls
 from dashboard.model import RigInfo, loss_level
 from dashboard.scene import Frame, RigScene
+from shared.numbers import finite_float
 
 __all__ = ["Dashboard", "run"]
 
@@ -159,12 +161,18 @@ class Dashboard:
             lines += [
                 "| | master | slave |",
                 "|---|---|---|",
-                row("loop rate", [_fmt(x.loop_rate_hz(), ".0f", " Hz") for x in sites]),
+                row("loop rate", [_fmt(x.loop_rate_hz(), ".0f", " Hz") if x.fresh(now) else "–" for x in sites]),
                 row("late_us p99", [_fmt(x.late_us.p(99), ".0f", " µs") for x in sites]),
                 row("wave age p50", [_fmt(_ms(x.rx_age_us.p(50)), ".1f", " ms") for x in sites]),
-                row("watchdog", [_watchdog(x) for x in sites]),
+                row("watchdog", [_watchdog(x) if x.fresh(now) else "**silent**" for x in sites]),
                 "",
             ]
+            if v.mismatched is not None and now - v.mismatched[1] < 2.0:
+                lines += [
+                    f"**states of a {v.mismatched[0]}-joint robot are not drawn**: the scenario has "
+                    f"{v.info.n_joints} (wrong --scenario?)",
+                    "",
+                ]
             st = v.stats
             if st is not None:
                 lines.append(
@@ -192,9 +200,9 @@ class Dashboard:
         if shown:
             lines += ["", "**events**"]
             lines += [
-                f"- t={e.get('t', 0):.1f} {e.get('source', '')}: {e.get('event', '')} {e.get('detail', '')}"
+                f"- t={float(e['t']):.1f} {e.get('source', '')}: {e.get('event', '')} {e.get('detail', '')}"
                 for e in shown[-3:]
-            ]
+            ]  # t checked when the event came in
         return "\n".join(lines)
 
 
@@ -218,9 +226,11 @@ def _settings_text(settings: dict[str, Any] | None, stats: Any) -> str:
         delay = stats.delay_s
     else:
         return ""
+    delay_f = finite_float(delay)
     txt = (
-        f"{loss.get('model', '?')} / {loss.get('apply', '?')}, α/T {loss.get('rate', 0):g}, "
-        f"T {loss.get('period_s', 0):g} s, delay {1000 * float(delay or 0):g} ms"
+        f"{loss.get('model', '?')} / {loss.get('apply', '?')}, α/T {_fmt(finite_float(loss.get('rate')), 'g')}, "
+        f"T {_fmt(finite_float(loss.get('period_s')), 'g')} s, "
+        f"delay {_fmt(None if delay_f is None else 1000 * delay_f, 'g')} ms"
     )
     return txt
 
@@ -262,8 +272,15 @@ def run(args: argparse.Namespace) -> int:
         period = 1.0 / args.rate_hz
         deadline = time.monotonic()
         t_end = None if args.duration is None else deadline + args.duration
+        failures, next_report = 0, 0.0
         while not stop and (t_end is None or time.monotonic() < t_end):
-            dash.step(time.monotonic())
+            try:
+                dash.step(time.monotonic())
+            except Exception as e:
+                failures += 1
+                if time.monotonic() >= next_report:  # at most every 5 s, with a count
+                    next_report = time.monotonic() + 5.0
+                    print(f"teleop dashboard: a frame failed ({failures} so far): {e!r}", file=sys.stderr)
             deadline += period
             delay = deadline - time.monotonic()
             if delay < 0:

@@ -24,8 +24,9 @@ import numpy as np
 
 from dashboard.model import ImpliedMaster, Percentile, RigInfo, slave_received_wave
 from shared.bus import send_time_ns
-from shared.epoch import parse_epoch
+from shared.epoch import MAX_JOINTS, parse_epoch
 from shared.messages import encode
+from shared.numbers import finite_float
 
 __all__ = ["RigView", "SiteView", "State"]
 
@@ -86,12 +87,18 @@ class SiteView:
     rx_age_us: Percentile = field(default_factory=lambda: Percentile(3000))
     ticks: deque[tuple[float, int]] = field(default_factory=lambda: deque(maxlen=64))
     count: int = 0
+    last_rx: float = -1.0  # monotonic time of its newest state
 
     def clear(self) -> None:
         self.latest = None
+        self.last_rx = -1.0
         self.late_us.clear()
         self.rx_age_us.clear()
         self.ticks.clear()
+
+    def fresh(self, now: float) -> bool:
+        """A state arrived within STALE_S (a site that stopped is not shown as running)."""
+        return self.last_rx >= 0 and now - self.last_rx < STALE_S
 
     def loop_rate_hz(self) -> float | None:
         """Ticks per wall-clock second over the last ~2 s (seq deltas over arrival times)."""
@@ -131,7 +138,8 @@ class RigView:
         self.latency_us = Percentile(500)
         self.bad = 0
         self.seen_any = False
-        self.last_data = -1.0  # monotonic time of the newest data sample
+        self.last_data = -1.0  # monotonic time of the newest state of either site
+        self.mismatched: tuple[int, float] | None = None  # (joints, when) of states unlike the robot drawn
         self.run_changed = False  # set when a new epoch or model appears; the app rebuilds and clears
         self._lock = threading.Lock()
         self._alive: set[str] = set()
@@ -208,9 +216,17 @@ class RigView:
             except (msgspec.DecodeError, msgspec.ValidationError):
                 self.bad += 1
                 continue
+            sizes = {len(v) for v in (st.qd, st.r, st.tau, st.f_ext, st.x) if v}
+            if not 1 <= len(st.q) <= MAX_JOINTS or not sizes <= {len(st.q)}:
+                self.bad += 1  # vectors of different lengths: not a state any robot makes
+                continue
+            if len(st.q) != n:  # a consistent state of another robot than the one drawn
+                self.mismatched = (len(st.q), now)
+                continue
             if ghost is not None and ghost.started and len(st.q) == len(st.qd) == len(st.r) == len(st.tau) == n:
                 ghost.feed(st.t, slave_received_wave(self.info, st.q, st.qd, st.r, st.tau))
             site.latest = st
+            site.last_rx = now
             site.count += 1
             site.late_us.add(st.late_us)
             if st.rx_age_us >= 0:
@@ -260,7 +276,8 @@ class RigView:
             except msgspec.DecodeError:
                 self.bad += 1
                 continue
-            if not isinstance(ev, dict):
+            if not isinstance(ev, dict) or finite_float(ev.get("t")) is None:
+                self.bad += 1
                 continue
             detail = ev.get("detail")
             kind = detail.get("kind") if ev.get("event") == "operator" and isinstance(detail, dict) else None
@@ -306,16 +323,16 @@ class RigView:
                 if len(w.wave) == self.info.n_joints:
                     self.ghost.feed(w.t, w.wave)
 
-        if m_raw or s_raw or stats_raw or w_raw:
-            if (
-                self.master.latest is not None
-                and len(self.master.latest.q) != self.info.n_joints
-                and self.fixed_info is None
-            ):
-                self.info = RigInfo.guess(len(self.master.latest.q), self.info.rate_hz)
-                self._new_run()
-            self.last_data = now
+        if self.mismatched is not None and self.fixed_info is None and self.mismatched[1] == now:
+            # No scenario given: draw the robot the states describe (the epoch's n_joints came later).
+            self.info = RigInfo.guess(self.mismatched[0], self.info.rate_hz)
+            self.mismatched = None
+            self._new_run()
+        if self.master.fresh(now) or self.slave.fresh(now):
+            self.last_data = max(self.master.last_rx, self.slave.last_rx)
             self.seen_any = True
+        elif stats_raw or w_raw:
+            self.seen_any = True  # the relay is up; the sites are not (yet)
 
     def take_frame_stats(self) -> tuple[int, int]:
         """(delivered, dropped) since the previous call (for the loss flash and the chart shading)."""

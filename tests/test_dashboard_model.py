@@ -311,3 +311,70 @@ def test_controls_show_only_their_own_answer() -> None:
         assert mine.reply.content == before
     finally:
         server.stop()
+
+
+def test_odd_messages_and_silent_sites_do_not_fool_or_stop_the_dashboard() -> None:
+    """Real sessions, a real RigView and Dashboard (Viser server, no browser). Each of these once
+    ended the dashboard with a traceback: an event whose t is not a number, settings whose rate is a
+    string, a state whose vectors differ in length, states of a 2-joint robot while the scenario
+    has 1. Then the sites fall silent while the relay still sends stats: shown as stopped, not live."""
+    import viser
+
+    from dashboard.app import Dashboard
+    from dashboard.bus_view import RigView
+    from dashboard.model import RigInfo
+    from shared.bus import free_port
+    from shared.config import load_scenario
+    from shared.messages import encode
+    from teleop.scenarios import path as scenario_path
+    from tests.live_util import wait_until
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    p = "teleop/oddrig"
+    try:
+        with _peer(listen=endpoint) as a, _peer(connect=endpoint) as b:
+            scenario = load_scenario(scenario_path("paper_loss2"), ["run.rate_hz=100"])
+            view = RigView(a, "oddrig", RigInfo.from_scenario(scenario))
+            dash = Dashboard(server, view, scene_hz=30.0)
+            time.sleep(0.5)
+            state: dict[str, Any] = {"t": 0.0, "q": [0.1], "qd": [0.0], "r": [0.0], "tau": [0.0], "f_ext": [0.0]}
+            for k in range(20):  # a healthy start
+                b.put(f"{p}/master/state", encode(state | {"seq": k, "t": k / 100}))
+                b.put(f"{p}/slave/state", encode(state | {"seq": k, "t": k / 100}))
+            odd: list[tuple[str, dict[str, Any]]] = [
+                ("events", {"t": None, "source": "x", "event": "y"}),
+                ("events", {"t": "soon", "source": "x", "event": "y"}),
+                ("channel/settings", {"t": 1.0, "ok": True, "loss": {"model": "pulse", "rate": "0.1"}, "delay_s": []}),
+                ("slave/state", state | {"seq": 30, "q": [0.1], "qd": [0.0, 0.0]}),  # lengths differ
+                ("slave/state", state | {"seq": 31, "q": []}),
+                (
+                    "master/state",
+                    state | {"seq": 32, "q": [0.1, 0.2], "qd": [0.0, 0.0], "r": [], "tau": [], "f_ext": []},
+                ),
+            ]
+            for key, msg in odd:
+                b.put(f"{p}/{key}", encode(msg))
+
+            def through() -> bool:
+                dash.step(time.monotonic())  # raises if a message breaks a frame
+                return view.settings is not None and view.master.latest is not None
+
+            wait_until(through, 5, "the odd messages to arrive")
+            for _ in range(5):
+                dash.step(time.monotonic())
+            assert view.bad >= 4 and view.master.latest is not None and len(view.master.latest.q) == 1
+            text = dash.status_text(view.status(time.monotonic()), time.monotonic())
+            assert "wrong --scenario?" in text and "guessed" not in text, text
+            # The sites stop; the relay's stats go on.
+            stats = {"t": 2.0, "L": 1.0, "delivered": 40, "dropped": 0, "energy": 0.0}
+            t_end = time.monotonic() + 1.5
+            while time.monotonic() < t_end:
+                b.put(f"{p}/channel/stats", encode(stats))
+                dash.step(time.monotonic())
+                time.sleep(0.05)
+            now = time.monotonic()
+            assert view.status(now) == "stopped" and not view.master.fresh(now)
+            assert "silent" in dash.status_text("stopped", now)
+    finally:
+        server.stop()
