@@ -30,6 +30,7 @@ __all__ = ["PERIODIC_FORMS", "TO_MASTER", "TO_SLAVE", "LossStage", "loss_form"]
 TO_SLAVE = 0
 TO_MASTER = 1
 PERIODIC_FORMS = ("pulse", "paper", "fourier", "fejer")
+_CHUNK_CELLS = 1 << 18  # rows × terms evaluated at once in loss_form (a few MB)
 F64 = NDArray[np.float64]
 
 
@@ -38,7 +39,9 @@ def loss_form(form: str, t: ArrayLike, period_s: float, rate: float, terms: int 
     t_arr = np.asarray(t, dtype=np.float64)
     tau = np.mod(t_arr - phase_s, period_s)
     if form == "pulse":
-        return np.where(tau < rate * period_s, 0.0, 1.0)
+        # The window is [0, α): on a tick grid, mod() of t = k·dt lands a hair below α at some window
+        # ends (10.2 mod 10 = 0.19999…), which made some windows one tick longer than others.
+        return np.where(tau < rate * period_s - 1e-9 * period_s, 0.0, 1.0)
     n = np.arange(1, terms + 1, dtype=np.float64)
     arg = 2.0 * np.pi * n * rate
     a_n = -np.sin(arg) / (np.pi * n)
@@ -53,11 +56,19 @@ def loss_form(form: str, t: ArrayLike, period_s: float, rate: float, terms: int 
             a_n, b_n = a_n * w, b_n * w
     else:
         raise ValueError(f"unknown loss form {form!r}")
-    phase = np.multiply.outer(tau * (2.0 * np.pi / period_s), n)
     # Row-wise sums, not a matrix product: BLAS rounds differently for one row than for many, and the
     # live relay (one packet per call) must get the same L as the simulator (all packets at once).
-    out: F64 = dc + np.sum(np.cos(phase) * a_n, axis=-1) + np.sum(np.sin(phase) * b_n, axis=-1)
-    return out
+    # In chunks of rows (each row's sum is the same however many rows there are): a whole run times
+    # `terms` at once was gigabytes (40 s at 1 kHz with 10 000 terms: 9.6 GB).
+    w = tau * (2.0 * np.pi / period_s)
+    flat = np.atleast_1d(w).reshape(-1)
+    out = np.empty(flat.shape[0])
+    step = max(1, _CHUNK_CELLS // terms)
+    for i in range(0, flat.shape[0], step):
+        phase = np.multiply.outer(flat[i : i + step], n)
+        out[i : i + step] = dc + np.sum(np.cos(phase) * a_n, axis=-1) + np.sum(np.sin(phase) * b_n, axis=-1)
+    res: F64 = out.reshape(np.shape(w))
+    return res
 
 
 GE_RESTART_GAP = 1_000_000  # a jump of more seqs than this restarts the chain (a new sender)

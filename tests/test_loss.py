@@ -381,3 +381,15 @@ def test_gilbert_elliott_chain_at_once_is_the_step_by_step_chain() -> None:
     singles = [one.decide(np.array([k]), np.array([k * 1e-3])) for k in seq.tolist()]
     for i, part in enumerate(whole):
         assert np.array_equal(part, np.concatenate([sg[i] for sg in singles]))
+
+
+def test_pulse_windows_are_equal_on_the_tick_grid() -> None:
+    """α/T = 0.02 of T = 10 s at 1 kHz: every window is exactly 200 ticks, whatever the phase, and L
+    averages 1 − α/T over whole periods (floating mod once made some windows 201 ticks)."""
+    k = np.arange(0, 60_000)
+    for phase in (0.0, 2.0, 3.7):
+        lost = loss_form("pulse", k / 1000, 10.0, 0.02, phase_s=phase) == 0.0
+        edges = np.flatnonzero(np.diff(np.r_[0, lost.astype(int), 0]))
+        full = np.diff(edges)[::2][1:-1] if phase else np.diff(edges)[::2]  # partial windows at the ends
+        assert set(full.tolist()) == {200}, (phase, full)
+    assert loss_form("pulse", k[:40_000] / 1000, 10.0, 0.02).mean() == pytest.approx(0.98, abs=1e-12)
