@@ -36,7 +36,7 @@ from shared.bus import Bus, StopFlag, say
 from shared.config import Scenario
 from shared.epoch import Epoch, EpochService, EpochWatch, resolve_master_epoch, wait_for_epoch
 from shared.messages import decode_wave, encode
-from shared.step import environment_params, receive, site_tick, slave_env_force, stored_energy
+from shared.step import ENV_FREE, environment_params, receive, site_tick, slave_env_force, stored_energy
 from shared.ticker import Ticker, set_realtime, set_timer_slack
 
 __all__ = ["Receiver", "SiteModel", "run_site"]
@@ -153,10 +153,14 @@ class SiteModel:
         return x, xd
 
     def step(self, rx_wave: F64, f_task: F64) -> tuple[F64, F64, F64, F64, float]:
-        """(τ, outgoing wave, r, x, stored) at the current state; then the state advances by dt."""
+        """(τ, outgoing wave, r, x, stored) at the current state; then the state advances by dt.
+        ``f_task``: the master's F_h, held over the tick; the slave's environment is evaluated inside
+        the integration (:func:`shared.step.integrate`), so its ``f_task`` is zero."""
+        env = self.env_kind if not self.is_master else ENV_FREE
         tau, wave, r, q_n, qd_n = site_tick(
-            self.p, self.q, self.qd, rx_wave, f_task, self.added, self.lam, self.b, self.k, self.is_master, self.dt
-        )
+            self.p, self.q, self.qd, rx_wave, f_task, self.added, self.lam, self.b, self.k, self.is_master, self.dt,
+            env, self.env_p,
+        )  # fmt: skip
         x = robots.forward(self.p, self.q)
         stored = float(stored_energy(self.p, self.q, r))
         self.q, self.qd = q_n, qd_n
@@ -270,6 +274,7 @@ def run_site(args: argparse.Namespace, role: str) -> int:
         duration = args.duration
         state_every = s.live.state_every
         poll_every = max(1, round(s.run.rate_hz / 100.0))
+        no_force = np.zeros(model.m)
         bad_seen = {"rx": 0, "operator": 0, "epoch": 0}
         peer_was: bool | None = None
         gc.collect()
@@ -314,7 +319,7 @@ def run_site(args: argparse.Namespace, role: str) -> int:
                 f_task = f_ext
             else:
                 f_ext = model.env_force()
-                f_task = -f_ext
+                f_task = no_force  # F_e is applied inside the integration; f_ext is its value now
             q, qd = model.q, model.qd
             tau, wave, r, x, stored = model.step(w, f_task)
             wave_pub.put(encode({"seq": k, "t": t, "wave": wave.tolist()}))

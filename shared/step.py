@@ -5,8 +5,8 @@ r = q̇ + λq [6], the coupling to the channel (:mod:`shared.wave`), the prelimi
 
     τ = −M λ q̇ − C λ q + g + τ̄,   τ̄_m = −F_md,  τ̄_s = +F_sd,
 
-then hold τ + Jᵀ f over the tick and integrate (:func:`shared.robots.rk4_step`). With this τ the
-closed loop is M ṙ + C r = τ_ext + τ̄ [5].
+then hold τ + Jᵀ f over the tick and integrate (:func:`integrate`: RK4, the environment's force
+evaluated at every stage). With this τ the closed loop is M ṙ + C r = τ_ext + τ̄ [5].
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from shared.config import EnvironmentCfg
 from shared.jit import njit
-from shared.robots import feedback_torque, forward, joint_torque, mass_quadratic, rk4_step, task_velocity
+from shared.robots import accel, feedback_torque, forward, joint_torque, mass_quadratic, rk4_step, task_velocity
 from shared.wave import master_coupling, slave_coupling
 
 __all__ = [
@@ -117,17 +117,71 @@ def site_tick(
     k: float,
     is_master: bool,
     dt: float,
+    env_kind: int,
+    env_p: Vec,
 ) -> tuple[Vec, Vec, Vec, Vec, Vec]:
     """Control and integrate one tick: returns (τ, outgoing wave, r, q_next, q̇_next).
 
-    ``f_task`` is the external task-space force on the robot: +F_h on the master, −F_e on the slave.
+    ``f_task`` is the task-space force held over the tick: +F_h on the master (the operator's, sampled
+    like the controller's τ), 0 on the slave. The environment (``env_kind``, ``env_p``: the slave's;
+    ``ENV_FREE`` on the master) is physics, not
+    a sampled signal: −Jᵀ F_e(x, ẋ) is evaluated at every stage of the integration
+    (:func:`integrate`). Held over the tick instead, a stiff spring gained energy each tick.
     """
     tau, wave_out, r = site_control(p, q, qd, rx_wave, lam, b, k, is_master)
     tau_in = joint_torque(p, q, f_task)  # τ_ext = Jᵀ f, then τ + τ_ext in place
     for i in range(tau_in.shape[0]):
         tau_in[i] = tau[i] + tau_in[i]
-    q_next, qd_next = rk4_step(p, q, qd, tau_in, added_mass, dt)
+    q_next, qd_next = integrate(p, q, qd, tau_in, added_mass, dt, env_kind, env_p)
     return tau, wave_out, r, q_next, qd_next
+
+
+@njit
+def _accel_env(p: Vec, q: Vec, qd: Vec, tau: Vec, added_mass: float, env_kind: int, env_p: Vec) -> Vec:
+    """q̈ with τ − Jᵀ F_e(x(q), ẋ(q, q̇)) (the environment at this very state)."""
+    f = environment_force(env_kind, env_p, forward(p, q), task_velocity(p, q, qd))
+    t_env = joint_torque(p, q, f)
+    for i in range(t_env.shape[0]):
+        t_env[i] = tau[i] - t_env[i]
+    return accel(p, q, qd, t_env, added_mass)
+
+
+@njit
+def integrate(
+    p: Vec, q: Vec, qd: Vec, tau: Vec, added_mass: float, dt: float, env_kind: int, env_p: Vec
+) -> tuple[Vec, Vec]:
+    """Advance (q, q̇) by dt: τ held (zero-order hold), the environment force −Jᵀ F_e evaluated at each
+    classical RK4 stage (the stages of :func:`shared.robots.rk4_step`). Without an environment, that
+    function itself (exact, and cheaper, for ``mass``)."""
+    if env_kind == ENV_FREE:
+        return rk4_step(p, q, qd, tau, added_mass, dt)
+    n = q.shape[0]
+    h = 0.5 * dt
+    sum_v = np.empty(n)
+    sum_a = np.empty(n)
+    qk = np.empty(n)
+    vk = np.empty(n)
+    a = _accel_env(p, q, qd, tau, added_mass, env_kind, env_p)  # a1
+    for i in range(n):
+        sum_v[i], sum_a[i] = qd[i], a[i]
+        qk[i], vk[i] = q[i] + h * qd[i], qd[i] + h * a[i]  # q₂, v₂
+    a = _accel_env(p, qk, vk, tau, added_mass, env_kind, env_p)  # a2
+    for i in range(n):
+        sum_v[i] += 2.0 * vk[i]
+        sum_a[i] += 2.0 * a[i]
+        qk[i], vk[i] = q[i] + h * vk[i], qd[i] + h * a[i]  # q₃, v₃
+    a = _accel_env(p, qk, vk, tau, added_mass, env_kind, env_p)  # a3
+    for i in range(n):
+        sum_v[i] += 2.0 * vk[i]
+        sum_a[i] += 2.0 * a[i]
+        qk[i], vk[i] = q[i] + dt * vk[i], qd[i] + dt * a[i]  # q₄, v₄
+    a = _accel_env(p, qk, vk, tau, added_mass, env_kind, env_p)  # a4
+    q_new = np.empty(n)
+    qd_new = np.empty(n)
+    for i in range(n):
+        q_new[i] = q[i] + dt / 6.0 * (sum_v[i] + vk[i])
+        qd_new[i] = qd[i] + dt / 6.0 * (sum_a[i] + a[i])
+    return q_new, qd_new
 
 
 @njit

@@ -519,3 +519,22 @@ def test_a_run_that_blows_up_says_so() -> None:
     r = teleop("sim", "paper_loss2", "--set", "control.b=3000", "--duration", "5")
     assert r.returncode == 1 and "DIVERGED" in r.stdout, r.stdout
     assert r.stderr.strip().splitlines() == [r.stderr.strip()] and "diverged at t =" in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("stiffness", [500.0, 10_000.0])
+def test_a_stiff_spring_decays_as_the_continuous_system(stiffness: float) -> None:
+    """The slave alone (every packet lost) on an undamped spring is damped only by its local coupling,
+    c = K b/(K + b): its energy decays as exp(−c t) (0.6 /s here), whatever the stiffness. The spring
+    is physics, evaluated inside the integration; held over each tick instead (as it once was), it
+    gained energy every tick: E(5 s)/E(0) ≈ 3·10⁹ at k = 10⁴ N/m and 1 kHz."""
+    from shared.config import load_scenario
+    from teleop.scenarios import path as scenario_path
+
+    sets = [f"environment.stiffness={stiffness}", "environment.damping=0", "environment.mass=0",
+            "channel.loss.model='bernoulli'", "channel.loss.p=1.0", "run.duration_s=5", "slave.q0=[0.01]",
+            "control.lam=0"]  # fmt: skip
+    s = load_scenario(scenario_path("sim_offset"), sets)
+    r = simulate(s)
+    energy = 0.5 * r.qd_s[:, 0] ** 2 + 0.5 * stiffness * r.q_s[:, 0] ** 2
+    c = s.control.k_s * s.control.b / (s.control.k_s + s.control.b)
+    assert energy[-1] / energy[0] == pytest.approx(np.exp(-c * 5.0), rel=0.1)
