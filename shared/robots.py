@@ -32,6 +32,7 @@ __all__ = [
     "params",
     "rk4_step",
     "task_velocity",
+    "tip_bias_acceleration",
 ]
 
 Vec = NDArray[np.float64]
@@ -212,20 +213,39 @@ def mass_quadratic(p: Vec, q: Vec, r: Vec) -> float:
 
 
 @njit
+def tip_bias_acceleration(p: Vec, q: Vec, qd: Vec) -> Vec:
+    """J̇(q, q̇) q̇: the end effector's acceleration at q̈ = 0 (ẍ = J q̈ + J̇ q̇); planar2r:
+    (−l₁ c₁ q̇₁² − l₂ c₁₂ (q̇₁ + q̇₂)², −l₁ s₁ q̇₁² − l₂ s₁₂ (q̇₁ + q̇₂)²); ``mass``: 0."""
+    if p[0] == MASS:
+        return np.zeros(1)
+    l1, l2 = p[2], p[3]
+    w1, w12 = qd[0] * qd[0], (qd[0] + qd[1]) * (qd[0] + qd[1])
+    c1, s1 = math.cos(q[0]), math.sin(q[0])
+    c12, s12 = math.cos(q[0] + q[1]), math.sin(q[0] + q[1])
+    return _vec2(-l1 * c1 * w1 - l2 * c12 * w12, -l1 * s1 * w1 - l2 * s12 * w12)
+
+
+@njit
 def accel(p: Vec, q: Vec, qd: Vec, tau: Vec, added_mass: float) -> Vec:
-    """q̈ = (M + m_e JᵀJ)⁻¹ (τ − C q̇ − g): ``added_mass`` m_e is an environment mass rigidly
-    attached at the end effector (its J̇ term is neglected; exact for ``mass``)."""
+    """q̈ = (M + m_e JᵀJ)⁻¹ (τ − C q̇ − g − m_e Jᵀ J̇ q̇): ``added_mass`` m_e is an environment mass
+    rigidly attached at the end effector, whose force on the robot is −m_e ẍ, ẍ = J q̈ + J̇ q̇ (the
+    J̇ term keeps ½ q̇ᵀ(M + m_e JᵀJ) q̇ the energy of the free system; for ``mass`` it is 0)."""
     m = mass_matrix(p, q)
+    n = q.shape[0]
+    bias = np.zeros(n)
     if added_mass > 0.0:
-        _add_jtj(m, added_mass, jacobian(p, q))
+        jac = jacobian(p, q)
+        _add_jtj(m, added_mass, jac)
+        if p[0] != MASS:
+            bias = tmatvec(jac, tip_bias_acceleration(p, q, qd))
     c = coriolis(p, q, qd)
     g = gravity(p, q)
-    rhs = np.empty(q.shape[0])
-    for i in range(q.shape[0]):
+    rhs = np.empty(n)
+    for i in range(n):
         c_qd = 0.0
-        for j in range(q.shape[0]):
+        for j in range(n):
             c_qd += c[i, j] * qd[j]
-        rhs[i] = tau[i] - c_qd - g[i]
+        rhs[i] = tau[i] - c_qd - g[i] - added_mass * bias[i]
     return solve(m, rhs)
 
 

@@ -7,6 +7,7 @@ mechanical_energy, so each check ties two independently written pieces of the mo
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
@@ -269,3 +270,21 @@ def test_mass_exactness_check_fails_if_added_mass_is_ignored() -> None:
         q, qd = rk4_step(p, q, qd, np.array([1.0]), 1.0, 1e-3)
     assert not np.isclose(qd[0], 1.0, atol=1e-3)  # τ/m would give 1.0; τ/(m + m_e) gives 0.5
     assert np.isclose(qd[0], 0.5, atol=1e-12)
+
+
+@pytest.mark.parametrize("added_mass", [0.2, 1.0])
+def test_an_attached_mass_keeps_the_free_arms_energy(added_mass: float) -> None:
+    """planar2r with a mass m_e rigidly at the tip, no torque, no gravity: the kinetic energy
+    ½ q̇ᵀ(M + m_e JᵀJ) q̇ is conserved (the m_e Jᵀ J̇ q̇ term once missing made it swing by ±50 %)."""
+    p = params(RobotCfg(model="planar2r"))
+    q, qd = np.array([0.3, 1.2]), np.array([2.0, -3.0])
+
+    def kinetic(q: np.ndarray, qd: np.ndarray) -> float:
+        jac = jacobian(p, q)
+        return float(0.5 * qd @ (mass_matrix(p, q) + added_mass * jac.T @ jac) @ qd)
+
+    e0, energies = kinetic(q, qd), []
+    for _ in range(5000):
+        q, qd = rk4_step(p, q, qd, np.zeros(2), added_mass, 1e-3)
+        energies.append(kinetic(q, qd))
+    assert max(abs(e - e0) for e in energies) < 1e-6 * e0
