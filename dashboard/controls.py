@@ -17,11 +17,16 @@ from collections.abc import Callable, Iterable
 from typing import Any
 
 from shared.config import LOSS_APPLY, LOSS_MODELS
+from shared.numbers import finite_float
 
 __all__ = ["Controls"]
 
 Publish = Callable[[str, dict[str, Any]], None]
 HAND_MIN_INTERVAL_S = 0.05
+
+
+def _times(v: float | None, k: float) -> float | None:
+    return None if v is None else v * k
 
 
 class Controls:
@@ -105,13 +110,14 @@ class Controls:
             self.model.value = loss["model"]
         if loss.get("apply") in LOSS_APPLY:
             self.apply.value = loss["apply"]
-        for widget, key, scale in ((self.rate, "rate", 1.0), (self.period, "period_s", 1.0)):
-            v = loss.get(key)
-            if isinstance(v, int | float):
-                widget.value = min(max(float(v) * scale, widget.min), widget.max)
-        d = settings.get("delay_s")
-        if isinstance(d, int | float):
-            self.delay.value = min(max(float(d) * 1000.0, self.delay.min), self.delay.max)
+        # A value beyond a slider's range shows at its end (the status line has the true one).
+        for widget, v in (
+            (self.rate, finite_float(loss.get("rate"))),
+            (self.period, finite_float(loss.get("period_s"))),
+            (self.delay, _times(finite_float(settings.get("delay_s")), 1000.0)),
+        ):
+            if v is not None:
+                widget.value = min(max(v, widget.min), widget.max)
 
     def answer(self, replies: Iterable[dict[str, Any]]) -> None:
         """Show the relay's answer to our newest request, if it is among ``replies`` (the relay's

@@ -7,6 +7,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -376,5 +377,36 @@ def test_odd_messages_and_silent_sites_do_not_fool_or_stop_the_dashboard() -> No
             now = time.monotonic()
             assert view.status(now) == "stopped" and not view.master.fresh(now)
             assert "silent" in dash.status_text("stopped", now)
+    finally:
+        server.stop()
+
+
+def test_replay_announces_the_logs_own_rate(tmp_path: Path) -> None:
+    """The dev replay's epoch carries the rate of the logged run (it said 1 kHz for any log, and the
+    ghost was drawn on the wrong time step for a 250 Hz one)."""
+    from dashboard.dev_replay import _shape
+    from tests.cli_util import teleop
+
+    log = tmp_path / "s250.mcap"
+    r = teleop("sim", "paper_loss2", "--duration", "1", "--set", "run.rate_hz=250", "--log", str(log))
+    assert r.returncode == 0, r.stderr
+    assert _shape(log) == (1, 250.0)
+
+
+def test_controls_mirror_odd_settings_without_crashing() -> None:
+    """A settings message with a 400-digit rate, a boolean period or a string delay moves no widget."""
+    import viser
+
+    from dashboard.controls import Controls
+    from shared.bus import free_port
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        c = Controls(server, lambda k, d: None, 1)
+        before = (c.rate.value, c.period.value, c.delay.value)
+        c.mirror({"loss": {"rate": 10**400, "period_s": True}, "delay_s": "2"})
+        assert (c.rate.value, c.period.value, c.delay.value) == before
+        c.mirror({"loss": {"rate": 0.8, "period_s": 0.1}, "delay_s": 2.0})  # beyond the sliders: at their ends
+        assert (c.rate.value, c.period.value, c.delay.value) == (c.rate.max, c.period.min, c.delay.max)
     finally:
         server.stop()
