@@ -14,8 +14,10 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     NUMBA_CACHE_DIR=/var/cache/teleop/numba
 
 # The uid should own the secrets you mount (docker/secure): build with --build-arg UID=$(id -u).
+# --non-unique: a uid the image already has (0 when built by root, whose secrets are root's 0600
+# files) becomes the name teleop too, instead of failing the build.
 ARG UID=1000
-RUN useradd --uid "${UID}" --user-group --create-home --shell /usr/sbin/nologin teleop \
+RUN useradd --non-unique --uid "${UID}" --user-group --create-home --shell /usr/sbin/nologin teleop \
  && install -d -o teleop -g teleop /runs /var/cache/teleop/numba
 
 WORKDIR /app

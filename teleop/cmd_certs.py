@@ -39,7 +39,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--mount",
         metavar="DIR",
-        help="the path under which the processes see DIR (e.g. /run/secrets/teleop in the containers); "
+        help="the path under which the processes see DIR (e.g. /run/secrets in the containers); "
         "default: the absolute path of DIR",
     )
     p.add_argument("--days", type=int, default=365, help="validity of the certificates (default: 365)")
@@ -54,6 +54,9 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"{out}/ca.pem exists; pass --force to replace every secret in {out}")
     if args.days <= 0:
         raise UserError(f"--days: must be > 0, got {args.days}")
+    for ep in args.listen or ():
+        if not ep.startswith("tls/"):
+            raise UserError(f"--listen {ep}: the secure router listens on tls/HOST:PORT only")
     try:
         b = write_bundle(
             out,

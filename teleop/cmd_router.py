@@ -9,6 +9,7 @@ instead; the flags are the same as every component's.
 from __future__ import annotations
 
 import argparse
+import json
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -18,6 +19,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_zenoh_arguments(p, default_mode="router")
 
 
+def _listening(args: argparse.Namespace) -> list[str]:
+    """The endpoints it listens on, from its configuration (the file, then the flags), as opened."""
+    from shared.bus import make_config
+
+    try:
+        eps = json.loads(make_config(args).get_json("listen/endpoints"))
+    except Exception:
+        return []
+    if isinstance(eps, dict):  # per-mode form: {"router": [...], ...}
+        eps = eps.get("router", [])
+    return [str(e) for e in eps] if isinstance(eps, list) else []
+
+
 def run(args: argparse.Namespace) -> int:
     from shared.bus import StopFlag, open_session, say
 
@@ -25,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     session = open_session(args)
     try:
         if not args.quiet:
-            where = ", ".join(args.listen) if args.listen else "zenoh's default endpoint (tcp/[::]:7447)"
+            where = ", ".join(_listening(args)) or "zenoh's default endpoint (tcp/[::]:7447)"
             say("router", f"{args.mode} listening on {where}; zid {session.zid()}")
         while not stop.wait(0.5):
             pass

@@ -67,7 +67,7 @@ def rights(role: str) -> Rights:
             queryable=("epoch",),
         ),
         "dashboard": Rights(("channel/set", "operator")),
-        "recorder": Rights(()),
+        "recorder": Rights(("recorder/status", "events")),  # its 1 Hz status; "bad payloads" events
     }
     if role not in table:
         raise ValueError(f"unknown role {role!r} (one of {', '.join(ROLES)})")
@@ -292,7 +292,7 @@ def write_bundle(
     """Generate a CA, the router's server certificate (for ``server_names``), one client certificate
     and password per role, the router's password dictionary, and the zenoh config files.
 
-    ``mount`` is where the processes will see ``out_dir`` (``/run/secrets/teleop`` in the containers);
+    ``mount`` is where the processes will see ``out_dir`` (``/run/secrets`` in the containers);
     by default the absolute path of ``out_dir``. Private keys and passwords are written 0600, and the
     directory 0700: nothing here belongs in version control."""
     out = Path(out_dir).resolve()

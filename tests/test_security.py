@@ -124,7 +124,7 @@ def test_client_without_credentials_is_refused(secure: tuple[Bundle, Router], tm
 
 def _probe(b: Bundle, endpoint: str) -> set[tuple[str, str]]:
     """Every role puts on every contract key; returns the (key name, role) pairs a reader received."""
-    names = list(topics(RIG))
+    names = [*topics(RIG), "recorder/status"]  # every key of docs/contract.md
     got: set[tuple[str, str]] = set()
     sessions: dict[str, zenoh.Session] = {}
     reader = _session(b, "recorder", endpoint)
@@ -155,14 +155,16 @@ def _probe(b: Bundle, endpoint: str) -> set[tuple[str, str]]:
 def test_access_control_allows_only_each_roles_keys(secure: tuple[Bundle, Router]) -> None:
     b, r = secure
     got = _probe(b, r.endpoint)
-    want = {(name, role) for role in ROLES for name in topics(RIG) if name in rights(role).publish}
+    want = {
+        (name, role) for role in ROLES for name in [*topics(RIG), "recorder/status"] if name in rights(role).publish
+    }
     assert got == want
     # the spec's lines, spelled out
     assert {role for name, role in got if name in ("channel/to_slave", "channel/to_master")} == {"channel"}
     assert {role for name, role in got if name in ("master/wave", "master/state")} == {"master"}
     assert {role for name, role in got if name in ("slave/wave", "slave/state")} == {"slave"}
     assert {name for name, role in got if role == "dashboard"} == {"channel/set", "operator"}
-    assert {name for name, role in got if role == "recorder"} == set()
+    assert {name for name, role in got if role == "recorder"} == {"recorder/status", "events"}  # contract.md
 
 
 def test_probe_sees_everything_without_access_control(tmp_path: Path) -> None:
@@ -173,7 +175,7 @@ def test_probe_sees_everything_without_access_control(tmp_path: Path) -> None:
         got = _probe(b, r.endpoint)
     finally:
         assert r.close() == 0
-    assert got == {(name, role) for role in ROLES for name in topics(RIG)}
+    assert got == {(name, role) for role in ROLES for name in [*topics(RIG), "recorder/status"]}
 
 
 def test_mixed_credentials_can_do_nothing(secure: tuple[Bundle, Router], tmp_path: Path) -> None:

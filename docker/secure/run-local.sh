@@ -16,8 +16,13 @@ port=${TELEOP_PORT:-7447}
 rig=${TELEOP_RIG:-demo}
 certs=${TELEOP_CERTS:-certs/local}
 endpoint="tls/127.0.0.1:$port"
-if [ ! -f "$certs/ca.pem" ]; then
-  "$teleop" certs --out "$certs" --listen "$endpoint" --rig "$rig" --server-name localhost --server-name 127.0.0.1
+# The bundle's router config and access control are made for one rig and one endpoint: remake it
+# when they change (a bundle for rig demo would silently drop every message of rig other).
+made_for="$rig $endpoint"
+if [ ! -f "$certs/ca.pem" ] || [ "$(cat "$certs/made-for" 2>/dev/null)" != "$made_for" ]; then
+  [ -f "$certs/ca.pem" ] && echo "run-local: $certs was made for '$(cat "$certs/made-for" 2>/dev/null)'; remaking it for '$made_for'" >&2
+  "$teleop" certs --out "$certs" --listen "$endpoint" --rig "$rig" --server-name localhost --server-name 127.0.0.1 --force
+  echo "$made_for" > "$certs/made-for"
 fi
 bus=(--rig "$rig" --mode client --connect "$endpoint")
 pids=()
