@@ -186,15 +186,13 @@ def run(args: argparse.Namespace) -> int:
             h = -(-k // stats_every) * stats_every  # the next housekeeping tick, ≥ k
             while not stop:
                 with lock:
-                    nxt = core.heap[0].release if core.heap else None
-                    release = nxt is not None and nxt <= h
-                    wake_before[0] = nxt if release and nxt is not None else h + 1
+                    nxt = core.heap[0].release if core.heap and core.heap[0].release <= h else None
+                    wake_before[0] = h + 1 if nxt is None else nxt
                     woken.clear()
-                if not release:
+                if nxt is None:
                     if ticker.sleep_until(h, woken, stop, phase=0.5):
                         break
                     continue  # a packet due before h came in
-                assert nxt is not None
                 if ticker.sleep_until(nxt, woken, stop):
                     with lock:
                         for d, payload, t0 in core.due(max(nxt, ticker.current_tick())):

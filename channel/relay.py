@@ -129,8 +129,7 @@ class Direction:
             else:
                 start = end if end is not None and end > self.last_seq else self.last_seq + 1
             stage = self.stage
-            stateless = self.ch.loss.model != "gilbert-elliott"  # the chain advances only here now
-            if start is not None and not (stateless and lock is not None):
+            if start is not None and (self.stage.stateful or lock is None):
                 self.blocks.append(self._compute(start))
                 start = None
             while len(self.blocks) > 1 and self.blocks[0].seq0 + self.block_size <= self.last_seq:
@@ -158,7 +157,7 @@ class Direction:
         # Off the grid (or a seq behind every block): decide this one packet on its own. A
         # Gilbert–Elliott chain is stepped on a copy: this packet must not move the chain the blocks
         # continue from (it would restart it, and every later decision would differ from the sim's).
-        stage = copy.copy(self.stage) if self.ch.loss.model == "gilbert-elliott" else self.stage
+        stage = copy.copy(self.stage) if self.stage.stateful else self.stage
         f, d, lv = stage.decide(seq, t)
         a = arrival_ticks(self.ch, self.seed, self.direction, np.array([seq], dtype=np.int64), self.rate_hz)
         return float(f[0]), bool(d[0]), float(lv[0]), int(a[0])

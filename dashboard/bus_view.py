@@ -208,8 +208,11 @@ class RigView:
                 return out
             out.append(s.payload.to_bytes())
 
-    def _site(self, site: SiteView, raw: list[bytes], now: float, ghost: ImpliedMaster | None = None) -> None:
+    def _site(self, site: SiteView, raw: list[bytes], now: float, ghost: ImpliedMaster | None = None) -> int:
+        """Take a site's states; returns the joint count of states of another robot than the one drawn
+        (0 if none came)."""
         n = self.info.n_joints
+        other = 0
         for data in raw:
             try:
                 st = _state_dec.decode(data)
@@ -221,7 +224,7 @@ class RigView:
                 self.bad += 1  # vectors of different lengths: not a state any robot makes
                 continue
             if len(st.q) != n:  # a consistent state of another robot than the one drawn
-                self.mismatched = (len(st.q), now)
+                other = len(st.q)
                 continue
             if ghost is not None and ghost.started and len(st.q) == len(st.qd) == len(st.r) == len(st.tau) == n:
                 ghost.feed(st.t, slave_received_wave(self.info, st.q, st.qd, st.r, st.tau))
@@ -233,6 +236,7 @@ class RigView:
                 site.rx_age_us.add(st.rx_age_us)
         if site.latest is not None and raw:
             site.ticks.append((now, site.latest.seq if site.latest.seq >= 0 else site.count))
+        return other
 
     def _new_run(self) -> None:
         self.master.clear()
@@ -293,8 +297,8 @@ class RigView:
         w_raw = [] if self.ghost_from_states else self._drain("channel/to_slave")
         if not self.ghost.started and self.master.latest is not None:
             self.ghost.reset(self.master.latest.q)
-        self._site(self.master, m_raw, now)
-        self._site(self.slave, s_raw, now, self.ghost if self.ghost_from_states else None)
+        other = self._site(self.master, m_raw, now)
+        other = self._site(self.slave, s_raw, now, self.ghost if self.ghost_from_states else None) or other
 
         stats_raw = []
         while self._stats_q:
@@ -323,11 +327,12 @@ class RigView:
                 if len(w.wave) == self.info.n_joints:
                     self.ghost.feed(w.t, w.wave)
 
-        if self.mismatched is not None and self.fixed_info is None and self.mismatched[1] == now:
+        if other and self.fixed_info is None:
             # No scenario given: draw the robot the states describe (the epoch's n_joints came later).
-            self.info = RigInfo.guess(self.mismatched[0], self.info.rate_hz)
-            self.mismatched = None
+            self.info = RigInfo.guess(other, self.info.rate_hz)
             self._new_run()
+        elif other:  # a scenario that is not this rig's: said in the status panel
+            self.mismatched = (other, now)
         if self.master.fresh(now) or self.slave.fresh(now):
             self.last_data = max(self.master.last_rx, self.slave.last_rx)
             self.seen_any = True

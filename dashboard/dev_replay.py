@@ -52,7 +52,7 @@ def replay_once(session: Any, path: Path, rig: str, speed: float, stop_after_s: 
                 next_meta = t_rig + 1.0
                 session.put(
                     f"teleop/{rig}/epoch",
-                    encode({"epoch_ns": epoch_ns, "rate_hz": _rate_hz(path), "n_joints": _n_joints(path)}),
+                    encode({"epoch_ns": epoch_ns, "rate_hz": _shape(path)[1], "n_joints": _shape(path)[0]}),
                 )
                 if last_stats:
                     loss = {k: last_stats[k] for k in ("model", "apply", "rate", "period_s") if k in last_stats}
@@ -78,21 +78,13 @@ def replay_once(session: Any, path: Path, rig: str, speed: float, stop_after_s: 
             pub.put(message.data)
 
 
-_nj_cache: dict[Path, tuple[int, float]] = {}
-
-
-def _n_joints(path: Path) -> int:
-    return _shape(path)[0]
-
-
-def _rate_hz(path: Path) -> float:
-    return _shape(path)[1]
+_shape_cache: dict[Path, tuple[int, float]] = {}
 
 
 def _shape(path: Path) -> tuple[int, float]:
     """(joints, rate in Hz) of the rig in the log, from its first states: len(q), and 1 / the spacing
     of one site's consecutive ``t`` (a log of a 250 Hz run announced as 1 kHz drew a wrong ghost)."""
-    if path not in _nj_cache:
+    if path not in _shape_cache:
         n = 1
         t_by_topic: dict[str, float] = {}
         with open(path, "rb") as f:
@@ -102,12 +94,12 @@ def _shape(path: Path) -> tuple[int, float]:
                     continue
                 n = len(d["q"])
                 if c.topic in t_by_topic and d["t"] > t_by_topic[c.topic]:
-                    _nj_cache[path] = (n, round(1.0 / (d["t"] - t_by_topic[c.topic]), 6))
+                    _shape_cache[path] = (n, round(1.0 / (d["t"] - t_by_topic[c.topic]), 6))
                     break
                 t_by_topic[c.topic] = d["t"]
             else:
-                _nj_cache[path] = (n, 1000.0)
-    return _nj_cache[path]
+                _shape_cache[path] = (n, 1000.0)
+    return _shape_cache[path]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -112,6 +112,11 @@ class LossStage:
         self._ge_seq = -1
         self._ge_bad = False
 
+    @property
+    def stateful(self) -> bool:
+        """Whether a decision moves the stage (the Gilbert–Elliott chain); the other models are pure."""
+        return self.cfg.model == "gilbert-elliott"
+
     def decide(self, seq: ArrayLike, t: ArrayLike) -> tuple[F64, NDArray[np.bool_], F64]:
         """(factor applied, delivered, level L) for packets ``seq`` made at rig times ``t``
         (ascending seq). ``level`` is L(t), or 0/1 for the stochastic models."""

@@ -13,7 +13,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from teleop.errors import UserError
+    from teleop.errors import UserError, check_writable
     from teleop.recorder import recover
 
     src, dst = Path(args.broken), Path(args.out)
@@ -21,11 +21,10 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"{src}: no such file")
     if src.resolve() == dst.resolve() or (dst.exists() and os.path.samefile(src, dst)):
         raise UserError("the output must be a different file")
-    if dst.is_dir():
-        raise UserError(f"-o {dst}: is a directory")
     with open(src, "rb") as f:
         if f.read(8) != b"\x89MCAP0\r\n":
             raise UserError(f"{src}: not an MCAP file")
+    check_writable(dst, "-o")
     try:
         rep = recover(src, dst)
     except OSError as e:
