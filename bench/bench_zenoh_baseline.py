@@ -11,7 +11,7 @@ The rig's one-way latency divided by this one is the stack's overhead.
 
 Options for taking the rig's latency apart (docs/live.md, "Where the time goes"): ``--work core`` runs
 the rig relay's own per-packet path in the relay; ``--rt-priority N`` runs all three SCHED_FIFO, as the
-rig's sites and relay; ``--transport unix`` uses Unix sockets instead of TCP; ``--align-epoch-ns E
+rig's sites and relay; ``--transport unix`` uses Unix sockets instead of TCP, ``udp`` UDP; ``--align-epoch-ns E
 --align-offset-us O`` sends packet k at E + k/rate + O, i.e. in phase with a running rig's master
 (``bench_rig.py --baseline concurrent``), so both compete for the cores at the same moments.
 """
@@ -201,7 +201,7 @@ def ping(args: argparse.Namespace, relay_ep: str) -> dict[str, Any]:
 def _endpoint(args: argparse.Namespace, role: str) -> str:
     if args.transport == "unix":
         return f"unixsock-stream//tmp/teleop-baseline-{os.getpid()}-{role}.sock"
-    return f"tcp/127.0.0.1:{_free_port()}"
+    return f"{args.transport}/127.0.0.1:{_free_port()}"
 
 
 def _free_port() -> int:
@@ -271,7 +271,9 @@ def main(argv: list[str] | None = None) -> int:
         "--work", choices=("none", "core"), default="none", help="relay: forward as is, or the rig relay's path"
     )
     p.add_argument("--rt-priority", type=int, default=0, help="SCHED_FIFO priority of all three (0: normal)")
-    p.add_argument("--transport", choices=("tcp", "unix"), default="tcp", help="TCP on 127.0.0.1, or Unix sockets")
+    p.add_argument(
+        "--transport", choices=("tcp", "udp", "unix"), default="tcp", help="TCP or UDP on 127.0.0.1, or Unix sockets"
+    )
     p.add_argument("--align-epoch-ns", type=int, default=0, help="ping in phase with a rig of this epoch")
     p.add_argument("--align-offset-us", type=float, default=0.0, help="... this long after each of its ticks")
     args = p.parse_args(argv)

@@ -9,7 +9,7 @@ import subprocess
 import sys
 import time
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Any
@@ -117,17 +117,41 @@ def rig(log_dir: Path) -> Iterator[Rig]:
     r = Rig(log_dir)
     try:
         yield r
+    except BaseException:
+        print(r.stderr()[-20000:])  # the processes' side of a failure (shown by pytest)
+        raise
     finally:
         r.close()
 
 
-def wait_until(cond: Callable[[], bool], timeout_s: float, what: str, poll_s: float = 0.1) -> None:
+def _tail(text: str, lines: int = 15) -> str:
+    return "\n".join(text.rstrip().splitlines()[-lines:])
+
+
+def wait_until(
+    cond: Callable[[], bool], timeout_s: float, what: str, poll_s: float = 0.1, watch: Sequence[Proc] = ()
+) -> None:
+    """Poll ``cond`` until it holds. A process in ``watch`` that exits first fails the wait at once; a
+    failure names what it waited for and ends with the watched processes' last stderr lines."""
+
+    def fail(why: str) -> AssertionError:
+        tails = "".join(f"\n--- {p.name} (rc {p.p.poll()}) ---\n{_tail(p.stderr())}" for p in watch)
+        return AssertionError(f"{why} waiting for {what}{tails}")
+
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if cond():
             return
+        dead = [p for p in watch if not p.alive()]
+        if dead and not cond():
+            raise fail(f"{dead[0].name} exited (rc {dead[0].p.poll()})")
         time.sleep(poll_s)
-    raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+    raise fail(f"timed out after {timeout_s:g} s")
+
+
+def wait_for_text(proc: Proc, text: str, timeout_s: float, what: str) -> None:
+    """Wait until ``text`` appears on ``proc``'s stderr (fails at once if it exits first)."""
+    wait_until(lambda: text in proc.stderr(), timeout_s, what, watch=[proc])
 
 
 def alive_roles(router: str, rig: str) -> set[str]:

@@ -189,14 +189,6 @@ def router_argv(config: str | Path, python: str | None = None) -> list[str]:
     return [py, "-c", _ROUTER_PY, str(config)]
 
 
-def free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def wait_port(host: str, port: int, timeout: float = 20.0) -> bool:
     import socket
 

@@ -27,6 +27,7 @@ from tests.live_util import (
     read_log,
     rig,
     rig_name,
+    wait_for_text,
     wait_until,
 )
 
@@ -98,9 +99,10 @@ def test_kill_restart_relay_master_slave_and_recorder(tmp_path: Path) -> None:
         rec2 = r.start("recorder2", "record", "--log", str(broken), "--rig", name, *mesh(ep, "recorder2", router))
         chan = _start(r, "channel", name, router, ep)
         slave = _start(r, "slave", name, router, ep)
-        wait_until(lambda: {"recorder", "channel", "slave"} <= alive_roles(router, name), 90, "rig up", 0.5)
+        up = [router_p, rec, rec2, chan, slave]
+        wait_until(lambda: {"recorder", "channel", "slave"} <= alive_roles(router, name), 90, "rig up", 0.5, up)
         master = _start(r, "master", name, router, ep)
-        wait_until(lambda: "epoch_ns" in master.stderr(), 60, "the master's epoch")
+        wait_for_text(master, "epoch_ns", 60, "the master's epoch")
         epoch_ns = int(master.stderr().split("epoch_ns ")[1].split()[0].strip(","))
         wait_until(lambda: _rig_t(epoch_ns) > 3.0, 10, "rig time 3 s")
 
@@ -110,7 +112,7 @@ def test_kill_restart_relay_master_slave_and_recorder(tmp_path: Path) -> None:
         time.sleep(1.0)
         marks["relay_restart"] = _rig_t(epoch_ns)  # ... and comes back
         chan = _start(r, "channel", name, router, ep)
-        wait_until(lambda: "started" in chan.stderr(), 60, "the relay to rejoin")
+        wait_for_text(chan, "started", 60, "the relay to rejoin")
         time.sleep(1.5)
 
         rec2.send_signal(signal.SIGKILL)  # 2. a recorder is killed mid-file
@@ -122,7 +124,7 @@ def test_kill_restart_relay_master_slave_and_recorder(tmp_path: Path) -> None:
         master.wait(10)
         time.sleep(0.5)
         master = _start(r, "master", name, router, ep)
-        wait_until(lambda: "started" in master.stderr(), 60, "the master to rejoin")
+        wait_for_text(master, "started", 60, "the master to rejoin")
         marks["master_back"] = _rig_t(epoch_ns)
         time.sleep(1.5)
 
@@ -131,7 +133,7 @@ def test_kill_restart_relay_master_slave_and_recorder(tmp_path: Path) -> None:
         slave.wait(10)
         time.sleep(0.5)
         slave = _start(r, "slave", name, router, ep)
-        wait_until(lambda: "started" in slave.stderr(), 60, "the slave to rejoin")
+        wait_for_text(slave, "started", 60, "the slave to rejoin")
         time.sleep(1.5)
 
         assert "joined the running rig" in master.stderr(), master.stderr()
@@ -252,7 +254,7 @@ def test_up_killed_takes_its_rig_with_it(tmp_path: Path) -> None:
             assert up.alive(), r.stderr()
             kids = psutil.Process(up.pid).children(recursive=True)
             assert len(kids) >= 5, kids  # router, recorder, relay, slave, master
-            wait_until(lambda: "peer ok" in up.stderr(), 30, "the sites to couple")
+            wait_for_text(up, "peer ok", 30, "the sites to couple")
             time.sleep(2.0)  # ≈ 2000 ticks: 6 topics at 1 kHz in the log
             up.send_signal(signal.SIGKILL)
             up.wait(10)

@@ -100,9 +100,11 @@ def test_garbage_everywhere_then_signals(tmp_path: Path) -> None:
         chan = r.start("channel", "channel", "paper_loss2", *sets, "--rig", name, *mesh(ep, "channel", router))
         slave = r.start("slave", "slave", "paper_loss2", *sets, "--rig", name, *mesh(ep, "slave", router))
         lonely = r.start("lonely", "slave", "paper_loss2", "--rig", rig_name("nobody"), "--connect", router)
-        wait_until(lambda: {"recorder", "channel", "slave"} <= alive_roles(router, name), 90, "rig up", 0.5)
+        up = [router_p, rec, chan, slave]
+        wait_until(lambda: {"recorder", "channel", "slave"} <= alive_roles(router, name), 90, "rig up", 0.5, up)
         master = r.start("master", "master", "paper_loss2", *sets, "--rig", name, *mesh(ep, "master", router))
-        wait_until(lambda: "started" in master.stderr() and "started" in slave.stderr(), 60, "ticking")
+        ticking = lambda: "started" in master.stderr() and "started" in slave.stderr()  # noqa: E731
+        wait_until(ticking, 60, "ticking", watch=[*up, master])
         time.sleep(1.0)
 
         conf = zenoh.Config()

@@ -376,3 +376,13 @@ def _check_old_packet(ge: Any, seed: int) -> None:
                 core.prefetch()
         outs.append(got)
     assert outs[0] == outs[1] and 300 < len(outs[0]) < 1000  # about half the packets dropped
+
+
+def test_free_ports_are_never_handed_out_twice() -> None:
+    """Ports chosen for processes that have not started yet are still free: the next pick must not
+    return one of them again (two listeners on one port; 300 picks from 12000 collide ~98 % of runs)."""
+    from shared.bus import _ephemeral_low, free_port
+
+    ports = [free_port() for _ in range(300)]
+    assert len(set(ports)) == len(ports)
+    assert all(1024 <= p < _ephemeral_low() for p in ports)

@@ -26,10 +26,10 @@ import numpy as np
 import pytest
 import zenoh
 
-from shared.bus import make_config
+from shared.bus import free_port, make_config
 from shared.messages import topics
 from teleop.security import ROLES, Bundle, rights, write_bundle
-from tests.netns_util import free_port, router_argv, stop, wait_port
+from tests.netns_util import router_argv, stop, wait_port
 
 pytestmark = pytest.mark.live
 RIG = "demo"
