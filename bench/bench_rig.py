@@ -120,6 +120,29 @@ def _latency(rows: dict[str, list[list[int]]], dst: str, t0_ns: int, t1_ns: int)
     }
 
 
+def _first_hop(log: Path, rig: str, t0_ns: int, t1_ns: int) -> dict[str, Any]:
+    """Site's put → the relay's put of the same packet, per direction (µs), from the log's publish
+    times (each is its sender's own stamp): needs no probe, so it is also measured without one."""
+    from shared.mcaplog import iter_json
+
+    sent: dict[str, dict[int, int]] = {"master": {}, "slave": {}}
+    forwarded: dict[str, dict[int, int]] = {"master": {}, "slave": {}}
+    origin_of = {"to_slave": "master", "to_master": "slave"}
+    for topic, _lt, pt, msg in iter_json(log):
+        parts = topic.split("/")
+        if len(parts) != 4 or parts[1] != rig or not t0_ns <= pt <= t1_ns:
+            continue
+        if parts[3] == "wave" and parts[2] in sent:
+            sent[parts[2]][msg["seq"]] = pt
+        elif parts[2] == "channel" and parts[3] in origin_of:
+            forwarded[origin_of[parts[3]]][msg["seq"]] = pt
+    out: dict[str, Any] = {}
+    for site in sent:
+        d = np.array([forwarded[site][k] - t for k, t in sent[site].items() if k in forwarded[site]]) / 1000.0
+        out[f"{site}_to_relay_send"] = {"n": int(d.size), "p50_us": _pct(d, 50), "p99_us": _pct(d, 99)}
+    return out
+
+
 def _children(pid: int) -> dict[str, psutil.Process]:
     out = {}
     for c in psutil.Process(pid).children(recursive=True):
@@ -179,6 +202,7 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
         "--rig",
         rig,
         f"--set=run.rate_hz={rate}",
+        *(f"--set={kv}" for kv in args.set),
     ]
     if not args.dashboard:
         up_argv.append("--no-dashboard")
@@ -192,6 +216,7 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
     up_err = open(tmp / "up.stderr", "wb")  # noqa: SIM115 - closed after the run
     up = subprocess.Popen(up_argv, cwd=REPO, start_new_session=True, stderr=up_err, env=env)
     extra: list[subprocess.Popen[bytes]] = []
+    probe: subprocess.Popen[bytes] | None = None
     try:
         deadline = time.monotonic() + 120
         kids: dict[str, psutil.Process] = {}
@@ -205,28 +230,10 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
         rcmd = kids["router"].cmdline()
         router_ep = rcmd[rcmd.index("--listen") + 1]
         probe_out = tmp / "probe.json"
-        extra.append(
-            subprocess.Popen(
-                [
-                    sys.executable,
-                    __file__,
-                    "probe",
-                    "--rig",
-                    rig,
-                    "--connect",
-                    router_ep,
-                    "--connect",
-                    relay_ep,
-                    "--out",
-                    str(probe_out),
-                    "--rt-priority",
-                    str(args.rt_priority),
-                ],
-                cwd=REPO,
-                env=env,
-                start_new_session=True,
-            )
-        )
+        probe_argv = [sys.executable, __file__, "probe", "--rig", rig, "--connect", router_ep, "--connect", relay_ep]
+        probe_argv += ["--out", str(probe_out), "--rt-priority", str(args.rt_priority)]
+        if not args.no_probe:
+            probe = subprocess.Popen(probe_argv, cwd=REPO, env=env, start_new_session=True)
         while time.monotonic() < deadline and "master" not in kids and up.poll() is None:
             time.sleep(0.2)
             kids = _children(up.pid)
@@ -250,10 +257,9 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
         if up.poll() is None:
             up.send_signal(signal.SIGINT)
             up.wait(60)
-        for p in extra[:1]:  # the probe (the baseline ends by itself)
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in extra:
+        if probe is not None and probe.poll() is None:  # (the baseline ends by itself)
+            probe.send_signal(signal.SIGINT)
+        for p in [*([probe] if probe is not None else []), *extra]:
             p.wait(120)
         up_err.close()
     if args.baseline == "after":
@@ -304,16 +310,17 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
             sites[site]["tick_to_wave_sent_p99_us"] = own.get("wave_sent_p99_us")
     for site in sites:
         sites[site]["log_fraction"] = round(sites[site]["ticks"] / expected, 3) if expected > 0 else None
-    rows = json.loads((tmp / "probe.json").read_text())
-    lat = {
-        "master_to_slave": _latency(rows, "channel/to_slave", t0_ns, t1_ns),
-        "slave_to_master": _latency(rows, "channel/to_master", t0_ns, t1_ns),
-    }
+    lat: dict[str, Any] = {"first_hop_from_log": _first_hop(log, rig, t0_ns, t1_ns)}
+    if probe is not None:
+        rows = json.loads((tmp / "probe.json").read_text())
+        lat["master_to_slave"] = _latency(rows, "channel/to_slave", t0_ns, t1_ns)
+        lat["slave_to_master"] = _latency(rows, "channel/to_master", t0_ns, t1_ns)
     base = json.loads(base_out.read_text()) if base_out.exists() else None
     res: dict[str, Any] = {
         "rate_hz": rate,
         "duration_s": args.duration,
         "scenario": args.scenario,
+        "overrides": args.set,
         "up_exit": rc,
         "dashboard": bool(args.dashboard),
         "express": bool(args.express),
@@ -328,7 +335,7 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
         "log_dir": str(tmp),
         "window_ns": [t0_ns, t1_ns],
     }
-    if base:
+    if base and "master_to_slave" in lat:
         res["overhead_ratio_p50"] = round(lat["master_to_slave"]["p50_us"] / base["one_way_p50_us"], 2)
         res["overhead_ratio_p99"] = round(lat["master_to_slave"]["p99_us"] / base["one_way_p99_us"], 2)
     return res
@@ -362,8 +369,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rates", default="1000", help="comma-separated rates in Hz (default 1000)")
     p.add_argument("--duration", type=float, default=30.0, help="seconds of rig time per rate (default 30)")
     p.add_argument("--scenario", default="paper_loss2")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scenario override for the rig")
     p.add_argument("--baseline", choices=("concurrent", "after", "none"), default="after")
     p.add_argument("--align-offset-us", type=float, default=85.0, help="concurrent baseline: µs after each tick")
+    p.add_argument(
+        "--no-probe",
+        action="store_true",
+        help="no probe (a third subscriber on the relay's outputs): only the first hop's latency, from the log",
+    )
     p.add_argument("--dashboard", action="store_true", help="also run the dashboard (port --port)")
     p.add_argument("--port", type=int, default=18480)
     p.add_argument("--rt-priority", type=int, default=10, help="SCHED_FIFO for sites and relay (0: normal)")
