@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import os
+import sys
 import textwrap
-from collections.abc import Callable
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import psutil
 import pytest
 from hypothesis import settings
 
@@ -15,6 +21,48 @@ from shared.config import Scenario, load_scenario
 # takes far longer than any later example and would be reported as a flaky deadline.
 settings.register_profile("teleop", deadline=None)
 settings.load_profile("teleop")
+
+# The test process adopts every orphan of the processes it starts (PR_SET_CHILD_SUBREAPER), so a
+# grandchild whose parent died is still seen below instead of disappearing under init.
+if sys.platform == "linux":
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(36, 1, 0, 0, 0)
+
+
+def _left_behind() -> list[psutil.Process]:
+    out = []
+    for p in psutil.Process().children(recursive=True):
+        try:
+            if p.status() == psutil.STATUS_ZOMBIE:
+                with contextlib.suppress(ChildProcessError, OSError):
+                    os.waitpid(p.pid, os.WNOHANG)  # an adopted orphan that ended: nobody else reaps it
+            else:
+                out.append(p)
+        except psutil.NoSuchProcess:
+            pass
+    return out
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _no_process_left_behind(request: pytest.FixtureRequest) -> Iterator[None]:
+    """After each test module (its module-scoped rigs and browsers included): no process it started
+    may still run (after a grace of ``TELEOP_TEST_EXIT_GRACE_S``, default 10 s, for those still
+    stopping). Leftovers are killed by PID and the module fails, naming them."""
+    yield
+    deadline = time.monotonic() + float(os.environ.get("TELEOP_TEST_EXIT_GRACE_S", "10"))
+    left = _left_behind()
+    while left and time.monotonic() < deadline:
+        time.sleep(0.2)
+        left = _left_behind()
+    if not left:
+        return
+    names = []
+    for p in left:
+        with contextlib.suppress(psutil.Error):
+            names.append(f"{p.pid} {' '.join(p.cmdline())[:160]}")
+            p.kill()
+    _left_behind()
+    pytest.fail(f"{request.module.__name__} left {len(left)} process(es) running: " + "; ".join(names))
 
 
 @pytest.fixture
