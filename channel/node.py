@@ -94,7 +94,7 @@ class Settings:
 def _decode(data: bytes) -> Any:
     try:
         return msgspec.json.decode(data)
-    except msgspec.DecodeError as e:
+    except (msgspec.DecodeError, RecursionError) as e:
         return _Invalid(f"not JSON: {e}")
 
 

@@ -216,7 +216,7 @@ class RigView:
         for data in raw:
             try:
                 st = _state_dec.decode(data)
-            except (msgspec.DecodeError, msgspec.ValidationError):
+            except (msgspec.DecodeError, RecursionError):
                 self.bad += 1
                 continue
             sizes = {len(v) for v in (st.qd, st.r, st.tau, st.f_ext, st.x) if v}
@@ -267,7 +267,7 @@ class RigView:
             for data in self._drain(name):
                 try:
                     d = _any_dec.decode(data)
-                except msgspec.DecodeError:
+                except (msgspec.DecodeError, RecursionError):
                     self.bad += 1
                     continue
                 if isinstance(d, dict):
@@ -277,7 +277,7 @@ class RigView:
         for data in self._drain("events"):
             try:
                 ev = _any_dec.decode(data)
-            except msgspec.DecodeError:
+            except (msgspec.DecodeError, RecursionError):
                 self.bad += 1
                 continue
             if not isinstance(ev, dict) or finite_float(ev.get("t")) is None:
@@ -306,7 +306,7 @@ class RigView:
         for lat_ns, data in stats_raw:
             try:
                 st = _stats_dec.decode(data)
-            except (msgspec.DecodeError, msgspec.ValidationError):
+            except (msgspec.DecodeError, RecursionError):
                 self.bad += 1
                 continue
             if self.stats_prev is None:
@@ -321,7 +321,7 @@ class RigView:
             for data in w_raw:
                 try:
                     w = _wave_dec.decode(data)
-                except (msgspec.DecodeError, msgspec.ValidationError):
+                except (msgspec.DecodeError, RecursionError):
                     self.bad += 1
                     continue
                 if len(w.wave) == self.info.n_joints:

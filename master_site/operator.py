@@ -53,7 +53,7 @@ def parse_command(data: bytes, m: int) -> dict[str, Any]:
     "target": F64, "active"} | {"kind": "reset"}; raises :class:`BadCommand`."""
     try:
         d = msgspec.json.decode(data)
-    except msgspec.DecodeError as e:
+    except (msgspec.DecodeError, RecursionError) as e:
         raise BadCommand(f"not JSON: {e}") from None
     if not isinstance(d, dict):
         raise BadCommand("must be a JSON object")

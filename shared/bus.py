@@ -110,7 +110,7 @@ def make_config(args: argparse.Namespace) -> zenoh.Config:
         try:
             conf = zenoh.Config.from_file(path)
         except Exception as e:  # zenoh raises ZError with the parser's message
-            raise UserError(f"--zenoh-config {path}: {e}") from None
+            raise UserError(f"--zenoh-config {path}: {zenoh_message(e)}") from None
     else:
         conf = zenoh.Config()
     try:
@@ -137,7 +137,8 @@ def zenoh_message(e: BaseException) -> str:
     m = re.search(r'msg: "(.*?)"', text)
     if m:
         text = m.group(1)
-    return re.sub(r" at /\S+\.rs:\d+\.?", "", text).strip()
+    text = re.sub(r"\s*at /\S+\.rs:\d+(:\d+)?\.?", "", text)
+    return " ".join(text.split())  # one line: the JSON5 parser's message spans several
 
 
 def open_session(args: argparse.Namespace) -> zenoh.Session:
@@ -147,7 +148,7 @@ def open_session(args: argparse.Namespace) -> zenoh.Session:
     try:
         return zenoh.open(conf)
     except Exception as e:
-        raise UserError(f"cannot open the zenoh session: {e}") from None
+        raise UserError(f"cannot open the zenoh session: {zenoh_message(e)}") from None
 
 
 def _ephemeral_low() -> int:

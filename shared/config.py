@@ -359,7 +359,7 @@ def parse_scenario(raw: dict[str, Any], base_dir: str = ".") -> Scenario:
         handle_damping=_num(d, "handle_damping", "operator", 2.0),
     )
     _range("operator.width_s", operator.width_s, 0.0, None)
-    _range("operator.frequency_hz", operator.frequency_hz, 0.0, None)
+    _range("operator.frequency_hz", operator.frequency_hz, 0.0, run.rate_hz / 2)  # (Nyquist)
     _range("operator.handle_stiffness", operator.handle_stiffness, 0.0, None)
     _range("operator.handle_damping", operator.handle_damping, 0.0, None)
     if operator.kind == "trace":
@@ -410,7 +410,7 @@ def parse_scenario(raw: dict[str, Any], base_dir: str = ".") -> Scenario:
         state_every=_int(d, "state_every", "live", 1),
     )
     _range("live.grace_ticks", live.grace_ticks, 0, 10000)
-    _range("live.watchdog_ms", live.watchdog_ms, 0.0, None, lo_open=True)
+    _range("live.watchdog_ms", live.watchdog_ms, 0.0, 600_000.0, lo_open=True)
     _range("live.stats_hz", live.stats_hz, 0.0, 10000.0, lo_open=True)
     _range("live.state_every", live.state_every, 1, 10000)
 
@@ -460,11 +460,16 @@ def load_scenario(path: str | Path, overrides: list[str] | None = None) -> Scena
     return parse_scenario(raw, base_dir=str(Path(path).resolve().parent))
 
 
-def _parse_value(text: str) -> Any:
+def _parse_value(key: str, text: str) -> Any:
+    if "\n" in text or "\r" in text:
+        raise ConfigError(key, "--set value must be one line")
     try:
-        return tomllib.loads(f"v = {text}")["v"]
+        doc = tomllib.loads(f"v = {text}")
     except tomllib.TOMLDecodeError:
         return text  # a bare word is a string: --set channel.loss.model=fejer
+    except RecursionError:
+        raise ConfigError(key, "--set value is nested too deeply") from None
+    return doc["v"]
 
 
 def apply_overrides(raw: dict[str, Any], assignments: list[str]) -> dict[str, Any]:
@@ -474,12 +479,14 @@ def apply_overrides(raw: dict[str, Any], assignments: list[str]) -> dict[str, An
             raise ConfigError("", f"--set {a!r}: expected KEY=VALUE, e.g. channel.loss.rate=0.05")
         key, _, value = a.partition("=")
         parts = key.strip().split(".")
+        if not all(part.strip() for part in parts):
+            raise ConfigError("", f"--set {a!r}: the key {key.strip()!r} has an empty part (e.g. run.seed=7)")
         node = raw
         for part in parts[:-1]:
             node = node.setdefault(part, {})
             if not isinstance(node, dict):
                 raise ConfigError(key, "is not a table")
-        v = _parse_value(value.strip())
+        v = _parse_value(key.strip(), value.strip())
         if parts[-1] == "file" and isinstance(v, str) and v and not Path(v).is_absolute():
             v = str(Path.cwd() / v)  # a file named on the command line is where the user stands
         node[parts[-1]] = v
@@ -489,13 +496,15 @@ def apply_overrides(raw: dict[str, Any], assignments: list[str]) -> dict[str, An
 def load_raw(path: str | Path) -> dict[str, Any]:
     p = Path(path)
     try:
-        return tomllib.loads(p.read_bytes().decode("utf-8"))
+        return tomllib.loads(p.read_bytes().decode("utf-8-sig"))  # (a BOM from a Windows editor is fine)
     except FileNotFoundError:
         raise ConfigError("", f"{p}: no such scenario file") from None
     except (OSError, UnicodeDecodeError) as e:
         raise ConfigError("", f"{p}: cannot read: {e}") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError("", f"{p}: not valid TOML: {e}") from None
+    except RecursionError:
+        raise ConfigError("", f"{p}: not valid TOML: nested too deeply") from None
 
 
 def with_loss(s: Scenario, loss: LossCfg, delay_s: float | None = None) -> Scenario:

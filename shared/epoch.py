@@ -76,7 +76,7 @@ def parse_epoch(data: bytes) -> Epoch | None:
     """A valid epoch message, or None (malformed, wrong types, non-finite or non-positive values)."""
     try:
         d: Any = msgspec.json.decode(data)
-    except msgspec.DecodeError:
+    except (msgspec.DecodeError, RecursionError):
         return None
     if not isinstance(d, dict):
         return None

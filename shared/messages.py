@@ -125,7 +125,7 @@ def decode_wave(data: bytes, n: int) -> WavePacket | None:
     (not JSON, truncated, wrong types, wrong length, non-finite values, seq negative or ≥ 2⁵³)."""
     try:
         pkt = _wave_decoder.decode(data)
-    except (msgspec.DecodeError, msgspec.ValidationError):
+    except (msgspec.DecodeError, RecursionError):
         return None
     if len(pkt.wave) != n or not 0 <= pkt.seq < MAX_SEQ or not math.isfinite(pkt.t) or not math.isfinite(pkt.L):
         return None

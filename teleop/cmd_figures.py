@@ -14,7 +14,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from teleop.errors import UserError
+from teleop.errors import UserError, check_writable
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -121,7 +121,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="short runs (12 s at 250 Hz) for a smoke test; the figures are then not the paper's",
     )
-    p.add_argument("--dpi", type=int, default=110, help="PNG resolution (default 110)")
+    from teleop.rig_args import number
+
+    p.add_argument("--dpi", type=number(10, 1200, integer=True), default=110, help="PNG resolution (default 110)")
 
 
 def _normal(s: Scenario) -> Scenario:
@@ -185,6 +187,8 @@ def make_figures(
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise UserError(f"--out {out_dir}: cannot create: {e.strerror or e}") from None
+    for name in wanted:  # every output checked before the first (long) simulation
+        check_writable(out_dir / f"{name}.png", "--out")
     run = _Runner(quick)
     paths = []
     for spec in FIGURES:
@@ -200,7 +204,9 @@ def make_figures(
 
 def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
-    only = [n.strip() for n in args.only.split(",") if n.strip()] if args.only else None
+    only = [n.strip() for n in args.only.split(",") if n.strip()] if args.only is not None else None
+    if only == []:
+        raise UserError(f"--only {args.only!r}: names no figure")
     paths = make_figures(args.out, only, quick=args.quick, dpi=args.dpi, echo=print)
     print(f"{len(paths)} figures in {args.out}  ({time.perf_counter() - t0:.1f} s)")
     return 0

@@ -6,7 +6,11 @@ import argparse
 import json
 import sys
 import time
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from shared.config import Scenario
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -38,19 +42,25 @@ def run(args: argparse.Namespace) -> int:
     from shared.sim import simulate
     from shared.simlog import write_log
     from shared.summary import summarize_sim
-    from teleop.errors import check_writable
+    from teleop.errors import check_not_input, check_writable, write_replacing
     from teleop.scenarios import path as scenario_path
 
-    s = load_scenario(scenario_path(args.scenario), overrides(args))
+    src = scenario_path(args.scenario)
+    s = load_scenario(src, overrides(args))
     check_rig(args.rig)
+    check_memory(s, bool(args.log))
     if args.log:
         check_writable(args.log, "--log")  # before the run, not after it
+        trace = [Path(s.base_dir) / s.operator.file] if s.operator.file else []
+        check_not_input(args.log, "--log", [src, *trace])
     t0 = time.perf_counter()
     res = simulate(s, live_rules=args.live_rules)
     t_sim = time.perf_counter() - t0
     n_msgs = 0
     if args.log:
-        n_msgs = write_log(res, args.log, rig=args.rig, scenario_path=str(args.scenario))
+        n_msgs = write_replacing(
+            args.log, "--log", lambda part: write_log(res, part, rig=args.rig, scenario_path=str(args.scenario))
+        )
     wall = time.perf_counter() - t0
     summ = summarize_sim(res)
     if args.json:
@@ -74,6 +84,36 @@ def run(args: argparse.Namespace) -> int:
     if args.log:
         print(f"log             {args.log}  ({n_msgs} messages)")
     return _diverged(summ)
+
+
+# Peak memory per tick of ``teleop sim`` (measured: paper_loss2, 1 joint, 100 s vs 300 s): the arrays,
+# and with --log every message encoded before the file is written. Scaled by the joint count.
+SIM_BYTES_PER_TICK = 400
+LOG_BYTES_PER_TICK = 3300
+
+
+def _available_bytes() -> int | None:
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def check_memory(s: Scenario, log: bool) -> None:
+    """Refuse, before allocating, a run whose arrays (and log) would not fit in memory."""
+    from teleop.errors import UserError
+
+    ticks = round(s.run.duration_s * s.run.rate_hz)
+    need = ticks * (SIM_BYTES_PER_TICK + (LOG_BYTES_PER_TICK if log else 0)) * (1 + s.n_joints) // 2
+    avail = _available_bytes()
+    if avail is not None and need > 0.8 * avail:
+        raise UserError(
+            f"run.duration_s × run.rate_hz = {ticks:,} ticks needs ≈ {need / 2**30:.1f} GiB"
+            f"{' with --log' if log else ''}; {avail / 2**30:.1f} GiB is available (shorten run.duration_s)"
+        )
 
 
 def _diverged(summ: Any) -> int:

@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import os
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
+
+T = TypeVar("T")
 
 
 class UserError(Exception):
@@ -16,6 +21,10 @@ def check_writable(path: str | Path, what: str) -> Path:
     p = Path(path)
     if p.is_dir():
         raise UserError(f"{what} {p}: is a directory")
+    if p.is_symlink() and not p.exists():
+        raise UserError(f"{what} {p}: is a symbolic link to nothing")
+    if p.exists() and not p.is_file():
+        raise UserError(f"{what} {p}: is not a regular file")  # a FIFO would block, a device be wiped
     try:
         p.parent.mkdir(parents=True, exist_ok=True)
         existed = p.exists()
@@ -26,3 +35,29 @@ def check_writable(path: str | Path, what: str) -> Path:
     except OSError as e:
         raise UserError(f"{what} {p}: cannot write: {e.strerror or e}") from None
     return p
+
+
+def check_not_input(out: str | Path, what: str, inputs: list[str | Path]) -> None:
+    """Fail if the output ``out`` is one of the run's own input files (the same file by any name)."""
+    o = Path(out)
+    for i in inputs:
+        ip = Path(i)
+        if ip.exists() and (o.resolve() == ip.resolve() or (o.exists() and os.path.samefile(o, ip))):
+            raise UserError(f"{what} {o}: is an input of this run ({ip}); choose another file")
+
+
+def write_replacing(dst: str | Path, what: str, write: Callable[[Path], T]) -> T:
+    """``write(part)`` into a hidden file beside ``dst``, then rename it onto ``dst``: a failed write
+    (disk full, killed) leaves an existing ``dst`` as it was. An OSError is a one-line UserError."""
+    d = Path(dst)
+    part = d.with_name(f".{d.name}.part")
+    try:
+        out = write(part)
+        os.replace(part, d)
+    except OSError as e:
+        part.unlink(missing_ok=True)
+        raise UserError(f"{what} {d}: cannot write: {e.strerror or e}") from None
+    except BaseException:
+        part.unlink(missing_ok=True)
+        raise
+    return out

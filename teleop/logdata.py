@@ -228,15 +228,20 @@ def _is_mcap(p: Path) -> bool:
 _decoder = msgspec.json.Decoder()
 
 
+def _ns(stamps: list[int]) -> NDArray[np.int64]:
+    """MCAP times (uint64) as int64 ns; a forged time past 2^63 (year 2262) is clamped, not an error."""
+    return np.minimum(np.asarray(stamps, dtype=np.uint64), np.uint64(2**63 - 1)).astype(np.int64)
+
+
 def _columns(topic: str, log_time: list[int], publish_time: list[int], data: list[bytes]) -> Stream:
-    lt = np.asarray(log_time, dtype=np.int64)
+    lt = _ns(log_time)
     order = np.argsort(lt, kind="stable")
     ordered = [data[i] for i in order.tolist()]
     try:  # one decode call for the whole topic; message by message only if some payload is bad
         decoded: list[Any] = _decoder.decode(b"[" + b",".join(ordered) + b"]") if ordered else []
         if len(decoded) != len(ordered):  # a payload holding "1,2" would split into two
             raise msgspec.DecodeError("payload count mismatch")
-    except msgspec.DecodeError:
+    except (msgspec.DecodeError, RecursionError):
         decoded = [_decode_one(d) for d in ordered]
     bad = sum(1 for m in decoded if not isinstance(m, dict))
     msgs: list[dict[str, Any]] = [m if isinstance(m, dict) else {} for m in decoded] if bad else decoded
@@ -252,7 +257,7 @@ def _columns(topic: str, log_time: list[int], publish_time: list[int], data: lis
     return Stream(
         topic=topic,
         log_time_ns=lt[order],
-        publish_time_ns=np.asarray(publish_time, dtype=np.int64)[order],
+        publish_time_ns=_ns(publish_time)[order],
         columns=cols,
         bad=bad,
     )
@@ -261,7 +266,7 @@ def _columns(topic: str, log_time: list[int], publish_time: list[int], data: lis
 def _decode_one(data: bytes) -> Any:
     try:
         return _decoder.decode(data)
-    except msgspec.DecodeError:
+    except (msgspec.DecodeError, RecursionError):
         return None
 
 
@@ -279,7 +284,7 @@ def _column(values: list[Any]) -> NDArray[Any]:
         arr = None
     if arr is not None:
         kind = arr.dtype.kind
-        if kind in "iu" and arr.ndim == 1:
+        if kind == "i" and arr.ndim == 1:
             return arr.astype(np.int64)
         if kind in "iuf" and arr.ndim in (1, 2):
             return arr.astype(np.float64)
@@ -288,7 +293,7 @@ def _column(values: list[Any]) -> NDArray[Any]:
             and arr.ndim == 1
             and all(v is None or (isinstance(v, int | float) and not isinstance(v, bool)) for v in values)
         ):
-            return np.asarray([np.nan if v is None else v for v in values], dtype=np.float64)
+            return np.asarray([np.nan if v is None else _as_float(v) for v in values], dtype=np.float64)
     out = np.empty(len(values), dtype=object)
     out[:] = values
     return out

@@ -32,6 +32,7 @@ from mcap.writer import CompressionType, Writer
 from shared.bus import send_time_ns
 from shared.epoch import parse_epoch
 from shared.mcaplog import PROFILE, LogWriter
+from teleop.errors import UserError
 
 __all__ = ["Recorder", "RecoverReport", "recover"]
 
@@ -66,7 +67,7 @@ class Recorder:
         """One message; False (and counted in ``bad``) if it is not a JSON object."""
         try:
             ok = isinstance(self._decoder.decode(data), dict)
-        except msgspec.DecodeError:
+        except (msgspec.DecodeError, RecursionError):
             ok = False
         if not ok:
             self.bad[topic] += 1
@@ -102,11 +103,15 @@ class RecoverReport:
 def recover(src: str | Path, dst: str | Path) -> RecoverReport:
     """Copy every readable record of ``src`` (possibly truncated) into a complete MCAP file ``dst``.
     It is written next to ``dst`` and renamed over it when complete: an existing ``dst`` (even one that
-    is ``src`` under another name, a hard link) is untouched until then."""
+    is ``src`` under another name, a hard link) is untouched until then, and stays so if not a single
+    message could be read from a broken ``src`` (UserError)."""
     dst = Path(dst)
     part = dst.with_name(f".{dst.name}.part")
     try:
         rep = _recover(src, part)
+        if rep.messages == 0 and not rep.complete:  # garbage after the magic: keep what dst holds
+            why = rep.stopped_at or "no records"
+            raise UserError(f"{src}: no message could be recovered ({why}); {dst} not written")
         os.replace(part, dst)
     finally:
         part.unlink(missing_ok=True)

@@ -356,6 +356,9 @@ def test_odd_messages_and_silent_sites_do_not_fool_or_stop_the_dashboard() -> No
             ]
             for key, msg in odd:
                 b.put(f"{p}/{key}", encode(msg))
+            deep = b"[" * 2000 + b"]" * 2000  # nested past the parser's limit: RecursionError
+            for key in ("master/state", "channel/stats", "channel/settings", "events", "master/wave"):
+                b.put(f"{p}/{key}", deep)
 
             def through() -> bool:
                 dash.step(time.monotonic())  # raises if a message breaks a frame

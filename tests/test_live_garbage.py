@@ -32,6 +32,7 @@ pytestmark = pytest.mark.live
 
 RATE_HZ = 500
 BIG = b"1" + b"0" * 400  # a JSON integer no float holds: float() of it raises OverflowError
+DEEP = b"[" * 2000 + b"]" * 2000  # nested past the JSON parsers' limit: RecursionError, not DecodeError
 
 WAVE_GARBAGE = [
     b"\xff\xfe\x00 not json",
@@ -49,6 +50,8 @@ WAVE_GARBAGE = [
     b'{"seq": 12, "t": %s, "wave": [%s]}' % (BIG, BIG),
     b"[1, 2, 3]",
     b'"a string"',
+    DEEP,
+    b'{"seq": 12, "t": 0.024, "wave": [0.1], "x": %s}' % DEEP,
 ]
 # The send stamp in the attachment (the recorder's publish_time, the relay's origin stamp), garbled:
 # none, a stamp before 1970 (once a struct.error that killed the recorder and corrupted its chunk),
@@ -65,6 +68,8 @@ OTHER_GARBAGE = {
         b'{"kind": "pulse", "amplitude": [%s]}' % BIG,
         b'{"kind": "handle", "target": -%s}' % BIG,
         b"[]",
+        DEEP,
+        b'{"kind": "reset", "x": %s}' % DEEP,
     ],
     "channel/set": [
         b"{",
@@ -76,6 +81,8 @@ OTHER_GARBAGE = {
         b'{"terms": 2.5}',
         b'{"rate": %s}' % BIG,
         b'{"terms": %s, "delay_s": %s}' % (BIG, BIG),
+        DEEP,
+        b'{"id": %s, "rate": 0.02}' % DEEP,
     ],
     "epoch": [
         b"garbage",
@@ -84,6 +91,7 @@ OTHER_GARBAGE = {
         b'{"epoch_ns": 5, "rate_hz": 1000, "n_joints": 9}',
         b'{"epoch_ns": 5, "rate_hz": %s, "n_joints": 1}' % BIG,
         b'{"epoch_ns": %s, "rate_hz": 1000, "n_joints": %s}' % (BIG, BIG),
+        DEEP,
     ],
 }
 

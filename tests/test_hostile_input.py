@@ -1,0 +1,169 @@
+"""Hostile input found in review: every case a one-line error with exit 2 (or a value read as
+missing), never a traceback, and no file lost. Each test failed on the code before its fix."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import msgspec
+import numpy as np
+import pytest
+from mcap.writer import CompressionType, Writer
+
+from master_site.operator import BadCommand, parse_command
+from shared.config import ConfigError, apply_overrides, load_raw, load_scenario
+from shared.epoch import parse_epoch
+from shared.messages import decode_wave
+from teleop.errors import UserError, check_writable, write_replacing
+from teleop.logdata import load_log
+from teleop.recorder import Recorder
+from teleop.scenarios import path as scenario_path
+from tests.cli_util import teleop
+
+DEEP = b"[" * 2000 + b"]" * 2000  # past the JSON parsers' nesting limit: RecursionError, not DecodeError
+
+
+def _one_line_error(res: subprocess.CompletedProcess[str]) -> str:
+    """The error line (argparse's usage lines before it aside); exit 2, no traceback."""
+    lines = [ln for ln in res.stderr.strip().splitlines() if not ln.startswith(("usage:", " "))]
+    assert res.returncode == 2 and len(lines) == 1 and "Traceback" not in res.stderr, res.stderr
+    return lines[0]
+
+
+def test_deeply_nested_json_is_a_bad_message_everywhere(tmp_path: Path) -> None:
+    from channel.node import _decode, _Invalid
+
+    assert decode_wave(DEEP, 1) is None
+    assert decode_wave(b'{"seq": 1, "t": 0.0, "wave": [0.1], "x": %s}' % DEEP, 1) is None
+    assert parse_epoch(DEEP) is None
+    with pytest.raises(BadCommand):
+        parse_command(DEEP, 1)
+    assert isinstance(_decode(DEEP), _Invalid)
+    rec = Recorder(tmp_path / "r.mcap")
+    assert rec.write("teleop/x/master/wave", 1, DEEP, None) is False and rec.bad["teleop/x/master/wave"] == 1
+    rec.writer.close()
+
+
+def test_deeply_nested_toml_and_set_values_are_config_errors(tmp_path: Path) -> None:
+    deep = tmp_path / "deep.toml"
+    deep.write_text("a = " + "[" * 500 + "]" * 500 + "\n")
+    with pytest.raises(ConfigError, match="nested too deeply"):
+        load_raw(deep)
+    with pytest.raises(ConfigError, match="nested too deeply"):
+        apply_overrides({}, ["title=" + "[" * 5000 + "]" * 5000])
+    with pytest.raises(ConfigError, match="one line"):
+        apply_overrides({}, ["run.seed=1\nrun.x=2"])  # the second line was silently dropped
+    with pytest.raises(ConfigError, match="empty part"):
+        apply_overrides({}, ["=5"])
+    with pytest.raises(ConfigError, match="empty part"):
+        apply_overrides({}, [".run=5"])
+
+
+def test_bounds_a_run_could_not_survive() -> None:
+    src = scenario_path("paper_loss2")
+    with pytest.raises(ConfigError, match=r"live\.watchdog_ms"):
+        load_scenario(src, ["live.watchdog_ms=1e308"])  # int(inf) killed the master
+    with pytest.raises(ConfigError, match=r"operator\.frequency_hz"):
+        load_scenario(src, ["operator.kind='sine'", "operator.frequency_hz=1e308"])  # NaN force
+    load_scenario(src, ["live.watchdog_ms=60000", "operator.frequency_hz=100"])  # still fine
+
+
+def test_a_bom_is_not_a_toml_error(tmp_path: Path) -> None:
+    p = tmp_path / "bom.toml"
+    p.write_bytes(b"\xef\xbb\xbf" + scenario_path("paper_loss2").read_bytes())
+    assert load_scenario(p).run.rate_hz == load_scenario(scenario_path("paper_loss2")).run.rate_hz
+
+
+def test_huge_numbers_and_times_in_a_log_read_as_values(tmp_path: Path) -> None:
+    """A legal JSON int above 1e308 (a run-time settings id the relay echoes) and a log time past 2^63
+    made inspect and plot raise OverflowError."""
+    path = tmp_path / "odd.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f, compression=CompressionType.ZSTD)
+        w.start()
+        sid = w.register_schema("x", "jsonschema", b"{}")
+        cid = w.register_channel("teleop/r/channel/settings", "json", sid)
+        for k, (lt, v) in enumerate([(5, 1), (6, 10**400), ((1 << 63) + 5, 2)]):
+            w.add_message(cid, lt, json.dumps({"t": float(k), "id": v}).encode(), lt, k)
+        w.finish()
+    s = load_log(path).streams["teleop/r/channel/settings"]
+    assert s.columns["id"][0] == 1 and np.isnan(s.columns["id"][1]) and s.log_time_ns[-1] == (1 << 63) - 1
+    res = teleop("inspect", str(path))
+    assert res.returncode == 0, res.stderr
+
+
+def test_sim_never_overwrites_its_own_inputs(tmp_path: Path) -> None:
+    scen = tmp_path / "my.toml"
+    scen.write_bytes(scenario_path("paper_loss2").read_bytes())
+    before = scen.read_bytes()
+    err = _one_line_error(teleop("sim", str(scen), "--duration", "1", "--log", str(scen)))
+    assert "is an input of this run" in err and scen.read_bytes() == before
+    os.link(scen, tmp_path / "hard.mcap")
+    _one_line_error(teleop("sim", str(scen), "--duration", "1", "--log", str(tmp_path / "hard.mcap")))
+    assert scen.read_bytes() == before
+
+
+def test_a_failed_write_leaves_the_old_file(tmp_path: Path) -> None:
+    dst = tmp_path / "run.mcap"
+    dst.write_bytes(b"the old log")
+
+    def full_disk(part: Path) -> int:
+        part.write_bytes(b"half a log")
+        raise OSError(28, "No space left on device")
+
+    with pytest.raises(UserError, match="No space left on device"):
+        write_replacing(dst, "--log", full_disk)
+    assert dst.read_bytes() == b"the old log" and sorted(p.name for p in tmp_path.iterdir()) == ["run.mcap"]
+    assert write_replacing(dst, "--log", lambda part: part.write_bytes(b"new")) == 3 and dst.read_bytes() == b"new"
+
+
+def test_sim_refuses_a_run_that_cannot_fit_in_memory() -> None:
+    err = _one_line_error(teleop("sim", "paper_loss2", "--duration", "86400", "--set", "run.rate_hz=20000"))
+    assert "ticks needs" in err and "GiB" in err
+
+
+def test_outputs_that_are_not_plain_files(tmp_path: Path) -> None:
+    link = tmp_path / "dangling.mcap"
+    link.symlink_to(tmp_path / "nowhere" / "x.mcap")
+    with pytest.raises(UserError, match="symbolic link to nothing"):
+        check_writable(link, "--log")
+    assert link.is_symlink() and not (tmp_path / "nowhere").exists()
+    fifo = tmp_path / "fifo.mcap"
+    os.mkfifo(fifo)
+    with pytest.raises(UserError, match="not a regular file"):
+        check_writable(fifo, "--log")  # opening it would block for ever
+
+
+def test_figures_arguments_checked_before_simulating(tmp_path: Path) -> None:
+    assert "--dpi" in _one_line_error(teleop("figures", "--out", str(tmp_path), "--dpi", "0"))
+    assert "--only" in _one_line_error(teleop("figures", "--out", str(tmp_path), "--only", ","))
+    (tmp_path / "sim1.png").mkdir()
+    assert "is a directory" in _one_line_error(teleop("figures", "--out", str(tmp_path), "--only", "sim1", "--quick"))
+
+
+def test_zenoh_configuration_errors_are_one_line(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ bad")
+    err = _one_line_error(teleop("channel", "paper_loss2", "--zenoh-config", str(bad), timeout=60))
+    assert str(bad) in err and ".rs:" not in err
+    err = _one_line_error(teleop("channel", "paper_loss2", "--listen", "tcp/127.0.0.1:99999", timeout=60))
+    assert ".rs:" not in err
+
+
+def test_recover_of_garbage_keeps_the_existing_output(tmp_path: Path) -> None:
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_bytes(b"\x89MCAP0\r\n" + np.random.default_rng(1).bytes(3000))
+    out = tmp_path / "fixed.mcap"
+    out.write_bytes(b"an earlier recovery")
+    err = _one_line_error(teleop("recover", str(garbage), "-o", str(out)))
+    assert "no message could be recovered" in err and out.read_bytes() == b"an earlier recovery"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fixed.mcap", "garbage.mcap"]
+
+
+def test_msgspec_still_raises_recursion_error_here() -> None:
+    """The premise of the fixes above (if msgspec ever turns this into a DecodeError, fine too)."""
+    with pytest.raises((RecursionError, msgspec.DecodeError)):
+        msgspec.json.decode(DEEP)
