@@ -326,7 +326,11 @@ def parse_scenario(raw: dict[str, Any], base_dir: str = ".") -> Scenario:
     master = _site(_table(raw.get("master", {}), "master"), "master", robot)
     slave = _site(_table(raw.get("slave", {}), "slave"), "slave", robot)
     if master.robot.n_joints != slave.robot.n_joints:
-        raise ConfigError("slave.robot.model", "master and slave must have the same number of joints")
+        raise ConfigError(
+            "robot.model",
+            f"master and slave must have the same number of joints (master.robot: {master.robot.model}, "
+            f"{master.robot.n_joints}; slave.robot: {slave.robot.model}, {slave.robot.n_joints})",
+        )
 
     d = _table(raw.get("control", {}), "control")
     _check_keys(d, {"b", "lam", "k_m", "k_s"}, "control")

@@ -65,8 +65,8 @@ def load_trace(path: Path, n_task: int) -> NDArray[np.float64]:
         try:
             vals = [float(x) for x in parts]
         except ValueError:
-            if not rows and i == 1:
-                continue  # header
+            if not rows and i == 1 and not any(_is_number(x) for x in parts):
+                continue  # a header ("t, f"); a first row with some numbers in it is a bad row
             raise ConfigError("operator.file", f"{path}:{i}: not numbers: {line!r}") from None
         if len(vals) != 1 + n_task or not all(np.isfinite(vals)):
             raise ConfigError("operator.file", f"{path}:{i}: expected t and {n_task} finite forces, got {line!r}")
@@ -77,3 +77,11 @@ def load_trace(path: Path, n_task: int) -> NDArray[np.float64]:
     if np.any(np.diff(arr[:, 0]) <= 0):
         raise ConfigError("operator.file", f"{path}: t must be strictly increasing")
     return arr
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True

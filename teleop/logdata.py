@@ -11,6 +11,7 @@ Every problem reading the file (missing, not MCAP, truncated, corrupt chunk) is 
 
 from __future__ import annotations
 
+import errno
 import struct
 from collections import Counter
 from collections.abc import Iterable
@@ -183,6 +184,8 @@ def load_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:
     from mcap.reader import make_reader
 
     p = Path(path)
+    if p.is_dir():
+        raise UserError(f"{p}: is a directory, not an MCAP file")
     if not p.is_file():
         raise UserError(f"{p}: no such file")
     wanted = list(topics) if topics is not None else None
@@ -211,6 +214,8 @@ def load_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:
             for m in reader.iter_metadata():
                 meta[m.name] = dict(m.metadata)
     except OSError as e:
+        if e.errno == errno.EINVAL and _is_mcap(p):  # a seek before the start: the file ends after its magic
+            raise UserError(f"{p}: not a readable MCAP file (truncated after its first bytes)") from None
         raise UserError(f"{p}: cannot read: {e.strerror or e}") from None
     except _mcap_errors() as e:
         reason = (str(e) or type(e).__name__).splitlines()[0][:120]

@@ -167,3 +167,20 @@ def test_msgspec_still_raises_recursion_error_here() -> None:
     """The premise of the fixes above (if msgspec ever turns this into a DecodeError, fine too)."""
     with pytest.raises((RecursionError, msgspec.DecodeError)):
         msgspec.json.decode(DEEP)
+
+
+def test_a_trace_whose_first_row_is_bad_is_not_a_header(tmp_path: Path) -> None:
+    from shared.forces import load_trace
+
+    (tmp_path / "f.csv").write_text("0x1, 1\n0.5, 2\n1.0, 3\n")  # was skipped as a "header"
+    with pytest.raises(ConfigError, match=r"f\.csv:1: not numbers"):
+        load_trace(tmp_path / "f.csv", 1)
+    (tmp_path / "g.csv").write_text("t, f\n0.5, 2\n1.0, 3\n")  # a real header still is one
+    assert load_trace(tmp_path / "g.csv", 1).shape == (2, 2)
+
+
+def test_inspect_names_what_is_wrong_with_odd_paths(tmp_path: Path) -> None:
+    magic = tmp_path / "magic.mcap"
+    magic.write_bytes(b"\x89MCAP0\r\n")
+    assert "truncated" in _one_line_error(teleop("inspect", str(magic)))  # was "Invalid argument"
+    assert "is a directory" in _one_line_error(teleop("inspect", str(tmp_path)))  # was "no such file"
