@@ -8,6 +8,7 @@ v_s vs v_m), L(t), and the channel's energy E_ch with what the loss stage genera
 from __future__ import annotations
 
 import argparse
+import warnings
 from pathlib import Path
 
 from teleop.errors import UserError, check_writable
@@ -25,6 +26,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from teleop.logdata import CONTRACT_TOPICS, load_log
     from teleop.plotting import log_overview, save
 
@@ -41,11 +44,16 @@ def run(args: argparse.Namespace) -> int:
     present = [n for n in CONTRACT_TOPICS if rig.get(n) is not None]
     meta = log.metadata.get("teleop", {})
     scenario = f", scenario {meta['scenario']}" if meta.get("scenario") else ""
-    fig = log_overview(rig, title=f"{log.path.name} — rig {rig.name}{scenario}")
     try:
-        out = save(fig, args.out, dpi=args.dpi)
+        with warnings.catch_warnings():  # numpy's overflow warnings on such values: the error says it
+            warnings.simplefilter("ignore", RuntimeWarning)
+            fig = log_overview(rig, title=f"{log.path.name} — rig {rig.name}{scenario}")
+            out = save(fig, args.out, dpi=args.dpi)
     except OSError as e:
         raise UserError(f"-o {args.out}: cannot write: {e.strerror or e}") from None
+    except (ValueError, OverflowError, np.linalg.LinAlgError) as e:  # matplotlib on values near ±1e308
+        reason = (str(e) or type(e).__name__).splitlines()[0][:100]
+        raise UserError(f"{args.log}: cannot draw this log (values too large to plot?): {reason}") from None
     missing = [n for n in CONTRACT_TOPICS if n not in present]
     print(f"{out}  (rig {rig.name}" + (f"; not in the log: {', '.join(missing)}" if missing else "") + ")")
     return 0

@@ -344,3 +344,27 @@ def test_recover_never_touches_its_input_or_a_half_written_output(logs: dict[str
     ok("recover", str(src), "-o", str(dst))
     assert inspect_json(dst)["messages"] > 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fixed.mcap", "in.mcap", "link.mcap"]  # no .part left
+
+
+def test_plot_of_values_near_the_float_limit_is_a_one_line_error(tmp_path: Path) -> None:
+    """Finite but huge values (a state with q = ±1e308, a wave of 1e308) made matplotlib raise
+    (arange length, singular matrix) through ``teleop plot``: a one-line error, the old PNG kept."""
+    src = tmp_path / "live.mcap"
+    live_log(src)
+    odd = tmp_path / "huge.mcap"
+    top = topics("demo")
+    ns = 1_700_000_000_500_000_000
+    with LogWriter(odd) as w:
+        _copy(src, w)
+        for i, q in enumerate((1e308, -1e308)):
+            state: dict[str, Any] = {"seq": 900 + i, "t": 0.9 + i * 1e-3, "q": [q], "late_us": 1.0}
+            w.write(top["master/state"], encode(state), ns + i, ns + i)
+    png = tmp_path / "huge.png"
+    png.write_bytes(b"an older plot")
+    r = teleop("plot", str(odd), "-o", str(png))
+    if r.returncode == 0:  # a matplotlib that can draw it is fine too
+        assert_real_png(png)
+        return
+    lines = [ln for ln in r.stderr.strip().splitlines() if ln]
+    assert r.returncode == 2 and len(lines) == 1 and "cannot draw" in lines[0], r.stderr
+    assert png.read_bytes() == b"an older plot"
