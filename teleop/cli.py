@@ -72,20 +72,28 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+# Commands that run until stopped: for them SIGINT means "stop", and a stop is a success (exit 0).
+RUNNING_COMMANDS = frozenset({"master", "slave", "channel", "record", "router", "dashboard", "up"})
+
+
 def main(argv: list[str] | None = None) -> int:
     die_with_parent()
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if not getattr(args, "_module", None):
-        parser.print_help()
-        return 2
+    args: argparse.Namespace | None = None
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        if not getattr(args, "_module", None):
+            parser.print_help()
+            return 2
         rc: int = importlib.import_module(args._module).run(args)
     except (ConfigError, UserError) as e:
-        print(f"teleop {args.command}: error: {e}", file=sys.stderr)
+        print(f"teleop {args.command if args else ''}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        return 130
+        # Ctrl-C before the command had set up its own stop handling (still importing or warming
+        # up: nothing was opened yet, or its ``finally`` blocks ran): a rig process stopped, as asked.
+        command = args.command if args is not None else (sys.argv[1:2] or [""])[0]
+        return 0 if command in RUNNING_COMMANDS else 130
     return rc
 
 

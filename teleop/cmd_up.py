@@ -99,7 +99,7 @@ class Child:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def start(self) -> None:
-        # The child asks the kernel for SIGHUP if this process dies, even by SIGKILL (teleop.cli).
+        # The child asks the kernel for SIGUSR1 if this process dies, even by SIGKILL (teleop.cli).
         env = {**os.environ, PARENT_ENV: str(os.getpid())}
         self.proc = subprocess.Popen(self.argv, start_new_session=True, stdin=subprocess.DEVNULL, env=env)
 
@@ -196,6 +196,7 @@ def run(args: argparse.Namespace) -> int:
     )
     failed: list[str] = []
     session = None
+    started = False
     try:
         if "router" in children:
             r = children["router"]
@@ -213,6 +214,9 @@ def run(args: argparse.Namespace) -> int:
             raise _Abort("")
         children["master"].start()
         _wait_alive(children, alive, ("master",), args.start_timeout, stop, failed)
+        if stop:
+            raise _Abort("")
+        started = True
         say(
             "up",
             "all processes are up: "
@@ -241,9 +245,12 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if session is not None:
             session.close()
-        _stop_all(children, say)
+        _stop_all(children, say, signal.SIGINT if started else signal.SIGTERM)
+    # Stopped by the user while children were still starting: a child signalled before it had set up
+    # its handlers (still in its interpreter's start-up) dies of the signal; that is a stop too.
+    clean = {0, None} | ({128 + signal.SIGINT, 128 + signal.SIGTERM} if stop else set())
     for c in children.values():
-        if c.rc not in (0, None) and c.role not in failed:
+        if c.rc not in clean and c.role not in failed:
             failed.append(c.role)
     if failed:
         say("up", "failed: " + ", ".join(f"{r} (status {children[r].rc})" for r in failed))
@@ -295,13 +302,17 @@ def _wait_alive(
         stop.wait(0.1)
 
 
-def _stop_all(children: dict[str, Child], say: Any, grace_s: float = 15.0) -> None:
-    """SIGINT in order (sites first, recorder, router), escalating to SIGTERM, then SIGKILL."""
+def _stop_all(children: dict[str, Child], say: Any, first: int = signal.SIGINT, grace_s: float = 15.0) -> None:
+    """``first`` (SIGINT) in order (sites first, recorder, router), escalating to SIGTERM, then SIGKILL.
+    While the rig is still starting, ``first`` is SIGTERM: a child still in its interpreter's start-up
+    (no handler of its own yet) then ends silently instead of with a KeyboardInterrupt traceback, or a
+    "Fatal Python error" in the middle of its imports; one that is further along stops cleanly on
+    either."""
     for group in STOP_ORDER:
         members = [children[r] for r in group if r in children and children[r].proc is not None]
         for c in members:
             c.expected_exit = True
-            c.send_signal(signal.SIGINT)
+            c.send_signal(first)
         for c in members:
             assert c.proc is not None
             for sig, wait_s in ((None, grace_s), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):

@@ -182,3 +182,21 @@ def test_delayed_packets_go_out_on_their_tick(tmp_path: Path) -> None:
     for site, a in agreement.items():
         assert a["same_packet"] > 0.5, (site, a)  # 0.1–0.3 with the late releases; ≈ 0.99 on a quiet host
     assert_agrees(agreement)
+
+
+@pytest.mark.parametrize("after_s", [0.4, 2.5])
+def test_ctrl_c_while_up_is_starting_is_a_clean_stop(tmp_path: Path, after_s: float) -> None:
+    """SIGINT to ``up`` while its children are still importing or warming up (their own signal
+    handling not yet in place): every process stops, none reports a failure or a traceback, exit 0.
+    It printed "failed: master (status 130)" and KeyboardInterrupt tracebacks, and exited 1."""
+    import time
+
+    with rig(tmp_path) as r:
+        up = _up(r, "up", rig_name("cc"), tmp_path / "cc.mcap")
+        time.sleep(after_s)
+        kids = [c.pid for c in psutil.Process(up.pid).children(recursive=True)]
+        rc = up.stop(signal.SIGINT, 60)
+        wait_until(lambda: _descendants_gone(kids), 20, "every child of up to exit")
+        err = up.stderr()
+    assert rc == 0, err
+    assert "failed" not in err and "Traceback" not in err and "all processes are up" not in err, err
