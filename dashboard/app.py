@@ -246,6 +246,27 @@ def _recorder_text(rec: dict[str, Any] | None, alive: bool) -> str:
     return f"{state} `{rec.get('path', '?')}`" + (f" ({n:,} messages)" if isinstance(n, int) else "")
 
 
+def check_host(host: str) -> None:
+    """UserError unless ``host`` names an address of this machine (one the HTTP server can bind)."""
+    import socket
+
+    from teleop.errors import UserError
+
+    try:
+        infos = socket.getaddrinfo(host, None, type=socket.SOCK_STREAM)
+    except (socket.gaierror, UnicodeError) as e:
+        raise UserError(f"--host {host}: cannot resolve it ({e.args[-1] if e.args else e})") from None
+    why = "no address"
+    for family, kind, proto, _name, addr in infos:
+        with socket.socket(family, kind, proto) as sock:
+            try:
+                sock.bind((addr[0], 0, *addr[2:]))
+                return
+            except OSError as e:
+                why = e.strerror or str(e)
+    raise UserError(f"--host {host}: not an address of this machine ({why})")
+
+
 def run(args: argparse.Namespace) -> int:
     import viser
 
@@ -258,6 +279,7 @@ def run(args: argparse.Namespace) -> int:
 
         info = RigInfo.from_scenario(load_scenario(scenario_path(args.scenario), list(args.set)))
 
+    check_host(args.host)  # viser retries a bad address for ever, deaf to --duration and SIGTERM
     stop = StopFlag()
     session = open_session(args)
     server = None

@@ -184,3 +184,10 @@ def test_inspect_names_what_is_wrong_with_odd_paths(tmp_path: Path) -> None:
     magic.write_bytes(b"\x89MCAP0\r\n")
     assert "truncated" in _one_line_error(teleop("inspect", str(magic)))  # was "Invalid argument"
     assert "is a directory" in _one_line_error(teleop("inspect", str(tmp_path)))  # was "no such file"
+
+
+def test_dashboard_on_an_address_of_another_machine_is_an_error_not_a_hang() -> None:
+    """viser retried binding 192.0.2.1 (TEST-NET: nobody's; only a local bind is tried, nothing is
+    sent) for ever, ignoring --duration and SIGTERM."""
+    res = teleop("dashboard", "--host", "192.0.2.1", "--duration", "2", "--connect", "tcp/127.0.0.1:1", timeout=60)
+    assert "not an address of this machine" in _one_line_error(res)
