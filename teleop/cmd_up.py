@@ -20,6 +20,7 @@ import argparse
 import contextlib
 import importlib
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -35,7 +36,7 @@ STOP_ORDER = (("master", "slave", "channel", "dashboard"), ("recorder",), ("rout
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from teleop.rig_args import PORT, POSITIVE, RT_PRIORITY, SPIN_US
+    from teleop.rig_args import PORT, POSITIVE, RT_PRIORITY, SPIN_US, number
 
     p.add_argument(
         "scenario",
@@ -76,7 +77,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--spin-us", type=SPIN_US, metavar="US", help="the sites' spin before each deadline (default 50)")
     p.add_argument(
         "--start-timeout",
-        type=float,
+        type=number(1.0, 3600.0),
         default=90.0,
         metavar="S",
         help="how long the processes may take to come up (default 90: a cold numba cache)",
@@ -112,6 +113,22 @@ class Child:
         if self.proc is not None and self.poll() is None:
             with contextlib.suppress(ProcessLookupError):
                 self.proc.send_signal(sig)
+
+
+_HOST_PORT = re.compile(r"^[a-z]+/(\[[0-9a-fA-F:.]+\]|[^/:\[\]]+):(\d{1,5})$")
+
+
+def _check_endpoints(args: argparse.Namespace, router_ep: str) -> None:
+    """--router / --router-listen must be <protocol>/<host>:<port> (up waits for that port), and the
+    zenoh configuration (with --zenoh-config) must load: one line, exit 2, nothing started."""
+    from shared.bus import make_config
+    from teleop.errors import UserError
+
+    flag = "--router" if args.router else "--router-listen"
+    m = _HOST_PORT.match(router_ep)
+    if not m or not 0 < int(m.group(2)) < 65536:
+        raise UserError(f"{flag} {router_ep!r}: expected <protocol>/<host>:<port>, e.g. tcp/127.0.0.1:7447")
+    make_config(argparse.Namespace(mode="client", connect=[router_ep], listen=[], zenoh_config=args.zenoh_config))
 
 
 def _wait_port(endpoint: str, timeout_s: float, child: Child) -> bool:
@@ -159,6 +176,7 @@ def run(args: argparse.Namespace) -> int:
     common = ["--rig", rig] + (["--zenoh-config", args.zenoh_config] if args.zenoh_config else [])
     sets = [f"--set={x}" for x in args.set]
     router_ep = args.router or args.router_listen or free_endpoint()
+    _check_endpoints(args, router_ep)  # and the --zenoh-config file: before any process starts
     # The master starts seconds after the others: it listens on a port the kernel picks when it opens
     # (a port chosen now could be taken by then) and connects to everyone; nobody needs its address.
     ep = {r: free_endpoint() for r in ("channel", "slave", "recorder")} | {"master": "tcp/127.0.0.1:0"}
@@ -204,8 +222,8 @@ def run(args: argparse.Namespace) -> int:
             if not _wait_port(router_ep, 15.0, r):
                 failed.append("router")
                 raise _Abort(f"the router did not come up on {router_ep}")
-        say("up", f"router {router_ep} (connect other tools here, e.g. teleop dashboard --connect {router_ep})")
         session, alive = _watch(router_ep, rig, args.zenoh_config)
+        say("up", f"router {router_ep} (connect other tools here, e.g. teleop dashboard --connect {router_ep})")
         for role in ("recorder", "channel", "slave", "dashboard"):
             if role in children:
                 children[role].start()
@@ -267,10 +285,14 @@ def _watch(router_ep: str, rig: str, zenoh_config: str | None) -> tuple[Any, set
     """A client session that tracks the rig's liveliness tokens (``teleop/<rig>/alive/<role>``)."""
     import zenoh
 
-    from shared.bus import make_config
+    from shared.bus import make_config, zenoh_message
+    from teleop.errors import UserError
 
     ns = argparse.Namespace(mode="client", connect=[router_ep], listen=[], zenoh_config=zenoh_config)
-    session = zenoh.open(make_config(ns))
+    try:
+        session = zenoh.open(make_config(ns))
+    except zenoh.ZError as e:
+        raise UserError(f"cannot reach the router {router_ep}: {zenoh_message(e)}") from None
     alive: set[str] = set()
 
     def on_token(sample: Any) -> None:

@@ -191,3 +191,20 @@ def test_dashboard_on_an_address_of_another_machine_is_an_error_not_a_hang() -> 
     sent) for ever, ignoring --duration and SIGTERM."""
     res = teleop("dashboard", "--host", "192.0.2.1", "--duration", "2", "--connect", "tcp/127.0.0.1:1", timeout=60)
     assert "not an address of this machine" in _one_line_error(res)
+
+
+@pytest.mark.parametrize(
+    ("flags", "says"),
+    [
+        (["--router", "tcp/127.0.0.1:1"], "cannot reach the router"),  # was a zenoh traceback
+        (["--router-listen", "bogus"], "expected <protocol>/<host>:<port>"),  # was an IndexError
+        (["--zenoh-config", "missing.json5"], "no such file"),  # was found by the router, after starting it
+        (["--start-timeout", "0"], "--start-timeout"),  # killed the children mid-import
+        (["--start-timeout", "nan"], "--start-timeout"),
+    ],
+)
+def test_up_checks_its_options_before_starting_anything(tmp_path: Path, flags: list[str], says: str) -> None:
+    res = teleop("up", "--no-dashboard", "--duration", "2", "--log", str(tmp_path / "x.mcap"), *flags, timeout=60)
+    err = res.stderr.strip().splitlines()
+    assert res.returncode == 2 and "Traceback" not in res.stderr and says in err[-1], res.stderr
+    assert not any(ln.startswith("[router]") for ln in err), res.stderr
