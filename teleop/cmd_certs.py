@@ -57,6 +57,12 @@ def run(args: argparse.Namespace) -> int:
     for ep in args.listen or ():
         if not ep.startswith("tls/"):
             raise UserError(f"--listen {ep}: the secure router listens on tls/HOST:PORT only")
+    from shared.bus import check_rig
+
+    for rig in args.rig or ():
+        check_rig(rig)  # the access control would cover a rig no process accepts
+    if args.mount is not None and not args.mount.startswith("/"):
+        raise UserError(f"--mount {args.mount}: must be an absolute path (where the processes see DIR)")
     try:
         b = write_bundle(
             out,
@@ -70,9 +76,10 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"cannot write {out}: {e}") from e
     print(f"wrote the secure-bus bundle to {b.out_dir} (keep it out of version control)")
     print(f"  router      teleop router --zenoh-config {b.router_config}   (or zenohd -c)")
+    port = (args.listen or ("tls/0.0.0.0:7447",))[0].rpartition(":")[2]
     for role, path in b.client_configs.items():
         print(
             f"  {role:<11} teleop {'record' if role == 'recorder' else role} --mode client "
-            f"--connect tls/<router>:7447 --zenoh-config {path}"
+            f"--connect tls/<router>:{port} --zenoh-config {path}"
         )
     return 0

@@ -208,3 +208,9 @@ def test_up_checks_its_options_before_starting_anything(tmp_path: Path, flags: l
     err = res.stderr.strip().splitlines()
     assert res.returncode == 2 and "Traceback" not in res.stderr and says in err[-1], res.stderr
     assert not any(ln.startswith("[router]") for ln in err), res.stderr
+
+
+def test_certs_refuses_a_rig_name_no_process_accepts_and_a_relative_mount(tmp_path: Path) -> None:
+    assert "--rig" in _one_line_error(teleop("certs", "--out", str(tmp_path / "a"), "--rig", "a/b"))
+    assert "--mount" in _one_line_error(teleop("certs", "--out", str(tmp_path / "b"), "--mount", "rel/dir"))
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()  # nothing written
