@@ -244,6 +244,7 @@ def run(args: argparse.Namespace) -> int:
             k = max(h + 1, ticker.current_tick())  # a relay that fell behind just carries on
         with lock:
             core.settle()
+            final = core.stats(ticker.current_tick() * dt)
             summary = {
                 "delivered": core.delivered,
                 "dropped": core.dropped,
@@ -253,6 +254,7 @@ def run(args: argparse.Namespace) -> int:
                 "in_flight": len(core.heap),
                 "energy": core.energy,
             }
+        stats_pub.put(encode(final))  # a log's last stats then hold the run's totals
         events.emit(ticker.current_tick() * dt, "stopped", summary)
         return 0
     finally:

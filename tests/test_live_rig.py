@@ -69,6 +69,10 @@ def test_up_agrees_with_sim(tmp_path: Path) -> None:
         # Waves as the recorder heard them (it can lose a few under overload: zenoh drops, never blocks).
         waves = payloads(log, f"teleop/{name}/{site}/wave")
         assert seq_gaps(waves) <= skipped[site] + 0.02 * len(waves), site
+    # The relay's last stats are its final totals (inspect reads them; they were 1/1000 short).
+    relay_end = events(log, name, "channel", "stopped")[-1]["detail"]
+    last_stats = payloads(log, f"teleop/{name}/channel/stats")[-1]
+    assert (last_stats["delivered"], last_stats["dropped"]) == (relay_end["delivered"], relay_end["dropped"])
     agreement = sim_agreement(log, name, [], duration)
     print("sim vs live:", agreement, "skipped:", skipped)
     assert_agrees(agreement)
