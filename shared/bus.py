@@ -286,8 +286,11 @@ class RingQueryable:
 
 
 def say(role: str, msg: str) -> None:
-    """One status line on stderr (``teleop up`` shows its children's lines as they come)."""
-    print(f"[{role}] {msg}", file=sys.stderr, flush=True)
+    """One status line on stderr (``teleop up`` shows its children's lines as they come). One write
+    of the whole line: print() writes the text and its newline separately, and the children of
+    ``up`` share one stderr, so two lines could interleave."""
+    sys.stderr.write(f"[{role}] {msg}\n")
+    sys.stderr.flush()
 
 
 class Events:

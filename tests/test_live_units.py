@@ -386,3 +386,23 @@ def test_free_ports_are_never_handed_out_twice() -> None:
     ports = [free_port() for _ in range(300)]
     assert len(set(ports)) == len(ports)
     assert all(1024 <= p < _ephemeral_low() for p in ports)
+
+
+def test_a_status_line_is_one_write(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The children of ``up`` share one stderr: a line written in two pieces (print writes the text,
+    then its newline) could be split by another process's line."""
+    import io
+    import sys
+
+    from shared.bus import say
+
+    writes: list[str] = []
+
+    class Spy(io.StringIO):
+        def write(self, s: str) -> int:
+            writes.append(s)
+            return len(s)
+
+    monkeypatch.setattr(sys, "stderr", Spy())
+    say("master", "peer ok")
+    assert writes == ["[master] peer ok\n"]
