@@ -208,5 +208,5 @@ def run(args: argparse.Namespace) -> int:
     if only == []:
         raise UserError(f"--only {args.only!r}: names no figure")
     paths = make_figures(args.out, only, quick=args.quick, dpi=args.dpi, echo=print)
-    print(f"{len(paths)} figures in {args.out}  ({time.perf_counter() - t0:.1f} s)")
+    print(f"{len(paths)} figure{'' if len(paths) == 1 else 's'} in {args.out}  ({time.perf_counter() - t0:.1f} s)")
     return 0

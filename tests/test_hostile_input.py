@@ -214,3 +214,8 @@ def test_certs_refuses_a_rig_name_no_process_accepts_and_a_relative_mount(tmp_pa
     assert "--rig" in _one_line_error(teleop("certs", "--out", str(tmp_path / "a"), "--rig", "a/b"))
     assert "--mount" in _one_line_error(teleop("certs", "--out", str(tmp_path / "b"), "--mount", "rel/dir"))
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()  # nothing written
+
+
+def test_a_missing_scenario_lists_the_shipped_ones() -> None:
+    err = _one_line_error(teleop("sim", "paper_loss2.toml"))  # a shipped name with .toml, not a file here
+    assert "no such scenario file" in err and "paper_loss2, sim_loss2" in err
