@@ -15,6 +15,9 @@ if [ ! -x .venv/bin/python ]; then
   "$py" -m venv .venv
 fi
 stamp=.venv/.teleop-installed-$dev
+if [ $dev = 0 ] && [ -f .venv/.teleop-installed-1 ] && [ ! pyproject.toml -nt .venv/.teleop-installed-1 ]; then
+  stamp=.venv/.teleop-installed-1  # the --dev install holds the runtime one
+fi
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   .venv/bin/python -m pip install -q --upgrade pip
   if [ $dev = 1 ]; then
