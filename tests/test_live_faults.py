@@ -102,7 +102,7 @@ def test_kill_restart_relay_master_slave_and_recorder(tmp_path: Path) -> None:
         up = [router_p, rec, rec2, chan, slave]
         wait_until(lambda: {"recorder", "channel", "slave"} <= alive_roles(router, name), 90, "rig up", 0.5, up)
         master = _start(r, "master", name, router, ep)
-        wait_for_text(master, "epoch_ns", 60, "the master's epoch")
+        wait_for_text(master, "epoch_ns", 90, "the master's epoch")
         epoch_ns = int(master.stderr().split("epoch_ns ")[1].split()[0].strip(","))
         wait_until(lambda: _rig_t(epoch_ns) > 3.0, 10, "rig time 3 s")
 

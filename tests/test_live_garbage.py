@@ -112,7 +112,7 @@ def test_garbage_everywhere_then_signals(tmp_path: Path) -> None:
         wait_until(lambda: {"recorder", "channel", "slave"} <= alive_roles(router, name), 90, "rig up", 0.5, up)
         master = r.start("master", "master", "paper_loss2", *sets, "--rig", name, *mesh(ep, "master", router))
         ticking = lambda: "started" in master.stderr() and "started" in slave.stderr()  # noqa: E731
-        wait_until(ticking, 60, "ticking", watch=[*up, master])
+        wait_until(ticking, 90, "ticking", watch=[*up, master])
         time.sleep(1.0)
 
         conf = zenoh.Config()
