@@ -185,7 +185,14 @@ def free_port(host: str = "127.0.0.1") -> int:
             return port
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:  # crowded: let the kernel choose
         sock.bind((host, 0))
-        return int(sock.getsockname()[1])
+        port = int(sock.getsockname()[1])
+    _HANDED_OUT.add(port)
+    return port
+
+
+def reserve_port(port: int) -> None:
+    """A port chosen elsewhere (a user's ``--router-listen``): :func:`free_port` never returns it."""
+    _HANDED_OUT.add(port)
 
 
 def send_time_ns(attachment: zenoh.ZBytes | None) -> int | None:
@@ -289,6 +296,8 @@ def say(role: str, msg: str) -> None:
     """One status line on stderr (``teleop up`` shows its children's lines as they come). One write
     of the whole line: print() writes the text and its newline separately, and the children of
     ``up`` share one stderr, so two lines could interleave."""
+    if sys.stderr is None:  # started with stderr closed (2>&-): nowhere to say it
+        return
     sys.stderr.write(f"[{role}] {msg}\n")
     sys.stderr.flush()
 

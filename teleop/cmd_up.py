@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from teleop.cli import PARENT_ENV
-from teleop.errors import check_writable
+from teleop.errors import check_not_input, check_writable
 
 STOP_ORDER = (("master", "slave", "channel", "dashboard"), ("recorder",), ("router",))
 
@@ -115,7 +115,12 @@ class Child:
                 self.proc.send_signal(sig)
 
 
-_HOST_PORT = re.compile(r"^[a-z]+/(\[[0-9a-fA-F:.]+\]|[^/:\[\]]+):(\d{1,5})$")
+_HOST_PORT = re.compile(r"^[A-Za-z0-9-]+/(\[[0-9a-fA-F:.]+(%[^\]]+)?\]|[^/:\[\]]+):(\d{1,5})$")
+
+
+def _locator(endpoint: str) -> str:
+    """The endpoint without its ``?metadata`` and ``#config`` parts (``tcp/h:7447#iface=lo``)."""
+    return re.split(r"[?#]", endpoint, maxsplit=1)[0]
 
 
 def _check_endpoints(args: argparse.Namespace, router_ep: str) -> None:
@@ -125,8 +130,8 @@ def _check_endpoints(args: argparse.Namespace, router_ep: str) -> None:
     from teleop.errors import UserError
 
     flag = "--router" if args.router else "--router-listen"
-    m = _HOST_PORT.match(router_ep)
-    if not m or not 0 < int(m.group(2)) < 65536:
+    m = _HOST_PORT.match(_locator(router_ep))
+    if not m or not 0 < int(m.group(3)) < 65536:
         raise UserError(f"{flag} {router_ep!r}: expected <protocol>/<host>:<port>, e.g. tcp/127.0.0.1:7447")
     make_config(argparse.Namespace(mode="client", connect=[router_ep], listen=[], zenoh_config=args.zenoh_config))
 
@@ -134,7 +139,7 @@ def _check_endpoints(args: argparse.Namespace, router_ep: str) -> None:
 def _wait_port(endpoint: str, timeout_s: float, child: Child) -> bool:
     import socket
 
-    host, _, port = endpoint.split("/", 1)[1].rpartition(":")
+    host, _, port = _locator(endpoint).split("/", 1)[1].rpartition(":")
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if child.poll() is not None:
@@ -169,6 +174,7 @@ def run(args: argparse.Namespace) -> int:
     s = load_scenario(scen, list(args.set))  # validate once here: a bad file is one line, exit 2
     log = Path(args.log) if args.log else Path("runs") / f"{rig}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
     check_writable(log, "--log")  # before any process starts
+    check_not_input(log, "--log", [scen, *([Path(s.base_dir) / s.operator.file] if s.operator.file else [])])
     dashboard = not args.no_dashboard and "dashboard" in COMMANDS
     stop = StopFlag()
 
@@ -177,6 +183,10 @@ def run(args: argparse.Namespace) -> int:
     sets = [f"--set={x}" for x in args.set]
     router_ep = args.router or args.router_listen or free_endpoint()
     _check_endpoints(args, router_ep)  # and the --zenoh-config file: before any process starts
+    if args.router_listen:
+        from shared.bus import reserve_port
+
+        reserve_port(int(_locator(router_ep).rpartition(":")[2]))  # the others' ports must differ
     # The master starts seconds after the others: it listens on a port the kernel picks when it opens
     # (a port chosen now could be taken by then) and connects to everyone; nobody needs its address.
     ep = {r: free_endpoint() for r in ("channel", "slave", "recorder")} | {"master": "tcp/127.0.0.1:0"}
@@ -266,14 +276,14 @@ def run(args: argparse.Namespace) -> int:
         _stop_all(children, say, signal.SIGINT if started else signal.SIGTERM)
     # Stopped by the user while children were still starting: a child signalled before it had set up
     # its handlers (still in its interpreter's start-up) dies of the signal; that is a stop too.
-    clean = {0, None} | ({128 + signal.SIGINT, 128 + signal.SIGTERM} if stop else set())
+    clean = {0, None} | ({128 + signal.SIGINT, 128 + signal.SIGTERM} if stop and not started else set())
     for c in children.values():
         if c.rc not in clean and c.role not in failed:
             failed.append(c.role)
     if failed:
         say("up", "failed: " + ", ".join(f"{r} (status {children[r].rc})" for r in failed))
         return 1
-    say("up", f"done; log {log}")
+    say("up", f"done; log {log}" if log.exists() else "done; no log written (stopped before the recorder was up)")
     return 0
 
 

@@ -34,6 +34,9 @@ def check_writable(path: str | Path, what: str) -> Path:
             p.unlink()
     except OSError as e:
         raise UserError(f"{what} {p}: cannot write: {e.strerror or e}") from None
+    folder = Path(os.path.realpath(p)).parent
+    if not os.access(folder, os.W_OK | os.X_OK):  # (a file is replaced via a new one beside it)
+        raise UserError(f"{what} {p}: cannot write in {folder}: permission denied")
     return p
 
 
@@ -49,10 +52,13 @@ def check_not_input(out: str | Path, what: str, inputs: list[str | Path]) -> Non
 def write_replacing(dst: str | Path, what: str, write: Callable[[Path], T]) -> T:
     """``write(part)`` into a hidden file beside ``dst``, then rename it onto ``dst``: a failed write
     (disk full, killed) leaves an existing ``dst`` as it was. An OSError is a one-line UserError."""
-    d = Path(dst)
+    d = Path(os.path.realpath(dst))  # through a symlink: the file it points to is the one replaced
     part = d.with_name(f".{d.name}.part")
     try:
+        mode = d.stat().st_mode & 0o7777 if d.exists() else None
         out = write(part)
+        if mode is not None:
+            os.chmod(part, mode)  # the old file's permissions, not the umask's
         os.replace(part, d)
     except OSError as e:
         part.unlink(missing_ok=True)

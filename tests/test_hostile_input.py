@@ -219,3 +219,56 @@ def test_certs_refuses_a_rig_name_no_process_accepts_and_a_relative_mount(tmp_pa
 def test_a_missing_scenario_lists_the_shipped_ones() -> None:
     err = _one_line_error(teleop("sim", "paper_loss2.toml"))  # a shipped name with .toml, not a file here
     assert "no such scenario file" in err and "paper_loss2, sim_loss2" in err
+
+
+def test_up_never_records_over_its_own_scenario(tmp_path: Path) -> None:
+    scen = tmp_path / "my.toml"
+    scen.write_bytes(scenario_path("paper_loss2").read_bytes())
+    before = scen.read_bytes()
+    res = teleop("up", str(scen), "--log", str(scen), "--duration", "2", "--no-dashboard", timeout=60)
+    assert res.returncode == 2 and "is an input of this run" in res.stderr, res.stderr
+    assert scen.read_bytes() == before  # the recorder had turned it into an MCAP file
+
+
+@pytest.mark.parametrize(
+    "ep", ["tcp/127.0.0.1:7447#iface=lo", "tcp/127.0.0.1:7447?prio=1-7", "tcp/[fe80::1%lo]:7447", "tcp/localhost:7447"]
+)
+def test_router_endpoints_with_metadata_or_scope_are_accepted(ep: str) -> None:
+    import argparse
+
+    from teleop.cmd_up import _check_endpoints
+
+    _check_endpoints(argparse.Namespace(router=ep, router_listen=None, zenoh_config=None), ep)
+
+
+def test_replacing_a_log_writes_through_a_symlink_and_keeps_its_mode(tmp_path: Path) -> None:
+    (tmp_path / "real").mkdir()
+    target = tmp_path / "real" / "target.mcap"
+    target.write_bytes(b"old")
+    target.chmod(0o640)
+    link = tmp_path / "link.mcap"
+    link.symlink_to(target)
+    write_replacing(link, "--log", lambda part: part.write_bytes(b"new"))
+    assert link.is_symlink() and target.read_bytes() == b"new" and (target.stat().st_mode & 0o777) == 0o640
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root may write in any directory")
+def test_an_existing_output_in_a_read_only_directory_is_refused_first(tmp_path: Path) -> None:
+    d = tmp_path / "ro"
+    d.mkdir()
+    (d / "run.mcap").write_bytes(b"old")
+    d.chmod(0o555)
+    try:
+        with pytest.raises(UserError, match="cannot write in"):
+            check_writable(d / "run.mcap", "--log")
+    finally:
+        d.chmod(0o755)
+
+
+def test_say_with_stderr_closed(monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+
+    from shared.bus import say
+
+    monkeypatch.setattr(sys, "stderr", None)
+    say("x", "nowhere to go")  # (started with 2>&-): no AttributeError

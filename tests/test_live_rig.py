@@ -204,3 +204,5 @@ def test_ctrl_c_while_up_is_starting_is_a_clean_stop(tmp_path: Path, after_s: fl
         err = up.stderr()
     assert rc == 0, err
     assert "failed" not in err and "Traceback" not in err and "all processes are up" not in err, err
+    log = tmp_path / "cc.mcap"
+    assert ("done; log" in err) == log.exists() and ("no log written" in err) == (not log.exists()), err
