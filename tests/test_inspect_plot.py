@@ -300,24 +300,31 @@ def test_logdata_columns(logs: dict[str, Any]) -> None:
     assert ts is not None and math.isclose(float(ts.num("L").min()), 1.0)  # drop mode: delivered unscaled
 
 
+def _live_log_plus(tmp_path: Path, name: str, extra: list[tuple[str, dict[str, Any]]]) -> Path:
+    """A live-shaped log of rig ``demo`` with ``extra`` (topic name, payload) messages appended."""
+    src = tmp_path / "live.mcap"
+    live_log(src)
+    out = tmp_path / name
+    top = topics("demo")
+    ns = 1_700_000_000_500_000_000
+    with LogWriter(out) as w:
+        _copy(src, w)
+        for i, (topic, msg) in enumerate(extra):
+            w.write(top[topic], encode(msg), ns + i, ns + i)
+    return out
+
+
 def test_odd_values_on_the_bus_do_not_break_inspect_or_plot(tmp_path: Path) -> None:
     """The recorder writes any JSON object it hears, so a live log may hold a state with t a string, q
     null, ragged or a dict, or stats with a string energy (a stray put): inspect and plot read the
     rest, the odd values as NaN, and do not crash."""
-    src = tmp_path / "live.mcap"
-    live_log(src)
-    odd = tmp_path / "odd.mcap"
-    top = topics("demo")
-    ns = 1_700_000_000_500_000_000
-    with LogWriter(odd) as w:
-        _copy(src, w)
-        odd_fields: list[dict[str, Any]] = [
-            {"t": "abc"}, {"q": None}, {"q": [1.0, 2.0]}, {"q": {"a": 1}}, {"q": [[1]]}, {"t": 1e999}, {"seq": 1.5}
-        ]  # fmt: skip
-        for i, bad in enumerate(odd_fields):
-            state: dict[str, Any] = {"seq": 500 + i, "t": 0.5, "q": [0.0], "late_us": 1.0}
-            w.write(top["master/state"], encode(state | bad), ns, ns)
-        w.write(top["channel/stats"], encode({"t": 0.5, "energy": "x", "delivered": None}), ns, ns)
+    odd_fields: list[dict[str, Any]] = [
+        {"t": "abc"}, {"q": None}, {"q": [1.0, 2.0]}, {"q": {"a": 1}}, {"q": [[1]]}, {"t": 1e999}, {"seq": 1.5}
+    ]  # fmt: skip
+    state: dict[str, Any] = {"t": 0.5, "q": [0.0], "late_us": 1.0}
+    extra = [("master/state", state | {"seq": 500 + i} | bad) for i, bad in enumerate(odd_fields)]
+    extra.append(("channel/stats", {"t": 0.5, "energy": "x", "delivered": None}))
+    odd = _live_log_plus(tmp_path, "odd.mcap", extra)
     out = ok("inspect", str(odd))
     assert "demo" in out
     r = teleop("plot", str(odd), "-o", str(tmp_path / "odd.png"))
@@ -349,16 +356,11 @@ def test_recover_never_touches_its_input_or_a_half_written_output(logs: dict[str
 def test_plot_of_values_near_the_float_limit_is_a_one_line_error(tmp_path: Path) -> None:
     """Finite but huge values (a state with q = ±1e308, a wave of 1e308) made matplotlib raise
     (arange length, singular matrix) through ``teleop plot``: a one-line error, the old PNG kept."""
-    src = tmp_path / "live.mcap"
-    live_log(src)
-    odd = tmp_path / "huge.mcap"
-    top = topics("demo")
-    ns = 1_700_000_000_500_000_000
-    with LogWriter(odd) as w:
-        _copy(src, w)
-        for i, q in enumerate((1e308, -1e308)):
-            state: dict[str, Any] = {"seq": 900 + i, "t": 0.9 + i * 1e-3, "q": [q], "late_us": 1.0}
-            w.write(top["master/state"], encode(state), ns + i, ns + i)
+    huge = [
+        ("master/state", {"seq": 900 + i, "t": 0.9 + i * 1e-3, "q": [q], "late_us": 1.0})
+        for i, q in enumerate((1e308, -1e308))
+    ]
+    odd = _live_log_plus(tmp_path, "huge.mcap", huge)
     png = tmp_path / "huge.png"
     png.write_bytes(b"an older plot")
     r = teleop("plot", str(odd), "-o", str(png))
