@@ -25,10 +25,7 @@ def run(args: argparse.Namespace) -> int:
         if f.read(8) != b"\x89MCAP0\r\n":
             raise UserError(f"{src}: not an MCAP file")
     check_writable(dst, "-o")
-    try:
-        rep = recover(src, dst)
-    except OSError as e:
-        raise UserError(f"-o {dst}: cannot write: {e.strerror or e}") from None
+    rep = recover(src, dst)  # (an OSError writing it is a UserError already)
     state = "complete (nothing was lost)" if rep.complete else f"truncated ({rep.stopped_at})"
     print(f"source          {src}: {state}")
     print(f"recovered       {rep.messages} messages on {rep.channels} channels from {rep.chunks} chunks")

@@ -16,7 +16,6 @@ metadata) chunk by chunk, stops at the first truncated or corrupt one, and write
 
 from __future__ import annotations
 
-import os
 import time
 from collections import Counter
 from collections.abc import Iterable
@@ -32,7 +31,7 @@ from mcap.writer import CompressionType, Writer
 from shared.bus import send_time_ns
 from shared.epoch import parse_epoch
 from shared.mcaplog import PROFILE, LogWriter
-from teleop.errors import UserError
+from teleop.errors import UserError, write_replacing
 
 __all__ = ["Recorder", "RecoverReport", "recover"]
 
@@ -105,17 +104,15 @@ def recover(src: str | Path, dst: str | Path) -> RecoverReport:
     It is written next to ``dst`` and renamed over it when complete: an existing ``dst`` (even one that
     is ``src`` under another name, a hard link) is untouched until then, and stays so if not a single
     message could be read from a broken ``src`` (UserError)."""
-    dst = Path(dst)
-    part = dst.with_name(f".{dst.name}.part")
-    try:
+
+    def into(part: Path) -> RecoverReport:
         rep = _recover(src, part)
         if rep.messages == 0 and not rep.complete:  # garbage after the magic: keep what dst holds
             why = rep.stopped_at or "no records"
             raise UserError(f"{src}: no message could be recovered ({why}); {dst} not written")
-        os.replace(part, dst)
-    finally:
-        part.unlink(missing_ok=True)
-    return rep
+        return rep
+
+    return write_replacing(dst, "-o", into)
 
 
 def _recover(src: str | Path, dst: Path) -> RecoverReport:
