@@ -180,6 +180,11 @@ class Scenario:
     def n_joints(self) -> int:
         return self.master.robot.n_joints
 
+    @property
+    def input_files(self) -> list[Path]:
+        """The files the scenario reads besides itself: the operator's trace, if any."""
+        return [Path(self.base_dir) / self.operator.file] if self.operator.file else []
+
 
 # ---------------------------------------------------------------- parsing helpers
 

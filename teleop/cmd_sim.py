@@ -51,8 +51,7 @@ def run(args: argparse.Namespace) -> int:
     check_memory(s, bool(args.log))
     if args.log:
         check_writable(args.log, "--log")  # before the run, not after it
-        trace = [Path(s.base_dir) / s.operator.file] if s.operator.file else []
-        check_not_input(args.log, "--log", [src, *trace])
+        check_not_input(args.log, "--log", [src, *s.input_files])
     t0 = time.perf_counter()
     res = simulate(s, live_rules=args.live_rules)
     t_sim = time.perf_counter() - t0

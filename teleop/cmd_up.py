@@ -123,9 +123,10 @@ def _locator(endpoint: str) -> str:
     return re.split(r"[?#]", endpoint, maxsplit=1)[0]
 
 
-def _check_endpoints(args: argparse.Namespace, router_ep: str) -> None:
+def _check_endpoints(args: argparse.Namespace, router_ep: str) -> int:
     """--router / --router-listen must be <protocol>/<host>:<port> (up waits for that port), and the
-    zenoh configuration (with --zenoh-config) must load: one line, exit 2, nothing started."""
+    zenoh configuration (with --zenoh-config) must load: one line, exit 2, nothing started. Returns
+    the router's port."""
     from shared.bus import make_config
     from teleop.errors import UserError
 
@@ -134,6 +135,7 @@ def _check_endpoints(args: argparse.Namespace, router_ep: str) -> None:
     if not m or not 0 < int(m.group(3)) < 65536:
         raise UserError(f"{flag} {router_ep!r}: expected <protocol>/<host>:<port>, e.g. tcp/127.0.0.1:7447")
     make_config(argparse.Namespace(mode="client", connect=[router_ep], listen=[], zenoh_config=args.zenoh_config))
+    return int(m.group(3))
 
 
 def _wait_port(endpoint: str, timeout_s: float, child: Child) -> bool:
@@ -174,7 +176,7 @@ def run(args: argparse.Namespace) -> int:
     s = load_scenario(scen, list(args.set))  # validate once here: a bad file is one line, exit 2
     log = Path(args.log) if args.log else Path("runs") / f"{rig}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
     check_writable(log, "--log")  # before any process starts
-    check_not_input(log, "--log", [scen, *([Path(s.base_dir) / s.operator.file] if s.operator.file else [])])
+    check_not_input(log, "--log", [scen, *s.input_files])
     dashboard = not args.no_dashboard and "dashboard" in COMMANDS
     stop = StopFlag()
 
@@ -182,11 +184,11 @@ def run(args: argparse.Namespace) -> int:
     common = ["--rig", rig] + (["--zenoh-config", args.zenoh_config] if args.zenoh_config else [])
     sets = [f"--set={x}" for x in args.set]
     router_ep = args.router or args.router_listen or free_endpoint()
-    _check_endpoints(args, router_ep)  # and the --zenoh-config file: before any process starts
+    router_port = _check_endpoints(args, router_ep)  # and the --zenoh-config file: before anything starts
     if args.router_listen:
         from shared.bus import reserve_port
 
-        reserve_port(int(_locator(router_ep).rpartition(":")[2]))  # the others' ports must differ
+        reserve_port(router_port)  # the others' ports must differ
     # The master starts seconds after the others: it listens on a port the kernel picks when it opens
     # (a port chosen now could be taken by then) and connects to everyone; nobody needs its address.
     ep = {r: free_endpoint() for r in ("channel", "slave", "recorder")} | {"master": "tcp/127.0.0.1:0"}
