@@ -65,6 +65,7 @@ METRICS: dict[str, tuple[str, str, bool]] = {
     "mass_log.write_s": ("s", "1-DOF + full log: write MCAP", False),
     "mass_log.total_s": ("s", "1-DOF + full log: total", False),
     "mass_log.steps_per_s": ("steps/s", "1-DOF + full log", True),
+    "mass_log.sliced_encode_write_s": ("s", "1-DOF + full log: encode + write in slices (write_log)", False),
     "mass_log.messages": ("msgs", "messages in the log", True),
     "mass_log.file_mb": ("MB", "log file size", False),
     "stream_log.write_s": ("s", "per-message writer (encode + write)", False),
@@ -189,6 +190,10 @@ def measure_once(duration_s: float, tmp: Path, stream: bool, cli: bool) -> dict[
         t2 = time.perf_counter()
         simlog.write_log(res, path)
         t3 = time.perf_counter() - (t2 - t1)  # minus the encoding it repeated
+    if hasattr(simlog, "SLICE_TICKS"):  # what `teleop sim --log` runs: encode and write a slice at a time
+        t4 = time.perf_counter()
+        simlog.write_log(res, path)
+        out["mass_log.sliced_encode_write_s"] = time.perf_counter() - t4
     out["mass_log.simulate_s"] = t1 - t0
     out["mass_log.encode_s"] = t2 - t1
     out["mass_log.write_s"] = t3 - t2

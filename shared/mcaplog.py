@@ -8,11 +8,12 @@ Two writers, one file format:
 
 - :class:`LogWriter` writes one message at a time through mcap's ``Writer`` (≈ 10 µs a message):
   what the live recorder needs.
-- :func:`write_bulk` writes a whole log at once (the offline simulator's): it packs the message
-  records of a chunk with numpy and one ``bytes.join``, builds the per-channel message indexes as
-  arrays, and compresses chunks on a second thread while the next one is packed. It lays the file out
-  exactly as :class:`LogWriter` would for the same messages (same chunks, indexes, statistics and
-  summary), so the two are interchangeable for every reader.
+- :class:`BulkWriter` (and :func:`write_bulk`, its one-batch form) writes a log in large batches
+  (the offline simulator's): it packs the message records of a chunk with numpy and one
+  ``bytes.join``, builds the per-channel message indexes as arrays, and compresses chunks on a second
+  thread while the next one is packed. It lays the file out exactly as :class:`LogWriter` would for
+  the same messages (same chunks, indexes, statistics and summary), however the messages are split
+  into batches, so the two are interchangeable for every reader.
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ from numpy.typing import NDArray
 
 from shared.messages import schema_bytes
 
-__all__ = ["LogWriter", "iter_json", "read_topics", "write_bulk"]
+__all__ = ["BulkWriter", "LogWriter", "iter_json", "read_topics", "write_bulk"]
 
 PROFILE = "teleop"
 LIBRARY = "teleop"
@@ -209,6 +210,196 @@ def _compress(data: bytes) -> tuple[bytes, int]:
     return zstandard.compress(data), zlib.crc32(data)
 
 
+class BulkWriter:
+    """A log written in batches of messages: each batch in file order, the batches one after the
+    other. It is what :func:`write_bulk` does for one batch; the simulator adds its log in slices of
+    ticks so that a long run never holds its whole encoded log in memory.
+
+    Chunks are cut by :class:`LogWriter`'s rule across batches (the messages after the last closed
+    chunk are held back for the next batch), sequences and statistics run on across them: how a log
+    is split into batches does not change a byte of the file. Memory: the batch being added, at most
+    one chunk held back, and one chunk being compressed on a second thread while the next is packed.
+    """
+
+    def __init__(
+        self, path: str | Path, topics: Sequence[str], chunk_size: int = 1 << 20, metadata: dict[str, str] | None = None
+    ) -> None:
+        self.topics = list(topics)
+        self.chunk_size = chunk_size
+        self.count = 0
+        self._schemas = [
+            Schema(id=i + 1, name=_schema_name(t), encoding="jsonschema", data=schema_bytes(t))
+            for i, t in enumerate(self.topics)
+        ]
+        self._channels = [
+            Channel(id=i + 1, topic=t, message_encoding="json", schema_id=i + 1, metadata={})
+            for i, t in enumerate(self.topics)
+        ]
+        # Writer registers schema then channel for each topic; they open the first chunk.
+        self._first_records = _records(*(r for pair in zip(self._schemas, self._channels, strict=True) for r in pair))
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._next_seq = np.zeros(len(self.topics), dtype=np.int64)
+        self._counts: dict[int, int] = {}  # channel id → messages, in order of each channel's first message
+        self._t_min = self._t_max = -1
+        self._chunks_started = False
+        empty = np.zeros(0, dtype=np.int64)
+        # Messages after the last closed chunk: channel id, sequence, log, publish, length; payloads.
+        self._held: tuple[NDArray[np.int64], ...] = (empty,) * 5
+        self._held_payloads: list[bytes] = []
+        self._pending: tuple[_Chunk, Future[tuple[bytes, int]]] | None = None
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        self._f: IO[bytes] = open(p, "wb")  # noqa: SIM115 - closed in close()
+        self._pool = ThreadPoolExecutor(max_workers=1)
+        self._closed = False
+        self._f.write(MAGIC)
+        self._f.write(_records(Header(profile=PROFILE, library=LIBRARY)))
+        if metadata:
+            rec = _records(Metadata(name="teleop", metadata=metadata))
+            self._metadata_indexes.append(MetadataIndex(offset=self._f.tell(), length=len(rec), name="teleop"))
+            self._f.write(rec)
+
+    def add(
+        self,
+        channel: NDArray[np.integer[Any]],
+        log_time_ns: NDArray[np.integer[Any]],
+        publish_time_ns: NDArray[np.integer[Any]],
+        payloads: Sequence[bytes],
+    ) -> None:
+        """Messages next in the file: message i goes to ``topics[channel[i]]`` with its times and
+        ``payloads[i]``."""
+        ch = np.asarray(channel, dtype=np.int64)
+        log = np.asarray(log_time_ns, dtype=np.int64)
+        pub = np.asarray(publish_time_ns, dtype=np.int64)
+        n = len(payloads)
+        if not (ch.shape == log.shape == pub.shape == (n,)):
+            raise ValueError("channel, log_time_ns, publish_time_ns and payloads must have one entry per message")
+        if n == 0:
+            return
+        if ch.min() < 0 or ch.max() >= len(self.topics):
+            raise ValueError("channel: index outside topics")
+        if log.min() < 0 or pub.min() < 0:
+            raise ValueError("times must be non-negative nanoseconds")
+        sequence = np.empty(n, dtype=np.int64)
+        for c in range(len(self.topics)):
+            idx = np.flatnonzero(ch == c)
+            sequence[idx] = self._next_seq[c] + np.arange(idx.shape[0])
+            self._next_seq[c] += idx.shape[0]
+        ids, first, counts = np.unique(ch + 1, return_index=True, return_counts=True)
+        for i in np.argsort(first).tolist():
+            cid = int(ids[i])
+            self._counts[cid] = self._counts.get(cid, 0) + int(counts[i])
+        lo_t, hi_t = int(log.min()), int(log.max())
+        self._t_min = lo_t if self._t_min < 0 else min(self._t_min, lo_t)
+        self._t_max = max(self._t_max, hi_t)
+        self.count += n
+
+        lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=n)
+        cols = [np.concatenate((h, x)) for h, x in zip(self._held, (ch + 1, sequence, log, pub, lengths), strict=True)]
+        held_payloads = self._held_payloads + list(payloads) if self._held_payloads else payloads
+        record_size = cols[4] + _MESSAGE_HEAD_BYTES
+        prefix = 0 if self._chunks_started else len(self._first_records)
+        lo = 0
+        for hi in _chunk_ends(record_size, prefix, self.chunk_size):
+            size = int(record_size[lo:hi].sum()) + (prefix if lo == 0 else 0)
+            if size <= self.chunk_size:  # still open: the next batch's messages join it
+                break
+            self._emit_chunk([c[lo:hi] for c in cols], held_payloads[lo:hi])
+            lo = hi
+        self._held = tuple(c[lo:] for c in cols)
+        self._held_payloads = list(held_payloads[lo:])
+
+    def _emit_chunk(self, cols: list[NDArray[np.int64]], payloads: Sequence[bytes]) -> None:
+        """Pack a chunk and hand it to the compressing thread; write the one before it."""
+        channel_id, sequence, log, publish, lengths = cols
+        prefix = b"" if self._chunks_started else self._first_records
+        chunk = _pack_chunk(prefix, channel_id, sequence, log, publish, lengths, payloads)
+        self._chunks_started = True
+        fut = self._pool.submit(_compress, chunk.data)
+        if self._pending is not None:
+            self._write_chunk(self._pending[0], *self._pending[1].result())
+        self._pending = (chunk, fut)
+
+    def _write_chunk(self, chunk: _Chunk, compressed: bytes, crc: int) -> None:
+        """Chunk record (op 0x06), then its message indexes; note its Chunk Index."""
+        f = self._f
+        start = f.tell()
+        f.write(
+            struct.pack(
+                "<BQQQQII",
+                Opcode.CHUNK,
+                8 + 8 + 8 + 4 + 4 + 4 + 8 + len(compressed),
+                chunk.start_ns,
+                chunk.end_ns,
+                len(chunk.data),
+                crc,
+                4,
+            )
+        )
+        f.write(b"zstd" + struct.pack("<Q", len(compressed)))
+        f.write(compressed)
+        chunk_length = f.tell() - start
+        offsets: dict[int, int] = {}
+        pos = f.tell()
+        for cid, rec in chunk.indexes:
+            offsets[cid] = pos
+            pos += len(rec)
+        f.write(b"".join(rec for _, rec in chunk.indexes))
+        self._chunk_indexes.append(
+            ChunkIndex(
+                message_start_time=chunk.start_ns,
+                message_end_time=chunk.end_ns,
+                chunk_start_offset=start,
+                chunk_length=chunk_length,
+                message_index_offsets=offsets,
+                message_index_length=pos - start - chunk_length,
+                compression="zstd",
+                compressed_size=len(compressed),
+                uncompressed_size=len(chunk.data),
+            )
+        )
+
+    def close(self) -> int:
+        """Close the last chunk, write the summary and footer; returns the number of messages."""
+        if self._closed:
+            return self.count
+        self._closed = True
+        try:
+            if self._held_payloads:
+                self._emit_chunk(list(self._held), self._held_payloads)
+            if self._pending is not None:
+                self._write_chunk(self._pending[0], *self._pending[1].result())
+            self._f.write(_records(DataEnd(data_section_crc=0)))
+            stats = Statistics(
+                message_count=self.count,
+                schema_count=len(self._schemas),
+                channel_count=len(self._channels),
+                attachment_count=0,
+                metadata_count=len(self._metadata_indexes),
+                chunk_count=len(self._chunk_indexes),
+                message_start_time=max(self._t_min, 0),
+                message_end_time=max(self._t_max, 0),
+                channel_message_counts=dict(self._counts),
+            )
+            _write_summary(self._f, self._schemas, self._channels, stats, self._chunk_indexes, self._metadata_indexes)
+        finally:
+            self._pool.shutdown()
+            self._f.close()
+        return self.count
+
+    def __enter__(self) -> BulkWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if exc[0] is None:
+            self.close()
+        else:  # an error part-way: no summary over a log that is not whole
+            self._closed = True
+            self._pool.shutdown(cancel_futures=True)
+            self._f.close()
+
+
 def write_bulk(
     path: str | Path,
     topics: Sequence[str],
@@ -228,134 +419,21 @@ def write_bulk(
     ``chunk_size`` uncompressed bytes with their message indexes, then the summary (schemas,
     channels, statistics, chunk, attachment and metadata indexes, summary offsets) and footer.
     """
-    ch = np.asarray(channel, dtype=np.int64)
-    log = np.asarray(log_time_ns, dtype=np.int64)
-    pub = np.asarray(publish_time_ns, dtype=np.int64)
-    n = len(payloads)
-    if not (ch.shape == log.shape == pub.shape == (n,)):
-        raise ValueError("channel, log_time_ns, publish_time_ns and payloads must have one entry per message")
-    if n and (ch.min() < 0 or ch.max() >= len(topics)):
-        raise ValueError("channel: index outside topics")
-    if n and (log.min() < 0 or pub.min() < 0):
-        raise ValueError("times must be non-negative nanoseconds")
-    channel_id = ch + 1
-    sequence = np.empty(n, dtype=np.int64)
-    for c in range(len(topics)):
-        idx = np.flatnonzero(ch == c)
-        sequence[idx] = np.arange(idx.shape[0])
-    lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=n)
-    record_size = lengths + _MESSAGE_HEAD_BYTES
-
-    schemas = [
-        Schema(id=i + 1, name=_schema_name(t), encoding="jsonschema", data=schema_bytes(t))
-        for i, t in enumerate(topics)
-    ]
-    channels = [
-        Channel(id=i + 1, topic=t, message_encoding="json", schema_id=i + 1, metadata={}) for i, t in enumerate(topics)
-    ]
-    # Writer registers schema then channel for each topic; they open the first chunk.
-    first_records = _records(*(r for pair in zip(schemas, channels, strict=True) for r in pair))
-
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    chunk_indexes: list[ChunkIndex] = []
-    with open(p, "wb") as f, ThreadPoolExecutor(max_workers=1) as pool:
-        f.write(MAGIC)
-        f.write(_records(Header(profile=PROFILE, library=LIBRARY)))
-        metadata_indexes: list[MetadataIndex] = []
-        if metadata:
-            rec = _records(Metadata(name="teleop", metadata=metadata))
-            metadata_indexes.append(MetadataIndex(offset=f.tell(), length=len(rec), name="teleop"))
-            f.write(rec)
-
-        def emit(chunk: _Chunk, compressed: bytes, crc: int) -> None:
-            """Chunk record (op 0x06), then its message indexes; note its Chunk Index."""
-            start = f.tell()
-            f.write(
-                struct.pack(
-                    "<BQQQQII",
-                    Opcode.CHUNK,
-                    8 + 8 + 8 + 4 + 4 + 4 + 8 + len(compressed),
-                    chunk.start_ns,
-                    chunk.end_ns,
-                    len(chunk.data),
-                    crc,
-                    4,
-                )
-            )
-            f.write(b"zstd" + struct.pack("<Q", len(compressed)))
-            f.write(compressed)
-            chunk_length = f.tell() - start
-            offsets: dict[int, int] = {}
-            pos = f.tell()
-            for cid, rec in chunk.indexes:
-                offsets[cid] = pos
-                pos += len(rec)
-            f.write(b"".join(rec for _, rec in chunk.indexes))
-            chunk_indexes.append(
-                ChunkIndex(
-                    message_start_time=chunk.start_ns,
-                    message_end_time=chunk.end_ns,
-                    chunk_start_offset=start,
-                    chunk_length=chunk_length,
-                    message_index_offsets=offsets,
-                    message_index_length=pos - start - chunk_length,
-                    compression="zstd",
-                    compressed_size=len(compressed),
-                    uncompressed_size=len(chunk.data),
-                )
-            )
-
-        # Pipeline: chunk k is compressed on the pool while chunk k + 1 is packed.
-        pending: tuple[_Chunk, Future[tuple[bytes, int]]] | None = None
-        lo = 0
-        for hi in _chunk_ends(record_size, len(first_records), chunk_size):
-            chunk = _pack_chunk(
-                first_records if lo == 0 else b"",
-                channel_id[lo:hi],
-                sequence[lo:hi],
-                log[lo:hi],
-                pub[lo:hi],
-                lengths[lo:hi],
-                payloads[lo:hi],
-            )
-            fut = pool.submit(_compress, chunk.data)
-            if pending is not None:
-                emit(pending[0], *pending[1].result())
-            pending = (chunk, fut)
-            lo = hi
-        if pending is not None:
-            emit(pending[0], *pending[1].result())
-
-        f.write(_records(DataEnd(data_section_crc=0)))
-        _write_summary(f, schemas, channels, chunk_indexes, metadata_indexes, channel_id, log)
-    return n
+    with BulkWriter(path, topics, chunk_size=chunk_size, metadata=metadata) as w:
+        w.add(channel, log_time_ns, publish_time_ns, payloads)
+    return w.count
 
 
 def _write_summary(
     f: IO[bytes],
     schemas: list[Schema],
     channels: list[Channel],
+    stats: Statistics,
     chunk_indexes: list[ChunkIndex],
     metadata_indexes: list[MetadataIndex],
-    channel_id: NDArray[np.int64],
-    log: NDArray[np.int64],
 ) -> None:
     """Summary section (grouped by opcode, as mcap's Writer.finish orders it), summary offsets,
     footer with the summary CRC, trailing magic."""
-    ids, first, counts = np.unique(channel_id, return_index=True, return_counts=True)
-    order = np.argsort(first)  # Statistics counts in order of each channel's first message
-    stats = Statistics(
-        message_count=int(channel_id.shape[0]),
-        schema_count=len(schemas),
-        channel_count=len(channels),
-        attachment_count=0,
-        metadata_count=len(metadata_indexes),
-        chunk_count=len(chunk_indexes),
-        message_start_time=int(log.min()) if log.shape[0] else 0,
-        message_end_time=int(log.max()) if log.shape[0] else 0,
-        channel_message_counts={int(ids[i]): int(counts[i]) for i in order},
-    )
     summary_start = f.tell()
     groups: list[tuple[int, list[Any]]] = [
         (Opcode.SCHEMA, list(schemas)),

@@ -5,11 +5,12 @@ simulator "wrote" it (the same tick, or the relay's release tick for the channel
 is in log-time order; messages of one tick keep a fixed topic order (channel outputs, waves, states,
 stats).
 
-:func:`write_log` is the fast path: :func:`encode_log` builds every payload of a topic with one
-msgspec call over rows made from whole columns, and :func:`shared.mcaplog.write_bulk` writes the
-chunks in bulk. :func:`write_log_stream` is the straightforward one (one dict and one
-``LogWriter.write`` per message, ≈ 15× slower); the two produce the same file, and the tests hold
-them to that.
+:func:`write_log` is the fast path: for a slice of ticks at a time it builds every payload of a topic
+with one msgspec call over rows made from whole columns, and :class:`shared.mcaplog.BulkWriter`
+writes the chunks in bulk (the slices change nothing in the file; they keep the encoded log out of
+memory: :func:`encode_log` is the whole log at once). :func:`write_log_stream` is the
+straightforward one (one dict and one ``LogWriter.write`` per message, ≈ 15× slower); the two produce
+the same file, and the tests hold them to that.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
-from shared.mcaplog import LogWriter, write_bulk
+from shared.mcaplog import BulkWriter, LogWriter
 from shared.messages import encode, topics
 from shared.sim import SimResult
 
@@ -34,6 +35,7 @@ __all__ = ["LogBatch", "encode_log", "write_log", "write_log_stream"]
 
 NS = 1_000_000_000
 CHUNK_SIZE = 4 << 20
+SLICE_TICKS = 1 << 14  # ticks encoded at a time by write_log: ≈ 115 000 messages, tens of MB
 # Channel registration order (channel ids 1..7) and, separately, the order of the topic families
 # within one tick of the file.
 CHANNEL_ORDER = (
@@ -126,23 +128,38 @@ def _lines(rows: Iterator[msgspec.Struct]) -> list[bytes]:
     return out
 
 
-def _families(res: SimResult) -> dict[str, tuple[NDArray[np.int64], list[bytes]]]:
-    """Per topic family: (log_time_ns of each message, payloads), each family in time order."""
-    s = res.scenario
+def _release_order(res: SimResult) -> dict[str, tuple[NDArray[np.int64], NDArray[np.int64]]]:
+    """Per relay output: the seqs of the packets it delivered within the run, in release order (their
+    release tick, arrive − 1; ties in seq order), and those release ticks (ascending)."""
     n = len(res.t)
+    out = {}
+    for name, tr in (("channel/to_slave", res.to_slave), ("channel/to_master", res.to_master)):
+        rel = tr.arrive - 1
+        idx = np.flatnonzero(tr.delivered & (rel < n))
+        order = idx[np.argsort(rel[idx], kind="stable")]
+        out[name] = (order, rel[order])
+    return out
+
+
+def _families(
+    res: SimResult, lo: int, hi: int, released: dict[str, tuple[NDArray[np.int64], NDArray[np.int64]]]
+) -> dict[str, tuple[NDArray[np.int64], list[bytes]]]:
+    """Per topic family, the messages logged in ticks [lo, hi): (log_time_ns of each, payloads), each
+    family in time order."""
+    s = res.scenario
     t = res.t
-    t_ns = np.rint(t * NS).astype(np.int64)
-    seq = np.arange(n, dtype=np.int64)
-    seq_l, t_l = seq.tolist(), t.tolist()
+    t_ns = np.rint(t[lo:hi] * NS).astype(np.int64)
+    seq = np.arange(lo, hi, dtype=np.int64)
+    seq_l, t_l = seq.tolist(), t[lo:hi].tolist()
     out: dict[str, tuple[NDArray[np.int64], list[bytes]]] = {}
     for name, sent, tr in (
         ("channel/to_slave", res.u_m, res.to_slave),
         ("channel/to_master", res.v_s, res.to_master),
     ):
         # The relay's output: packets it delivered, at their release tick (arrive − 1), in release order.
-        rel = tr.arrive - 1
-        idx = np.flatnonzero(tr.delivered & (rel < n))
-        order = idx[np.argsort(rel[idx], kind="stable")]
+        order_all, rel_all = released[name]
+        a, b = np.searchsorted(rel_all, (lo, hi), side="left").tolist()
+        order = order_all[a:b]
         relayed = map(
             _RelayedWave,
             order.tolist(),
@@ -150,9 +167,9 @@ def _families(res: SimResult) -> dict[str, tuple[NDArray[np.int64], list[bytes]]
             (tr.factor[order, None] * sent[order]).tolist(),
             tr.factor[order].tolist(),
         )
-        out[name] = (t_ns[rel[order]], _lines(relayed))
+        out[name] = (np.rint(t[rel_all[a:b]] * NS).astype(np.int64), _lines(relayed))
     for name, sent in (("master/wave", res.u_m), ("slave/wave", res.v_s)):
-        out[name] = (t_ns, _lines(map(_Wave, seq_l, t_l, sent.tolist())))
+        out[name] = (t_ns, _lines(map(_Wave, seq_l, t_l, sent[lo:hi].tolist())))
     dt = s.run.dt_s
     for name, q, qd, r, tau, f, x, st, rx in (
         ("master/state", res.q_m, res.qd_m, res.r_m, res.tau_m, res.f_h, res.x_m, res.stored_m, res.rx_seq_m),
@@ -160,18 +177,19 @@ def _families(res: SimResult) -> dict[str, tuple[NDArray[np.int64], list[bytes]]
     ):
         # Age of the wave in use, t − t_packet, in µs (−1 when none): the same float operations as
         # the per-message path, (k − seq)·dt·1e6.
+        rx = rx[lo:hi]
         age = np.where(rx >= 0, (seq - rx) * dt * 1e6, -1.0)
         states = map(
             _State,
             seq_l,
             t_l,
-            q.tolist(),
-            qd.tolist(),
-            r.tolist(),
-            tau.tolist(),
-            f.tolist(),
-            x.tolist(),
-            st.tolist(),
+            q[lo:hi].tolist(),
+            qd[lo:hi].tolist(),
+            r[lo:hi].tolist(),
+            tau[lo:hi].tolist(),
+            f[lo:hi].tolist(),
+            x[lo:hi].tolist(),
+            st[lo:hi].tolist(),
             itertools.repeat(0.0),
             age.tolist(),
             rx.tolist(),
@@ -181,13 +199,13 @@ def _families(res: SimResult) -> dict[str, tuple[NDArray[np.int64], list[bytes]]
     stats = map(
         _Stats,
         t_l,
-        res.to_slave.level.tolist(),
-        res.to_master.level.tolist(),
-        res.delivered.tolist(),
-        res.dropped.tolist(),
-        res.lost.tolist(),
-        res.energy.tolist(),
-        res.generated.tolist(),
+        res.to_slave.level[lo:hi].tolist(),
+        res.to_master.level[lo:hi].tolist(),
+        res.delivered[lo:hi].tolist(),
+        res.dropped[lo:hi].tolist(),
+        res.lost[lo:hi].tolist(),
+        res.energy[lo:hi].tolist(),
+        res.generated[lo:hi].tolist(),
         itertools.repeat(loss.model),
         itertools.repeat(loss.apply),
         itertools.repeat(loss.rate),
@@ -214,8 +232,21 @@ def _gc_paused() -> Iterator[None]:
 def encode_log(res: SimResult, rig: str = "sim") -> LogBatch:
     """All messages of the run's log, encoded, in file order (log time; within one log time, the
     family order ``FAMILY_ORDER``; within a family, its own order)."""
+    return _encode_ticks(res, rig, 0, len(res.t), _release_order(res))
+
+
+def _encode_ticks(
+    res: SimResult,
+    rig: str,
+    lo: int,
+    hi: int,
+    released: dict[str, tuple[NDArray[np.int64], NDArray[np.int64]]],
+) -> LogBatch:
+    """The messages logged in ticks [lo, hi), in file order. The file order sorts by log time, then
+    family, then position within the family, so the slices of consecutive tick ranges, laid end to
+    end, are the whole log's order."""
     with _gc_paused():
-        fam = _families(res)
+        fam = _families(res, lo, hi, released)
     top = topics(rig)
     log = np.concatenate([fam[name][0] for name in FAMILY_ORDER])
     chan = np.concatenate(
@@ -245,20 +276,26 @@ def _metadata(res: SimResult, rig: str, scenario_path: str) -> dict[str, str]:
 
 
 def write_log(
-    res: SimResult, path: str | Path, rig: str = "sim", scenario_path: str = "", chunk_size: int = CHUNK_SIZE
+    res: SimResult,
+    path: str | Path,
+    rig: str = "sim",
+    scenario_path: str = "",
+    chunk_size: int = CHUNK_SIZE,
+    slice_ticks: int = SLICE_TICKS,
 ) -> int:
-    """Write the log (bulk path); returns the number of messages."""
-    batch = encode_log(res, rig)
-    return write_bulk(
-        path,
-        batch.topics,
-        batch.channel,
-        batch.log_time_ns,
-        batch.publish_time_ns,
-        batch.payloads,
-        chunk_size=chunk_size,
-        metadata=_metadata(res, rig, scenario_path),
-    )
+    """Write the log (bulk path), encoding ``slice_ticks`` ticks at a time so that the encoded log is
+    never all in memory; returns the number of messages. The file does not depend on the slices."""
+    if slice_ticks < 1:
+        raise ValueError("slice_ticks must be at least 1")
+    released = _release_order(res)
+    n = len(res.t)
+    names = [topics(rig)[name] for name in CHANNEL_ORDER]
+    with BulkWriter(path, names, chunk_size, _metadata(res, rig, scenario_path)) as w:
+        for lo in range(0, n, slice_ticks):
+            batch = _encode_ticks(res, rig, lo, min(lo + slice_ticks, n), released)
+            w.add(batch.channel, batch.log_time_ns, batch.publish_time_ns, batch.payloads)
+            del batch
+    return w.count
 
 
 # ---------------------------------------------------------------- the straightforward path

@@ -85,10 +85,12 @@ def run(args: argparse.Namespace) -> int:
     return _diverged(summ)
 
 
-# Peak memory per tick of ``teleop sim`` (measured: paper_loss2, 1 joint, 100 s vs 300 s): the arrays,
-# and with --log every message encoded before the file is written. Scaled by the joint count.
+# Peak memory of ``teleop sim`` (measured: paper_loss2, 1 joint, 100 s vs 600 s): the arrays, ≈ 0.4 kB
+# a tick; with --log, the packets' release order (32 B a tick) and one slice of the log encoded at a
+# time (shared.simlog.SLICE_TICKS ticks, tens of MB, taken as 128 MiB). Scaled by the joint count.
 SIM_BYTES_PER_TICK = 400
-LOG_BYTES_PER_TICK = 3300
+LOG_BYTES_PER_TICK = 32
+LOG_SLICE_BYTES = 128 << 20
 
 
 def _available_bytes() -> int | None:
@@ -106,7 +108,9 @@ def check_memory(s: Scenario, log: bool) -> None:
     from teleop.errors import UserError
 
     ticks = round(s.run.duration_s * s.run.rate_hz)
-    need = ticks * (SIM_BYTES_PER_TICK + (LOG_BYTES_PER_TICK if log else 0)) * (1 + s.n_joints) // 2
+    need = ticks * SIM_BYTES_PER_TICK * (1 + s.n_joints) // 2
+    if log:
+        need += ticks * LOG_BYTES_PER_TICK + LOG_SLICE_BYTES * (1 + s.n_joints) // 2
     avail = _available_bytes()
     if avail is not None and need > 0.8 * avail:
         raise UserError(

@@ -26,10 +26,10 @@ import pytest
 from mcap.reader import make_reader
 
 from shared.config import parse_scenario
-from shared.mcaplog import LogWriter, write_bulk
+from shared.mcaplog import BulkWriter, LogWriter, write_bulk
 from shared.messages import topics
 from shared.sim import SimResult, simulate
-from shared.simlog import encode_log, write_log, write_log_stream
+from shared.simlog import SLICE_TICKS, encode_log, write_log, write_log_stream
 
 REPO = Path(__file__).resolve().parent.parent
 TS_READER = REPO / "tests" / "ts_reader"
@@ -130,12 +130,25 @@ def test_bulk_log_reads_as_the_stream_writers(
         assert len(_summary(bulk)["chunks"]) > 5
 
 
-@pytest.mark.parametrize("name", ["jitter_drop", "planar2r"])
-def test_bulk_log_is_byte_identical_to_mcaps_writer(results: dict[str, SimResult], tmp_path: Path, name: str) -> None:
-    """Stronger than the reading test: write_bulk lays the file out as mcap's Writer (mcap 1.6) does.
-    Should a new mcap change its layout, the test above is the one that must keep passing."""
+@pytest.mark.parametrize(
+    ("name", "slice_ticks"),
+    [
+        ("jitter_drop", SLICE_TICKS),
+        ("planar2r", SLICE_TICKS),
+        ("jitter_drop", 1),
+        ("delay_hold", 97),
+        ("planar2r", 333),
+    ],
+)
+def test_bulk_log_is_byte_identical_to_mcaps_writer(
+    results: dict[str, SimResult], tmp_path: Path, name: str, slice_ticks: int
+) -> None:
+    """Stronger than the reading test: write_bulk lays the file out as mcap's Writer (mcap 1.6) does,
+    also when the log is encoded and added in slices of ticks (a chunk then spans several slices; a
+    delayed packet is logged in a later slice than it was sent in). Should a new mcap change its
+    layout, the test above is the one that must keep passing."""
     res = results[name]
-    write_log(res, tmp_path / "bulk.mcap", rig="t", chunk_size=32 << 10)
+    write_log(res, tmp_path / "bulk.mcap", rig="t", chunk_size=32 << 10, slice_ticks=slice_ticks)
     write_log_stream(res, tmp_path / "stream.mcap", rig="t", chunk_size=32 << 10)
     assert (tmp_path / "bulk.mcap").read_bytes() == (tmp_path / "stream.mcap").read_bytes()
 
@@ -196,6 +209,27 @@ def test_write_bulk_without_messages_matches_logwriter(tmp_path: Path) -> None:
             w.channel(t)
     assert _summary(tmp_path / "bulk.mcap") == _summary(tmp_path / "ref.mcap")
     assert _messages(tmp_path / "bulk.mcap", True) == []
+
+
+def test_bulk_writer_batches_do_not_change_the_file(results: dict[str, SimResult], tmp_path: Path) -> None:
+    """Any split of a log into batches, empty ones included, gives write_bulk's file byte for byte."""
+    batch = encode_log(results["jitter_drop"], "t")
+    write_bulk(tmp_path / "one.mcap", batch.topics, batch.channel, batch.log_time_ns, batch.publish_time_ns,
+               batch.payloads, chunk_size=8 << 10, metadata={"a": "1"})  # fmt: skip
+    rng = np.random.default_rng(3)
+    cuts = np.sort(rng.integers(0, len(batch), size=40))
+    cuts = np.concatenate(([0], cuts, cuts[:5], [len(batch)]))  # repeated cuts: empty batches
+    cuts.sort()
+    with BulkWriter(tmp_path / "many.mcap", batch.topics, chunk_size=8 << 10, metadata={"a": "1"}) as w:
+        for lo, hi in zip(cuts[:-1].tolist(), cuts[1:].tolist(), strict=True):
+            w.add(batch.channel[lo:hi], batch.log_time_ns[lo:hi], batch.publish_time_ns[lo:hi], batch.payloads[lo:hi])
+    assert w.count == len(batch)
+    assert (tmp_path / "many.mcap").read_bytes() == (tmp_path / "one.mcap").read_bytes()
+
+
+def test_write_log_rejects_an_empty_slice(results: dict[str, SimResult], tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="slice_ticks"):
+        write_log(results["paper_pulse"], tmp_path / "x.mcap", slice_ticks=0)
 
 
 def test_write_bulk_rejects_mismatched_columns(tmp_path: Path) -> None:
