@@ -93,14 +93,54 @@ LOG_BYTES_PER_TICK = 32
 LOG_SLICE_BYTES = 128 << 20
 
 
+UNLIMITED = 1 << 60  # cgroup "no limit" reads as max or as 2^63 rounded to a page
+
+
+def _cgroup_free_bytes(root: Path = Path("/sys/fs/cgroup"), own: Path = Path("/proc/self/cgroup")) -> int | None:
+    """Room left under this process's cgroup memory limits (v2 ``memory.max − memory.current``, v1
+    ``memory.limit_in_bytes − memory.usage_in_bytes``), the tightest of its cgroup and the parents
+    above it; None without a limit. A container's limit is one that /proc/meminfo does not show."""
+    try:
+        lines = own.read_text().splitlines()
+    except OSError:
+        return None
+    levels: list[tuple[Path, Path, str, str]] = []  # (hierarchy's mount, own cgroup in it, limit, usage)
+    for line in lines:
+        hier, _, rest = line.partition(":")
+        controllers, _, path = rest.partition(":")
+        rel = path.strip().lstrip("/")
+        if hier == "0" and controllers == "":  # v2 unified hierarchy
+            levels.append((root, root / rel, "memory.max", "memory.current"))
+        elif "memory" in controllers.split(","):  # v1 memory controller
+            levels.append((root / "memory", root / "memory" / rel, "memory.limit_in_bytes", "memory.usage_in_bytes"))
+    free: int | None = None
+    for top, own_dir, limit_name, usage_name in levels:
+        for d in (own_dir, *(p for p in own_dir.parents if p == top or top in p.parents)):
+            try:
+                limit_text = (d / limit_name).read_text().strip()
+                limit = UNLIMITED if limit_text == "max" else int(limit_text)
+                if limit < UNLIMITED:
+                    room = max(limit - int((d / usage_name).read_text().strip()), 0)
+                    free = room if free is None else min(free, room)
+            except (OSError, ValueError):
+                pass  # no such file at this level (the root cgroup has none) or not this view of it
+    return free
+
+
 def _available_bytes() -> int | None:
+    """Memory a new allocation can use: the kernel's MemAvailable, or less under a cgroup limit."""
+    avail: int | None = None
     try:
         for line in Path("/proc/meminfo").read_text().splitlines():
             if line.startswith("MemAvailable:"):
-                return int(line.split()[1]) * 1024
+                avail = int(line.split()[1]) * 1024
+                break
     except (OSError, ValueError, IndexError):
         pass
-    return None
+    room = _cgroup_free_bytes()
+    if room is not None:
+        avail = room if avail is None else min(avail, room)
+    return avail
 
 
 def check_memory(s: Scenario, log: bool) -> None:

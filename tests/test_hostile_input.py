@@ -125,6 +125,36 @@ def test_sim_refuses_a_run_that_cannot_fit_in_memory() -> None:
     assert "ticks needs" in err and "GiB" in err
 
 
+def test_memory_check_sees_cgroup_limits(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A container's memory limit is not in /proc/meminfo: the check reads the cgroup's, the tightest
+    of its own and its parents', for cgroup v2 and v1."""
+    import teleop.cmd_sim as cmd_sim
+
+    def files(tree: dict[str, str]) -> None:
+        for rel, text in tree.items():
+            (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+            (tmp_path / rel).write_text(text)
+
+    files({
+        "v2/a/memory.max": "1000000\n", "v2/a/memory.current": "400000\n",
+        "v2/a/b/memory.max": "max\n", "v2/a/b/memory.current": "300000\n",
+        "v1/memory/memory.limit_in_bytes": "5000\n", "v1/memory/memory.usage_in_bytes": "1000\n",
+        "v1/memory/x/memory.limit_in_bytes": "9223372036854771712\n", "v1/memory/x/memory.usage_in_bytes": "9\n",
+        "own_v2": "0::/a/b\n", "own_v1": "9:cpu:/x\n4:memory:/x\n0::/\n", "own_none": "0::/\n",
+    })  # fmt: skip
+    assert cmd_sim._cgroup_free_bytes(tmp_path / "v2", tmp_path / "own_v2") == 600000
+    assert cmd_sim._cgroup_free_bytes(tmp_path / "v1", tmp_path / "own_v1") == 4000
+    assert cmd_sim._cgroup_free_bytes(tmp_path / "v2", tmp_path / "own_none") is None
+    assert cmd_sim._cgroup_free_bytes(tmp_path / "v2", tmp_path / "missing") is None
+
+    monkeypatch.setattr(cmd_sim, "_cgroup_free_bytes", lambda: 1 << 30)  # a 1 GiB container
+    assert cmd_sim._available_bytes() == 1 << 30
+    s = load_scenario(scenario_path("paper_loss2"), ["run.duration_s=3600"])
+    with pytest.raises(UserError, match=r"1\.0 GiB is available"):
+        cmd_sim.check_memory(s, log=True)
+    cmd_sim.check_memory(load_scenario(scenario_path("paper_loss2"), ["run.duration_s=600"]), log=True)
+
+
 def test_outputs_that_are_not_plain_files(tmp_path: Path) -> None:
     link = tmp_path / "dangling.mcap"
     link.symlink_to(tmp_path / "nowhere" / "x.mcap")
