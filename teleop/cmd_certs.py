@@ -10,7 +10,7 @@ access control) and one config per component (``<role>.json5``) for ``--zenoh-co
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 from teleop.errors import UserError
 
@@ -75,11 +75,17 @@ def run(args: argparse.Namespace) -> int:
     except OSError as e:
         raise UserError(f"cannot write {out}: {e}") from e
     print(f"wrote the secure-bus bundle to {b.out_dir} (keep it out of version control)")
-    print(f"  router      teleop router --zenoh-config {b.router_config}   (or zenohd -c)")
+
+    def seen(path: Path) -> str:  # a file of the bundle where the processes see it
+        return str(PurePosixPath(args.mount) / path.name) if args.mount else str(path)
+
+    if args.mount:
+        print(f"  the processes see it under {args.mount}; the commands below name the files there")
+    print(f"  router      teleop router --zenoh-config {seen(b.router_config)}   (or zenohd -c)")
     port = (args.listen or ("tls/0.0.0.0:7447",))[0].rpartition(":")[2]
     for role, path in b.client_configs.items():
         print(
             f"  {role:<11} teleop {'record' if role == 'recorder' else role} --mode client "
-            f"--connect tls/<router>:{port} --zenoh-config {path}"
+            f"--connect tls/<router>:{port} --zenoh-config {seen(path)}"
         )
     return 0

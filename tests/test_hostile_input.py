@@ -246,6 +246,16 @@ def test_certs_refuses_a_rig_name_no_process_accepts_and_a_relative_mount(tmp_pa
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()  # nothing written
 
 
+def test_certs_hints_name_the_files_where_the_processes_see_them(tmp_path: Path) -> None:
+    res = teleop("certs", "--out", str(tmp_path / "b"), "--mount", "/run/secrets", "--listen", "tls/0.0.0.0:7999")
+    assert res.returncode == 0, res.stderr
+    hints = [ln for ln in res.stdout.splitlines() if "--zenoh-config" in ln]
+    assert len(hints) == 6 and all("--zenoh-config /run/secrets/" in ln for ln in hints), res.stdout
+    assert all(str(tmp_path) not in ln for ln in hints) and "tls/<router>:7999" in hints[1]
+    for ln in hints:  # each named file is one of the bundle's
+        assert (tmp_path / "b" / ln.split("--zenoh-config /run/secrets/")[1].split()[0]).is_file()
+
+
 def test_a_missing_scenario_lists_the_shipped_ones() -> None:
     err = _one_line_error(teleop("sim", "paper_loss2.toml"))  # a shipped name with .toml, not a file here
     assert "no such scenario file" in err and "paper_loss2, sim_loss2" in err
