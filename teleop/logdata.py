@@ -11,13 +11,15 @@ Every problem reading the file (missing, not MCAP, truncated, corrupt chunk) is 
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import struct
+from array import array
 from collections import Counter
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import msgspec
 import numpy as np
@@ -189,24 +191,23 @@ def load_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:
     if not p.is_file():
         raise UserError(f"{p}: no such file")
     wanted = list(topics) if topics is not None else None
-    raw: dict[str, tuple[list[int], list[int], list[bytes]]] = {}
+    raw: dict[str, _TopicColumns] = {}
     meta: dict[str, dict[str, str]] = {}
     counts: dict[str, int] = {}
     try:
         with open(p, "rb") as f:
             reader = make_reader(f, validate_crcs=True)
-            # File order, not a merged log-time order: twice as fast; each topic is sorted below.
-            for _schema, channel, message in reader.iter_messages(topics=wanted, log_time_order=False):
-                lt, pt, data = raw.setdefault(channel.topic, ([], [], []))
-                lt.append(message.log_time)
-                pt.append(message.publish_time)
-                data.append(message.data)
+            for topic, message in _file_order(f, reader, wanted):
+                cols = raw.get(topic)
+                if cols is None:
+                    cols = raw[topic] = _TopicColumns(topic)
+                cols.add(message.log_time, message.publish_time, message.data)
             summary = reader.get_summary()
             if summary is not None:
                 by_id = {cid: ch.topic for cid, ch in summary.channels.items()}
                 for ch_topic in by_id.values():  # a topic with no messages is still listed
-                    if wanted is None or ch_topic in wanted:
-                        raw.setdefault(ch_topic, ([], [], []))
+                    if (wanted is None or ch_topic in wanted) and ch_topic not in raw:
+                        raw[ch_topic] = _TopicColumns(ch_topic)
                 if summary.statistics is not None:
                     for cid, n in summary.statistics.channel_message_counts.items():
                         if cid in by_id:
@@ -221,8 +222,38 @@ def load_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:
         reason = (str(e) or type(e).__name__).splitlines()[0][:120]
         hint = f"; if its writer was killed, try: teleop recover {p} -o FIXED.mcap" if _is_mcap(p) else ""
         raise UserError(f"{p}: not a readable MCAP file (truncated or corrupt): {reason}{hint}") from None
-    streams = {topic: _columns(topic, *v) for topic, v in raw.items()}
+    streams = {}
+    for topic in list(raw):
+        streams[topic] = raw.pop(topic).stream()  # each topic's builder freed once it is a Stream
     return LogData(path=p, size_bytes=p.stat().st_size, metadata=meta, streams=streams, message_counts=counts)
+
+
+def _file_order(f: BinaryIO, reader: Any, wanted: list[str] | None) -> Iterator[tuple[str, Any]]:
+    """(topic, message) in file order, one chunk in memory at a time. File order, not a merged
+    log-time order: twice as fast, and each topic is sorted afterwards. Not mcap's own
+    ``iter_messages(log_time_order=False)``: in mcap 1.6 it decompresses every chunk of the file
+    before it yields the first message (an hour at 1 kHz: > 11 GB)."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import breakup_chunk
+
+    summary = reader.get_summary()
+    if summary is None or not summary.chunk_indexes:  # no index: mcap reads the file linearly
+        for _schema, channel, message in reader.iter_messages(topics=wanted, log_time_order=False):
+            yield channel.topic, message
+        return
+    topic_of = {cid: ch.topic for cid, ch in summary.channels.items() if wanted is None or ch.topic in wanted}
+    for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+        if wanted is not None and not topic_of.keys() & index.message_index_offsets.keys():
+            continue  # none of the wanted topics in this chunk
+        f.seek(index.chunk_start_offset + 1 + 8)  # past the record's opcode and length
+        for record in breakup_chunk(Chunk.read(ReadDataStream(f)), validate_crc=True):
+            if isinstance(record, Message):
+                topic = topic_of.get(record.channel_id)
+                if topic is not None:
+                    yield topic, record
+                elif wanted is None:
+                    raise KeyError(f"message on channel {record.channel_id}, which the summary does not list")
 
 
 def _is_mcap(p: Path) -> bool:
@@ -233,39 +264,117 @@ def _is_mcap(p: Path) -> bool:
 _decoder = msgspec.json.Decoder()
 
 
-def _ns(stamps: list[int]) -> NDArray[np.int64]:
+def _ns(stamps: array[int]) -> NDArray[np.int64]:
     """MCAP times (uint64) as int64 ns; a forged time past 2^63 (year 2262) is clamped, not an error."""
-    return np.minimum(np.asarray(stamps, dtype=np.uint64), np.uint64(2**63 - 1)).astype(np.int64)
+    u = np.frombuffer(stamps, dtype=np.uint64) if len(stamps) else np.zeros(0, dtype=np.uint64)
+    return np.minimum(u, np.uint64(2**63 - 1)).astype(np.int64)
 
 
-def _columns(topic: str, log_time: list[int], publish_time: list[int], data: list[bytes]) -> Stream:
-    lt = _ns(log_time)
-    order = np.argsort(lt, kind="stable")
-    ordered = [data[i] for i in order.tolist()]
-    try:  # one decode call for the whole topic; message by message only if some payload is bad
-        decoded: list[Any] = _decoder.decode(b"[" + b",".join(ordered) + b"]") if ordered else []
-        if len(decoded) != len(ordered):  # a payload holding "1,2" would split into two
-            raise msgspec.DecodeError("payload count mismatch")
-    except (msgspec.DecodeError, RecursionError):
-        decoded = [_decode_one(d) for d in ordered]
-    bad = sum(1 for m in decoded if not isinstance(m, dict))
-    msgs: list[dict[str, Any]] = [m if isinstance(m, dict) else {} for m in decoded] if bad else decoded
-    keys: dict[str, None] = {}
-    for m in msgs[:1] + msgs[-1:]:
-        keys.update(dict.fromkeys(m))
-    if len(msgs) > 2:  # a field may be absent at both ends; look everywhere only if the ends disagree
-        first = set(msgs[0])
-        if any(set(m) != first for m in msgs):
-            for m in msgs:
-                keys.update(dict.fromkeys(m))
-    cols = {k: _column([m.get(k) for m in msgs]) for k in keys}
-    return Stream(
-        topic=topic,
-        log_time_ns=lt[order],
-        publish_time_ns=_ns(publish_time)[order],
-        columns=cols,
-        bad=bad,
-    )
+BATCH_MESSAGES = 1 << 15  # payloads decoded at a time: a long log is never all Python objects at once
+
+
+class _TopicColumns:
+    """One topic's messages turned into columns a batch at a time, as they are read: the raw
+    payloads of a batch are decoded and made columns (:func:`_column`), then dropped, so memory holds
+    the columns (numpy arrays, tens of bytes a message) rather than every payload and its dict. The
+    batches are joined by :func:`_join` and sorted by log time at the end; the result is the one a
+    single batch of the whole topic gives."""
+
+    def __init__(self, topic: str, batch: int = BATCH_MESSAGES) -> None:
+        self.topic = topic
+        self.batch = batch
+        self.log_time = array("Q")  # MCAP times are uint64
+        self.publish_time = array("Q")
+        self.pending: list[bytes] = []
+        self.parts: list[tuple[int, dict[str, NDArray[Any]]]] = []  # (messages, columns) per batch
+        self.bad = 0
+
+    def add(self, log_time: int, publish_time: int, data: bytes) -> None:
+        self.log_time.append(log_time)
+        self.publish_time.append(publish_time)
+        self.pending.append(data)
+        if len(self.pending) >= self.batch:
+            self._flush()
+
+    def _flush(self) -> None:
+        if not self.pending:
+            return
+        data, self.pending = self.pending, []
+        joined = b"[" + b",".join(data) + b"]"
+        bools = b"true" in joined or b"false" in joined  # rare in a log: then the columns are scanned for them
+        try:  # one decode call for the batch; message by message only if some payload is bad
+            decoded: list[Any] = _decoder.decode(joined)
+            if len(decoded) != len(data):  # a payload holding "1,2" would split into two
+                raise msgspec.DecodeError("payload count mismatch")
+        except (msgspec.DecodeError, RecursionError):
+            decoded = [_decode_one(d) for d in data]
+        del data, joined
+        bad = sum(1 for m in decoded if not isinstance(m, dict))
+        self.bad += bad
+        msgs: list[dict[str, Any]] = [m if isinstance(m, dict) else {} for m in decoded] if bad else decoded
+        keys: dict[str, None] = {}
+        for m in msgs[:1] + msgs[-1:]:
+            keys.update(dict.fromkeys(m))
+        if len(msgs) > 2:  # a field may be absent at both ends; look everywhere only if the ends disagree
+            first = set(msgs[0])
+            if any(set(m) != first for m in msgs):
+                for m in msgs:
+                    keys.update(dict.fromkeys(m))
+        self.parts.append((len(msgs), {k: _column([m.get(k) for m in msgs], bools) for k in keys}))
+
+    def stream(self) -> Stream:
+        self._flush()
+        lt = _ns(self.log_time)
+        order = np.argsort(lt, kind="stable")
+        keys: dict[str, None] = {}
+        for _n, cols in self.parts:
+            keys.update(dict.fromkeys(cols))
+        columns = {k: _join([(n, cols.get(k)) for n, cols in self.parts])[order] for k in keys}
+        return Stream(
+            topic=self.topic,
+            log_time_ns=lt[order],
+            publish_time_ns=_ns(self.publish_time)[order],
+            columns=columns,
+            bad=self.bad,
+        )
+
+
+def _columns(topic: str, log_time: list[int], publish_time: list[int], data: list[bytes], batch: int = 0) -> Stream:
+    """A topic's messages (in any order) as a :class:`Stream`; ``batch`` > 0 decodes that many at a time."""
+    tc = _TopicColumns(topic, batch or max(len(data), 1))
+    for lt, pt, d in zip(log_time, publish_time, data, strict=True):
+        tc.add(lt, pt, d)
+    return tc.stream()
+
+
+def _join(pieces: list[tuple[int, NDArray[Any] | None]]) -> NDArray[Any]:
+    """One column from its batches' columns (None: the field was in no message of that batch), typed
+    as :func:`_column` types the values of all batches together: int64 if every value is an int,
+    float with NaN for missing if every value is a number, a 2-D float array if every row is a number
+    list of one width, object otherwise. In an object column made of batches of different types the
+    numbers of a numeric batch are its floats (a missing one None), which is how ``Stream.num`` and
+    ``Stream.vec`` read every number anyway."""
+    if len(pieces) == 1 and pieces[0][1] is not None:
+        return pieces[0][1]
+    arrays = [a for _n, a in pieces if a is not None]
+    missing = len(arrays) < len(pieces)
+    if all(a.dtype.kind == "i" and a.ndim == 1 for a in arrays) and not missing:
+        return np.concatenate(arrays)
+    if all(a.dtype.kind in "if" and a.ndim == 1 for a in arrays):
+        return np.concatenate([np.full(n, np.nan) if a is None else a.astype(np.float64) for n, a in pieces])
+    if not missing and len({a.shape[1:] for a in arrays}) == 1 and all(a.dtype.kind == "f" for a in arrays):
+        return np.concatenate(arrays)
+    values: list[Any] = []
+    for n, a in pieces:  # the values as the messages held them (a float NaN stands for a missing one)
+        if a is None:
+            values.extend([None] * n)
+        elif a.dtype == object:
+            values.extend(a.tolist())
+        else:
+            values.extend(None if a.ndim == 1 and a.dtype.kind == "f" and x != x else x for x in a.tolist())
+    out = np.empty(len(values), dtype=object)
+    out[:] = values
+    return out
 
 
 def _decode_one(data: bytes) -> Any:
@@ -280,13 +389,15 @@ def _as_float(v: Any) -> float:
     return f if f is not None else (float(v) if isinstance(v, float) else np.nan)  # keeps ±inf
 
 
-def _column(values: list[Any]) -> NDArray[Any]:
+def _column(values: list[Any], bools: bool = True) -> NDArray[Any]:
     """int64 if every value is an int, float for numbers (NaN where missing) and equal-length number
-    lists (2-D), object otherwise. numpy infers the type in C; only odd columns take the slow path."""
-    try:
-        arr = np.asarray(values)
-    except (ValueError, TypeError):  # ragged lists
-        arr = None
+    lists (2-D), object otherwise. numpy infers the type in C; only odd columns take the slow path.
+    A true or false is not a number (numpy would read ``[false, 0]`` as ints): with ``bools`` the
+    values are checked for them, and a column holding one is object."""
+    arr = None
+    if not (bools and any(_has_bool(v) for v in values)):
+        with contextlib.suppress(ValueError, TypeError):  # ragged lists
+            arr = np.asarray(values)
     if arr is not None:
         kind = arr.dtype.kind
         if kind == "i" and arr.ndim == 1:
@@ -302,6 +413,10 @@ def _column(values: list[Any]) -> NDArray[Any]:
     out = np.empty(len(values), dtype=object)
     out[:] = values
     return out
+
+
+def _has_bool(v: Any) -> bool:
+    return v is True or v is False or (isinstance(v, list) and any(x is True or x is False for x in v))
 
 
 def aligned_positions(rig: RigLog) -> tuple[F64, F64, F64] | None:

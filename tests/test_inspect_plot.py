@@ -12,6 +12,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from shared.mcaplog import LogWriter
 from shared.messages import encode, topics
@@ -298,6 +300,84 @@ def test_logdata_columns(logs: dict[str, Any]) -> None:
     assert np.all(np.diff(st.log_time_ns) >= 0)
     ts = rig.get("channel/to_slave")
     assert ts is not None and math.isclose(float(ts.num("L").min()), 1.0)  # drop mode: delivered unscaled
+
+
+_NUMBER = st.one_of(st.integers(-(2**70), 2**70), st.floats(allow_nan=False, width=64))
+_VALUE = st.one_of(
+    st.none(), st.booleans(), _NUMBER, st.text(max_size=3),
+    st.lists(_NUMBER, min_size=1, max_size=3), st.dictionaries(st.sampled_from("xy"), _NUMBER, max_size=1),
+)  # fmt: skip
+_PAYLOAD = st.one_of(
+    st.dictionaries(st.sampled_from(["t", "seq", "q", "odd"]), _VALUE, max_size=4).map(encode),
+    st.sampled_from([b"", b"not json", b"[1, 2]", b"3", b"1,2", b'{"t": 1', b"[" * 2000]),
+)
+
+
+def _seen(v: Any) -> str:
+    """A value of an object column as ``Stream.num`` and ``Stream.vec`` read it: numbers (and missing
+    values, NaN) as floats, lists as lists of floats, anything else as itself."""
+    from teleop.logdata import _as_float
+
+    if isinstance(v, list):
+        return "L" + repr([_as_float(x) for x in v])
+    if v is None or (isinstance(v, int | float) and not isinstance(v, bool)):
+        return "N" + repr(_as_float(v))
+    return "O" + json.dumps(v)
+
+
+def _same_stream(a: Any, b: Any) -> None:
+    assert (len(a), a.bad, set(a.columns)) == (len(b), b.bad, set(b.columns))
+    assert np.array_equal(a.log_time_ns, b.log_time_ns) and np.array_equal(a.publish_time_ns, b.publish_time_ns)
+    for k, x in a.columns.items():
+        y = b.columns[k]
+        assert (x.dtype, x.shape) == (y.dtype, y.shape), k
+        if x.dtype == object:
+            assert [_seen(v) for v in x.tolist()] == [_seen(v) for v in y.tolist()], k
+        else:
+            assert np.array_equal(x, y, equal_nan=True), k
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    payloads=st.lists(_PAYLOAD, max_size=12),
+    times=st.lists(st.integers(0, 2**64 - 1), min_size=12, max_size=12),
+    batch=st.integers(1, 5),
+)
+def test_log_columns_do_not_depend_on_the_decode_batch(payloads: list[bytes], times: list[int], batch: int) -> None:
+    """``load_log`` decodes a topic a batch at a time (a long log is never all dicts at once): any
+    mix of payloads gives the columns, types and log-time order that one batch of the whole gives,
+    and the values as ``num`` and ``vec`` read them."""
+    from teleop.logdata import _columns
+
+    lt = times[: len(payloads)]
+    pt = [(x * 7) % 2**64 for x in lt]
+    _same_stream(_columns("x", lt, pt, payloads, batch=batch), _columns("x", lt, pt, payloads))
+
+
+@pytest.mark.parametrize("wanted", [None, ["teleop/t/slave/state", "teleop/t/channel/to_master"]])
+def test_log_reading_order_is_mcaps_file_order(tmp_path: Path, wanted: list[str] | None) -> None:
+    """``load_log`` reads a chunk at a time (mcap's file-order iterator decompresses the whole file
+    first): the same messages, in the same order, as mcap's own reader, also for a subset of topics."""
+    from mcap.reader import make_reader
+
+    from shared.config import load_scenario
+    from shared.sim import simulate
+    from shared.simlog import write_log
+    from teleop.logdata import _file_order
+    from teleop.scenarios import path as scenario_path
+
+    path = tmp_path / "x.mcap"
+    write_log(simulate(load_scenario(scenario_path("paper_loss2"), ["run.duration_s=0.5"])), path, rig="t",
+              chunk_size=8 << 10)  # fmt: skip
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        assert len(reader.get_summary().chunk_indexes) > 20  # type: ignore[union-attr]
+        ref = [
+            (c.topic, m.log_time, m.sequence, m.data) for _s, c, m in reader.iter_messages(wanted, log_time_order=False)
+        ]
+        got = [(t, m.log_time, m.sequence, m.data) for t, m in _file_order(f, reader, wanted)]
+    assert got == ref
+    assert len(ref) > 900
 
 
 def _live_log_plus(tmp_path: Path, name: str, extra: list[tuple[str, dict[str, Any]]]) -> Path:
