@@ -46,6 +46,7 @@ __all__ = [
     "add_zenoh_arguments",
     "free_port",
     "make_config",
+    "mute_stream",
     "open_session",
     "origin_time_ns",
     "say",
@@ -298,8 +299,22 @@ def say(role: str, msg: str) -> None:
     ``up`` share one stderr, so two lines could interleave."""
     if sys.stderr is None:  # started with stderr closed (2>&-): nowhere to say it
         return
-    sys.stderr.write(f"[{role}] {msg}\n")
-    sys.stderr.flush()
+    try:
+        sys.stderr.write(f"[{role}] {msg}\n")
+        sys.stderr.flush()
+    except (OSError, ValueError):  # its reader went away (EPIPE: `teleop up | head`) or it was closed
+        mute_stream(sys.stderr)  # a status line is never worth a control loop
+
+
+def mute_stream(stream: Any) -> None:
+    """Point a standard stream whose reader is gone at /dev/null, so that later writes and the
+    interpreter's flush at exit (which would otherwise fail again and make the exit status 120) succeed."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, stream.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):  # no file descriptor at all
+        pass
 
 
 class Events:

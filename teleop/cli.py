@@ -89,6 +89,11 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, UserError) as e:
         print(f"teleop {args.command if args else ''}: error: {e}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # stdout's reader went away (`teleop inspect LOG | head`): end quietly
+        from shared.bus import mute_stream
+
+        mute_stream(sys.stdout)
+        return 128 + signal.SIGPIPE  # as a tool killed by SIGPIPE (Python ignores the signal)
     except KeyboardInterrupt:
         # Ctrl-C before the command had set up its own stop handling (still importing or warming
         # up: nothing was opened yet, or its ``finally`` blocks ran): a rig process stopped, as asked.

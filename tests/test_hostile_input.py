@@ -312,3 +312,23 @@ def test_say_with_stderr_closed(monkeypatch: pytest.MonkeyPatch) -> None:
 
     monkeypatch.setattr(sys, "stderr", None)
     say("x", "nowhere to go")  # (started with 2>&-): no AttributeError
+
+
+def test_a_closed_stdout_ends_a_command_quietly() -> None:
+    """`teleop inspect LOG | head -1`: no BrokenPipeError traceback; the exit status of a tool ended by
+    SIGPIPE."""
+    import signal
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-m", "teleop.cli", "sim", "paper_loss2", "--duration", "1"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)  # fmt: skip
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()  # before it prints its summary
+    try:
+        err = proc.stderr.read().decode()
+        rc = proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert rc == 128 + signal.SIGPIPE and "Traceback" not in err and "Exception" not in err, err

@@ -5,6 +5,7 @@ and the epoch message. Fast and exact; the timing-dependent parts are in the oth
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -20,6 +21,8 @@ from shared.loss import TO_MASTER, TO_SLAVE
 from shared.messages import decode_wave, encode
 from shared.sim import simulate
 from teleop.scenarios import path as scenario_path
+
+REPO = Path(__file__).resolve().parent.parent
 
 CASES = {
     "demo (pulse, scale)": [],
@@ -406,3 +409,32 @@ def test_a_status_line_is_one_write(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(sys, "stderr", Spy())
     say("master", "peer ok")
     assert writes == ["[master] peer ok\n"]
+
+
+def test_a_status_line_whose_reader_is_gone_does_not_end_the_process(tmp_path: Path) -> None:
+    """`teleop up … | head`: once the reader of stderr exits, every status line meets EPIPE. It once
+    killed the control loops at their next event and the recorder before it wrote anything."""
+    import subprocess
+    import sys
+
+    done = tmp_path / "done"
+    code = (
+        "import sys, time\n"
+        "from shared.bus import say\n"
+        "say('slave', 'first')\n"
+        "time.sleep(1.0)\n"  # the reader is gone by now
+        "for i in range(2000):\n"
+        "    say('slave', f'peer gone {i}')\n"
+        f"open({str(done)!r}, 'w').write('ok')\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.PIPE, cwd=REPO, start_new_session=True)
+    assert proc.stderr is not None
+    assert proc.stderr.readline() == b"[slave] first\n"
+    proc.stderr.close()
+    try:
+        rc = proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert rc == 0 and done.read_text() == "ok"
