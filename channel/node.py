@@ -113,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
     quiet = bool(args.quiet)
     n = s.n_joints
     dt = s.run.dt_s
-    core = RelayCore(s.channel, s.run.seed, s.run.rate_hz, n)
+    core = RelayCore(s.channel, s.run.seed, s.run.rate_hz, n, late_after_s=s.live.watchdog_ms / 1000.0)
     _warm_up(s)
     lock = threading.Lock()
     set_timer_slack()
@@ -178,6 +178,7 @@ def run(args: argparse.Namespace) -> int:
         stats_every = max(1, round(s.run.rate_hz / s.live.stats_hz))
         settings_every = max(1, round(s.run.rate_hz))
         reported_bad = 0
+        reported_late = 0
         last_settings = -1
         while not stop:
             # Wake only when needed: at the start of each tick that has a held packet due (none
@@ -237,6 +238,8 @@ def run(args: argparse.Namespace) -> int:
                     clock["ticker"] = ticker = Ticker(new_epoch.epoch_ns, s.run.rate_hz, spin_us=0.0)
                 k = ticker.first_tick()
                 continue
+            if core.late != reported_late and events.rate_limited(t, "late packets", {"count": core.late}):
+                reported_late = core.late
             if core.bad + watch.bad != reported_bad and events.rate_limited(
                 t, "bad packets", {"count": core.bad + watch.bad, "reason": core.last_bad}
             ):
@@ -251,6 +254,7 @@ def run(args: argparse.Namespace) -> int:
                 "lost": core.lost,
                 "bad": core.bad + watch.bad,
                 "stale": core.stale,
+                "late": core.late,
                 "in_flight": len(core.heap),
                 "energy": core.energy,
             }

@@ -6,6 +6,10 @@ Per packet made at tick k (``seq`` = k, ``t`` = k·dt) arriving from a site:
 
 - malformed, truncated, wrong-type, non-finite, t ≠ seq·dt (± dt/2) or far ahead of the rig clock:
   counted in ``bad`` and dropped; not newer than the newest seen from that sender: ``stale``, dropped;
+  made more than ``late_after_s`` (the watchdog) before the relay's current tick on arrival (before any
+  delay of its own), or held past its release tick by more than that (the relay itself stalled):
+  ``late``, dropped — it waited in a socket or a queue, or came from a site catching up after a stall,
+  and forwarding it would couple the robots to a past state;
 - energy in: dt·|w|²/2 (:func:`shared.energy.wave_energy`), booked on receipt;
 - (factor, delivered, level) from :meth:`shared.loss.LossStage.decide` — keyed by (seed, direction,
   seq, t) only, so exactly the simulator's decision for that packet; a dropped packet counts in ``dropped``
@@ -177,8 +181,17 @@ class _Held:
 class RelayCore:
     """Both directions, the release heap and the ledger. Not thread-safe: the caller holds a lock."""
 
-    def __init__(self, ch: ChannelCfg, seed: int, rate_hz: float, n_joints: int, block_s: float = 0.25) -> None:
+    def __init__(
+        self,
+        ch: ChannelCfg,
+        seed: int,
+        rate_hz: float,
+        n_joints: int,
+        block_s: float = 0.25,
+        late_after_s: float = 0.0,
+    ) -> None:
         self.dt = 1.0 / rate_hz
+        self.late_ticks = round(late_after_s * rate_hz)  # 0: no age check
         self.rate_hz = rate_hz
         self.n = n_joints
         self.ch = ch
@@ -194,6 +207,7 @@ class RelayCore:
         self.lost = 0  # dropped, or delivered with L = 0 (scale mode): the wave did not get through
         self.bad = 0
         self.stale = 0
+        self.late = 0
         self.last_bad = ""
         self._in: list[list[float]] = []
         self._out_waves: list[list[float]] = []
@@ -250,6 +264,9 @@ class RelayCore:
         if pkt.seq > now_tick + self.max_ahead:
             self._bad(f"seq={pkt.seq} is far ahead of the rig clock (tick {now_tick})")
             return []
+        if self.late_ticks and now_tick - pkt.seq > self.late_ticks:
+            self.late += 1  # never entered the channel: no energy booked
+            return []
         d = self.dirs[direction]
         if pkt.seq <= d.last_seq:
             self.stale += 1
@@ -302,6 +319,9 @@ class RelayCore:
         out = []
         while self.heap and self.heap[0].release <= now_tick:
             h = heapq.heappop(self.heap)
+            if self.late_ticks and h.release < now_tick - self.late_ticks:
+                self.late += 1  # held past its time by a stall: booked in, never out (the passive side)
+                continue
             self._book(h.wave_in, h.factor)
             out.append((h.direction, h.payload, h.origin_ns))
         return out

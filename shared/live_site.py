@@ -13,7 +13,10 @@ simulator's loop does for its site, with the same functions (:mod:`shared.sim` `
 
 Receiver rules (live only): a malformed, truncated, wrong-type or non-finite payload, or one whose
 ``t`` does not match its ``seq`` or lies far ahead of the rig clock, is counted and dropped; a packet not
-newer (by seq) than the newest seen is stale and dropped; a packet made at this tick or later is held
+newer (by seq) than the newest seen is stale and dropped; so is a packet the relay put longer than
+``live.watchdog_ms`` ago (its wall-clock stamp, ``late``): one that waited in a socket while this process
+or the network stalled is from a peer that was gone, not a sign that it is back. A packet made at this
+tick or later is held
 until the next tick (a packet made at tick k is usable from tick k + 1, as in the simulator, even when
 this tick started late). After ``live.watchdog_ms`` without a valid packet the peer is "gone": the
 received wave is zero (the robot is only damped locally) until packets return, which resumes the
@@ -32,7 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from shared import robots
-from shared.bus import Bus, StopFlag, say
+from shared.bus import Bus, StopFlag, say, send_time_ns
 from shared.config import Scenario
 from shared.epoch import Epoch, EpochService, EpochWatch, resolve_master_epoch, wait_for_epoch
 from shared.messages import decode_wave, encode
@@ -57,7 +60,8 @@ class Receiver:
         self.hold = hold
         self.watchdog_ns = int(watchdog_ms * NS_PER_MS)
         self.max_ahead = max_ahead_ticks
-        self.counts = {"received": 0, "bad": 0, "stale": 0}
+        self.counts = {"received": 0, "bad": 0, "stale": 0, "late": 0}
+        self.last_late_ms = 0.0  # how long the latest late packet had been in transit
         self.last_bad = ""
         self.reset()
 
@@ -72,8 +76,12 @@ class Receiver:
         self.last_rx_ns: int | None = None
         self.peer_ok = False
 
-    def offer(self, data: bytes, tick: int, now_ns: int) -> bool:
-        """Take one received payload; False if it was dropped (bad or stale)."""
+    def offer(
+        self, data: bytes, tick: int, now_ns: int, sent_ns: int | None = None, wall_ns: int | None = None
+    ) -> bool:
+        """Take one received payload; False if it was dropped (bad, stale or late). ``sent_ns``: the
+        relay's wall-clock stamp of the put, ``wall_ns``: this process's wall clock now (no age check
+        without both)."""
         pkt = decode_wave(data, self.n)
         if pkt is None:
             return self._bad("malformed payload")
@@ -81,6 +89,10 @@ class Receiver:
             return self._bad(f"t={pkt.t!r} does not match seq={pkt.seq}")
         if pkt.seq > tick + self.max_ahead:
             return self._bad(f"seq={pkt.seq} is far ahead of the rig clock (tick {tick})")
+        if sent_ns is not None and wall_ns is not None and wall_ns - sent_ns > self.watchdog_ns:
+            self.counts["late"] += 1
+            self.last_late_ms = (wall_ns - sent_ns) / NS_PER_MS
+            return False
         if pkt.seq <= self.newest_seen:
             self.counts["stale"] += 1
             return False
@@ -275,7 +287,7 @@ def run_site(args: argparse.Namespace, role: str) -> int:
         state_every = s.live.state_every
         poll_every = max(1, round(s.run.rate_hz / 100.0))
         no_force = np.zeros(model.m)
-        bad_seen = {"rx": 0, "operator": 0, "epoch": 0}
+        bad_seen = {"rx": 0, "late": 0, "operator": 0, "epoch": 0}
         peer_was: bool | None = None
         gc.collect()
         gc.freeze()  # everything allocated so far is permanent: collections stay short
@@ -289,8 +301,9 @@ def run_site(args: argparse.Namespace, role: str) -> int:
                 break
             late_us = late_ns / 1000.0
             stats.add(late_us)
+            wall = time.time_ns()
             for smp in rx_sub.drain():
-                rx.offer(smp.payload.to_bytes(), k, now)
+                rx.offer(smp.payload.to_bytes(), k, now, send_time_ns(smp.attachment), wall)
             used, used_t, w, peer_ok = rx.take(k, now)
             rare = k % poll_every == 0  # the seldom-used keys are polled at 100 Hz
             for smp in op_sub.drain() if rare else ():
@@ -354,6 +367,10 @@ def run_site(args: argparse.Namespace, role: str) -> int:
                     events.emit(t, "peer gone", {"last_rx_seq": rx.newest_seen, "watchdog_ms": s.live.watchdog_ms})
                 if peer_ok or peer_was is not None:
                     peer_was = peer_ok
+            if rx.counts["late"] != bad_seen["late"] and events.rate_limited(
+                t, "late packets", {"key": rx_sub.key, "count": rx.counts["late"], "transit_ms": rx.last_late_ms}
+            ):
+                bad_seen["late"] = rx.counts["late"]
             if rx.counts["bad"] != bad_seen["rx"] and events.rate_limited(
                 t, "bad packets", {"key": rx_sub.key, "count": rx.counts["bad"], "reason": rx.last_bad}
             ):

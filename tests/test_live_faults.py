@@ -139,6 +139,16 @@ def test_kill_restart_relay_master_slave_and_recorder(tmp_path: Path) -> None:
         assert "joined the running rig" in master.stderr(), master.stderr()
         marks["stop"] = _rig_t(epoch_ns)  # (the coupling checks end here)
 
+        # 6. The relay, then the slave, stall (SIGSTOP) for a second: what queued up meanwhile in
+        # their sockets is old, and no site may resume on it.
+        for p, key in ((chan, "relay_stall"), (slave, "slave_stall")):
+            p.send_signal(signal.SIGSTOP)
+            marks[key] = _rig_t(epoch_ns)
+            time.sleep(1.0)
+            p.send_signal(signal.SIGCONT)
+            marks[key + "_end"] = _rig_t(epoch_ns)
+            time.sleep(1.0)
+
         # 5. A loss change at run time, through the queryable: answered, applied, logged.
         change = {"model": "bernoulli", "apply": "drop", "p": 0.3, "id": "f5"}
         marks["change_from"] = _rig_t(epoch_ns)
@@ -186,6 +196,20 @@ def test_kill_restart_relay_master_slave_and_recorder(tmp_path: Path) -> None:
     for st in (m, s):
         tail = (st["t"] > marks["stop"] - 0.6) & (st["t"] < marks["stop"] - 0.1)
         assert not st["gone"][tail].any() and np.mean(st["rx"][tail] >= 0) > 0.8  # coupled again
+
+    # 6. After each stall, every tick that uses a packet uses a recent one (before: packets up to the
+    # stall's length old, replayed fast for a few hundred ms), and the rig couples again.
+    for key in ("relay_stall", "slave_stall"):
+        for site, st in (("master", m), ("slave", s)):
+            after = (st["t"] > marks[key + "_end"]) & (st["t"] < marks[key + "_end"] + 0.9) & (st["rx"] >= 0)
+            age_s = (st["seq"][after] - st["rx"][after]) / RATE_HZ
+            report[f"{site}_after_{key}_max_age_ms"] = 1e3 * float(age_s.max(initial=0.0))
+            assert age_s.max(initial=0.0) <= WATCHDOG_S + 0.03, (key, site, float(age_s.max()))
+            assert after.sum() > 0.5 * 0.9 * RATE_HZ, (key, site)  # coupled again
+    late = {src: events(log, name, src, "stopped")[-1]["detail"]["rx" if src != "channel" else "late"]
+            for src in ("channel", "slave")}  # fmt: skip
+    assert late["channel"] > 0 and late["slave"]["late"] > 0, late
+    print("stall report:", {k: round(v, 1) for k, v in report.items() if "stall" in k}, late)
 
     # 5. The loss change took effect and is in the log.
     changed = events(log, name, "channel", "settings changed")

@@ -125,6 +125,55 @@ def test_receiver_uses_last_ticks_packet_and_holds_early_ones() -> None:
     assert not rx.offer(huge, 6, 6 * ms) and rx.counts["bad"] == 1
 
 
+def test_receiver_drops_a_packet_that_spent_longer_than_the_watchdog_in_transit() -> None:
+    """A packet the relay put more than live.watchdog_ms ago (it waited in a socket while this
+    process stalled) is late: dropped, and it neither counts as the peer being back nor blocks the
+    fresh packets after it (its seq is not taken as the newest seen)."""
+    rx = _rx()
+    ms = 1_000_000
+    wall = 1_700_000_000_000 * ms
+    rx.offer(_pkt(0), 0, 0, wall, wall)
+    assert rx.take(60, 60 * ms)[3] is False  # gone: 60 ms without a packet
+    assert not rx.offer(_pkt(10), 60, 60 * ms, wall + 10 * ms, wall + 61 * ms)  # in transit 51 ms
+    assert rx.counts["late"] == 1 and rx.last_late_ms == pytest.approx(51.0)
+    assert rx.take(61, 61 * ms)[3] is False  # still gone
+    assert rx.offer(_pkt(11), 61, 61 * ms, wall + 11 * ms, wall + 61 * ms)  # 50 ms: not late
+    assert rx.offer(_pkt(60), 62, 62 * ms, wall + 61 * ms, wall + 62 * ms)
+    seq, _t, _w, ok = rx.take(62, 62 * ms)
+    assert (seq, ok) == (60, True)
+    assert rx.offer(_pkt(61), 62, 62 * ms)  # no stamp: no age check
+    assert rx.counts == {"received": 4, "bad": 0, "stale": 0, "late": 1}
+
+
+def test_relay_drops_packets_made_long_before_now_and_held_past_their_time() -> None:
+    """The relay stalled (or a site catches up after one): a packet made more than the watchdog
+    before the relay's tick is late on arrival, never booked in; a held packet released more than
+    that after its time is late too, booked in and never out, so E_ch does not fall."""
+    s = load_scenario(scenario_path("paper_loss2"), ["channel.delay_s=0.2"])
+    core = RelayCore(s.channel, 0, 1000.0, 1, late_after_s=0.05)
+
+    def pkt(k: int) -> bytes:
+        return encode({"seq": k, "t": k / 1000.0, "wave": [1.0]})
+
+    assert core.receive(TO_SLAVE, pkt(100), 151) == [] and core.late == 1 and not core.heap
+    core.settle()
+    assert core.energy == 0.0  # never entered the channel
+    assert core.receive(TO_SLAVE, pkt(101), 151) == [] and core.late == 1 and len(core.heap) == 1  # 50 ticks
+    release = core.heap[0].release
+    assert release > 151
+    assert len(core.due(release + 50)) == 1 and core.delivered == 1  # released 50 ticks late: still sent
+    core.receive(TO_SLAVE, pkt(102), 152)
+    release = core.heap[0].release
+    core.settle()
+    energy = core.energy
+    assert core.due(release + 51) == [] and core.late == 2 and core.delivered == 1 and not core.heap
+    core.settle()
+    assert core.energy == energy  # booked in, not out
+    plain = RelayCore(s.channel, 0, 1000.0, 1)  # no late_after_s: no age check (the simulator's channel)
+    assert plain.receive(TO_SLAVE, pkt(100), 5000) != [] or plain.heap
+    assert plain.late == 0
+
+
 @pytest.mark.parametrize("hold", [False, True])
 def test_receiver_grace_then_on_missing_then_watchdog(hold: bool) -> None:
     rx = _rx(grace=3, hold=hold)
