@@ -44,6 +44,25 @@ SETTABLE = {f.name for f in fields(LossCfg)} | {"delay_s", "jitter_s"}
 _SOURCES = {TO_SLAVE: "master/wave", TO_MASTER: "slave/wave"}
 
 
+# The Fourier forms cost one cos and one sin per term and packet (shared.loss.loss_form): 23 µs a
+# packet with 500 terms, 0.46 ms with 10 000 (measured, docs/live.md). The relay evaluates them for
+# both directions at the control rate, so the live limit is on terms × rate: 500 terms at 1 kHz is
+# ≈ 5 % of a core; 10 000 starved the relay (both sites flapping between gone and resumed).
+LIVE_TERMS_HZ = 500_000
+
+
+def check_live(s: Scenario) -> None:
+    """ConfigError for a channel setting the simulator can run but the live relay cannot keep up with."""
+    loss = s.channel.loss
+    if loss.model in ("paper", "fourier", "fejer") and loss.terms * s.run.rate_hz > LIVE_TERMS_HZ:
+        most = int(LIVE_TERMS_HZ // s.run.rate_hz)
+        raise ConfigError(
+            "channel.loss.terms",
+            f"{loss.terms} terms at {s.run.rate_hz:g} Hz is more than the live relay can evaluate in time "
+            f"(at most {most} at this rate; teleop sim has no such limit)",
+        )
+
+
 class Settings:
     """The relay's scenario as raw TOML plus the validated tree; ``change()`` merges and re-validates."""
 
@@ -51,6 +70,7 @@ class Settings:
         self.raw = raw
         self.base_dir = base_dir
         self.scenario: Scenario = parse_scenario(copy.deepcopy(raw), base_dir)
+        check_live(self.scenario)
         self.rejected = 0
 
     def change(self, d: Any) -> tuple[bool, str, Any]:
@@ -73,6 +93,7 @@ class Settings:
             (ch if k in ("delay_s", "jitter_s") else loss)[k] = d[k]
         try:
             s = parse_scenario(copy.deepcopy(raw), self.base_dir)
+            check_live(s)
         except ConfigError as e:
             return False, str(e), req_id
         self.raw, self.scenario = raw, s

@@ -174,6 +174,9 @@ def run(args: argparse.Namespace) -> int:
     rig = check_rig(args.rig)
     scen = scenario_path(args.scenario)
     s = load_scenario(scen, list(args.set))  # validate once here: a bad file is one line, exit 2
+    from channel.node import check_live
+
+    check_live(s)  # and what the live relay could not keep up with, before starting anyone
     log = Path(args.log) if args.log else Path("runs") / f"{rig}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
     check_writable(log, "--log")  # before any process starts
     check_not_input(log, "--log", [scen, *s.input_files])

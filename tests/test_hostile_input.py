@@ -246,6 +246,13 @@ def test_certs_refuses_a_rig_name_no_process_accepts_and_a_relative_mount(tmp_pa
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()  # nothing written
 
 
+def test_up_refuses_a_loss_form_the_live_relay_cannot_evaluate_in_time(tmp_path: Path) -> None:
+    res = teleop("up", "forms_fourier", "--set", "channel.loss.terms=10000", "--no-dashboard", "--duration", "2",
+                 "--log", str(tmp_path / "x.mcap"), timeout=60)  # fmt: skip
+    assert "channel.loss.terms: 10000 terms at 1000 Hz" in _one_line_error(res)
+    assert not (tmp_path / "x.mcap").exists() and "[router]" not in res.stderr
+
+
 def test_certs_hints_name_the_files_where_the_processes_see_them(tmp_path: Path) -> None:
     res = teleop("certs", "--out", str(tmp_path / "b"), "--mount", "/run/secrets", "--listen", "tls/0.0.0.0:7999")
     assert res.returncode == 0, res.stderr

@@ -201,6 +201,7 @@ def test_runtime_settings_validated_like_the_file() -> None:
         ({"model": "x"}, "channel.loss.model"),
         ({"delay_s": -1}, "channel.delay_s"),
         ({"terms": 2.5}, "must be an integer"),
+        ({"terms": 10000}, "more than the live relay can evaluate in time (at most 500 at this rate"),
         ({"on_missing": "hold"}, "unknown key"),
         ({}, "nothing to change"),
         ([1], "JSON object"),
@@ -210,6 +211,29 @@ def test_runtime_settings_validated_like_the_file() -> None:
     assert st.scenario.channel.loss.model == "fejer" and st.scenario.channel.loss.rate == 0.05  # kept
     msg = st.message(1.0, True, "", None)
     assert msg["loss"]["rate"] == 0.05 and msg["delay_s"] == 0.01
+
+
+def test_the_relay_refuses_at_start_a_loss_form_it_cannot_evaluate_in_time(tmp_path: Path) -> None:
+    """A scenario the simulator runs (`terms` up to 10 000) but the live relay would fall behind on:
+    one line, exit 2, before anything is opened; at half the rate twice the terms are fine."""
+    import subprocess
+    import sys
+
+    from channel.node import LIVE_TERMS_HZ
+    from shared.config import ConfigError
+
+    p = scenario_path("forms_fourier")
+    Settings(apply_overrides(load_raw(p), ["channel.loss.terms=1000", "run.rate_hz=500"]), str(p.parent))
+    with pytest.raises(ConfigError, match="at most 500 at this rate"):
+        Settings(apply_overrides(load_raw(p), ["channel.loss.terms=501"]), str(p.parent))
+    assert LIVE_TERMS_HZ // 1000 == 500
+    res = subprocess.run(
+        [sys.executable, "-m", "teleop.cli", "channel", "forms_fourier", "--set", "channel.loss.terms=10000",
+         "--listen", "tcp/127.0.0.1:1"],
+        capture_output=True, text=True, timeout=60, cwd=REPO, check=False,
+    )  # fmt: skip
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert res.returncode == 2 and len(lines) == 1 and "channel.loss.terms: 10000 terms" in lines[0], res.stderr
 
 
 def test_operator_commands() -> None:
