@@ -237,13 +237,15 @@ def _settings_text(settings: dict[str, Any] | None, stats: Any) -> str:
 
 def _recorder_text(rec: dict[str, Any] | None, alive: bool) -> str:
     """From ``recorder/status`` (1 Hz: path, writing, messages) and the ``alive/recorder`` token."""
+    err = rec.get("error") if rec else None
+    failed = f"; **failed: {err}**" if isinstance(err, str) and err else ""  # e.g. the disk is full
     if not alive:
-        return "not running" + (f" (last file `{rec.get('path', '?')}`)" if rec else "")
+        return "not running" + (f" (last file `{rec.get('path', '?')}`{failed})" if rec else "")
     if not rec:
         return "running (no status received yet)"
     state = "writing" if rec.get("writing", True) else "not writing"
     n = rec.get("messages")
-    return f"{state} `{rec.get('path', '?')}`" + (f" ({n:,} messages)" if isinstance(n, int) else "")
+    return f"{state} `{rec.get('path', '?')}`" + (f" ({n:,} messages)" if isinstance(n, int) else "") + failed
 
 
 def check_host(host: str) -> None:

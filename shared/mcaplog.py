@@ -106,8 +106,10 @@ class LogWriter:
         if self._closed:
             return
         self._closed = True
-        self._w.finish()
-        self._f.close()
+        try:
+            self._w.finish()
+        finally:  # a finish that failed (disk full) still lets go of the file
+            self._f.close()
 
     def __enter__(self) -> LogWriter:
         return self

@@ -1,7 +1,9 @@
 """``teleop record --log PATH``: write every message of one rig (``teleop/<rig>/**``) to MCAP.
 
 It also says, at 1 Hz on ``teleop/<rig>/recorder/status``, which file it writes and how many messages
-it has written (``{"t", "path", "writing", "messages", "bad"}``).
+it has written (``{"t", "path", "writing", "messages", "bad"}``). A file that cannot be written (disk
+full, an I/O error) ends it: a ``log write failed`` event, a last status with ``writing`` false and the
+``error``, and one line on stderr naming the file for ``teleop recover``.
 """
 
 from __future__ import annotations
@@ -9,6 +11,11 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from shared.bus import Events, Publisher, RingSubscriber, StopFlag
+    from teleop.recorder import Recorder
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -58,6 +65,7 @@ def run(args: argparse.Namespace) -> int:
     except OSError as e:
         bus.close()
         raise UserError(f"cannot write {path}: {e}") from None
+    failed: OSError | None = None  # the file could not be written (disk full, I/O error)
     try:
         sub = bus.ring("**", RING)
         events = bus.events(quiet=args.quiet)
@@ -65,34 +73,27 @@ def run(args: argparse.Namespace) -> int:
         bus.alive()
         if not args.quiet:
             say("recorder", f"recording teleop/{args.rig}/** to {path}")
-        reported = 0
-        next_status = 0.0
-        while not stop.wait(0.005):
-            rec.pump(sub.drain())
-            if time.monotonic() >= next_status:  # 1 Hz, for the dashboard: which file, how much
-                next_status = time.monotonic() + 1.0
-                status.put_obj(
-                    {
-                        "t": rec.rig_time(),
-                        "path": str(path.resolve()),
-                        "writing": True,
-                        "messages": sum(rec.counts.values()),
-                        "bad": sum(rec.bad.values()),
-                    }
-                )
-            n_bad = sum(rec.bad.values())
-            if n_bad != reported and events.rate_limited(
-                rec.rig_time(), "bad payloads", {"count": n_bad, "topics": dict(rec.bad)}
-            ):
-                reported = n_bad
-        rec.pump(sub.drain())  # what arrived before the stop
+        try:
+            _record(rec, sub, stop, events, status, path)
+        except OSError as e:
+            failed = e
+            detail = {"path": str(path), "error": e.strerror or str(e), "messages": sum(rec.counts.values())}
+            status.put_obj({"t": rec.rig_time(), "path": str(path.resolve()), "writing": False} | detail)
+            events.emit(rec.rig_time(), "log write failed", detail, echo=False)
         sub.undeclare()
     finally:
         try:
             rec.close()
+        except OSError as e:  # finishing the file hit the same wall
+            failed = failed or e
         finally:
             bus.close()
     total = sum(rec.counts.values())
+    if failed is not None:
+        raise UserError(
+            f"{path}: cannot write: {failed.strerror or failed} after {total} messages; the file holds what "
+            f"was flushed before (teleop recover {path} -o FIXED.mcap)"
+        )
     if not args.quiet:
         say(
             "recorder",
@@ -100,3 +101,29 @@ def run(args: argparse.Namespace) -> int:
             + (f"; dropped {sum(rec.bad.values())} non-JSON payloads" if rec.bad else ""),
         )
     return 0
+
+
+def _record(rec: Recorder, sub: RingSubscriber, stop: StopFlag, events: Events, status: Publisher, path: Path) -> None:
+    """The recording loop, until a stop: drain the ring into the file, status at 1 Hz, bad payloads
+    as rate-limited events."""
+    reported = 0
+    next_status = 0.0
+    while not stop.wait(0.005):
+        rec.pump(sub.drain())
+        if time.monotonic() >= next_status:  # 1 Hz, for the dashboard: which file, how much
+            next_status = time.monotonic() + 1.0
+            status.put_obj(
+                {
+                    "t": rec.rig_time(),
+                    "path": str(path.resolve()),
+                    "writing": True,
+                    "messages": sum(rec.counts.values()),
+                    "bad": sum(rec.bad.values()),
+                }
+            )
+        n_bad = sum(rec.bad.values())
+        if n_bad != reported and events.rate_limited(
+            rec.rig_time(), "bad payloads", {"count": n_bad, "topics": dict(rec.bad)}
+        ):
+            reported = n_bad
+    rec.pump(sub.drain())  # what arrived before the stop

@@ -413,3 +413,15 @@ def test_controls_mirror_odd_settings_without_crashing() -> None:
         assert (c.rate.value, c.period.value, c.delay.value) == (c.rate.max, c.period.min, c.delay.max)
     finally:
         server.stop()
+
+
+def test_the_recorder_line_says_why_it_stopped() -> None:
+    from dashboard.app import _recorder_text
+
+    ok = {"path": "runs/a.mcap", "writing": True, "messages": 1234}
+    assert _recorder_text(ok, True) == "writing `runs/a.mcap` (1,234 messages)"
+    full = {"path": "/mnt/a.mcap", "writing": False, "messages": 99, "error": "No space left on device"}
+    assert _recorder_text(full, False) == "not running (last file `/mnt/a.mcap`; **failed: No space left on device**)"
+    assert _recorder_text(full, True).endswith("**failed: No space left on device**")
+    assert _recorder_text(None, True) == "running (no status received yet)"
+    assert _recorder_text({"error": 5}, False) == "not running (last file `?`)"  # odd payloads: no crash

@@ -292,3 +292,59 @@ def test_up_killed_takes_its_rig_with_it(tmp_path: Path) -> None:
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None, "the recorder did not finish its file"
         assert summary.statistics.message_count > 5000
+
+
+def test_a_full_disk_ends_the_recorder_in_one_line_and_its_file_recovers(tmp_path: Path) -> None:
+    """The log's file system fills up while recording: the recorder says so on the bus (a `log write
+    failed` event, a last status with the error), ends with one line naming the file and exit 2 (it
+    was a double traceback, exit 1), and `teleop recover` rebuilds what was flushed."""
+    import os
+    import secrets
+
+    if os.geteuid() != 0:
+        pytest.skip("mounting a small tmpfs needs root")
+    small = tmp_path / "small"
+    small.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(small)], check=False).returncode:
+        pytest.skip("cannot mount a tmpfs here")
+    name = rig_name("d")
+    router = endpoint()
+    try:
+        with rig(tmp_path) as r:
+            router_p = r.start("router", "router", "--listen", router)
+            rec = r.start("recorder", "record", "--log", str(small / "x.mcap"), "--rig", name, "--connect", router)
+            wait_until(lambda: "recorder" in alive_roles(router, name), 90, "recorder up", 0.5, [router_p, rec])
+            conf = zenoh.Config()
+            conf.insert_json5("mode", '"client"')
+            conf.insert_json5("connect/endpoints", json.dumps([router]))
+            conf.insert_json5("scouting/multicast/enabled", "false")
+            heard: list[dict[str, Any]] = []
+            with zenoh.open(conf) as z:
+                z.declare_subscriber(
+                    f"teleop/{name}/events", lambda smp: heard.append(json.loads(smp.payload.to_bytes()))
+                )
+                status: list[dict[str, Any]] = []
+                z.declare_subscriber(
+                    f"teleop/{name}/recorder/status", lambda smp: status.append(json.loads(smp.payload.to_bytes()))
+                )
+                t_end = time.monotonic() + 30
+                while rec.alive() and time.monotonic() < t_end:  # incompressible: 2 MB/s
+                    z.put(f"teleop/{name}/junk", json.dumps({"x": secrets.token_hex(1000)}))
+                    time.sleep(0.001)
+                rc = rec.wait(30)
+                time.sleep(0.5)
+            err = [ln for ln in rec.stderr().splitlines() if ln.strip() and not ln.startswith("[recorder] recording")]
+            assert rc == 2 and len(err) == 1 and "No space left on device" in err[0], rec.stderr()
+            assert "teleop recover" in err[0] and "Traceback" not in rec.stderr()
+            failed = [e for e in heard if e["event"] == "log write failed"]
+            assert failed and "No space" in failed[0]["detail"]["error"], heard[-3:]
+            assert status and status[-1]["writing"] is False and "No space" in status[-1]["error"]
+            assert router_p.stop(signal.SIGTERM, 30) == 0
+        fixed = tmp_path / "fixed.mcap"
+        out = subprocess.run([*TELEOP, "recover", str(small / "x.mcap"), "-o", str(fixed)], capture_output=True,
+                             text=True, timeout=120, check=False)  # fmt: skip
+        assert out.returncode == 0, out.stdout + out.stderr
+        junk = payloads(read_log(fixed), f"teleop/{name}/junk")
+        assert len(junk) > 100  # what was flushed before the disk filled
+    finally:
+        subprocess.run(["umount", "-l", str(small)], check=False)
