@@ -54,6 +54,8 @@ __all__ = [
 ]
 
 ROLES = ("master", "slave", "channel", "recorder", "dashboard", "router", "up")
+UNIQUE_ROLES = ("master", "slave", "channel")  # one of each per rig (Bus.alive)
+DISCOVERY_S = 1.0  # how long after its session opened a process looks for another one in its role
 _RIG_RE = re.compile(r"^[A-Za-z0-9_\-]+$")
 _STAMP = struct.Struct("<q")
 _STAMP2 = struct.Struct("<qq")
@@ -352,6 +354,7 @@ class Bus:
         self.rig = check_rig(args.rig)
         self.role = role
         self.session = open_session(args)
+        self.opened_at = time.monotonic()
         self._owned: list[Any] = []
         self.token: zenoh.LivelinessToken | None = None
 
@@ -384,10 +387,30 @@ class Bus:
         self._owned.append(e)
         return e
 
+    def running(self, role: str, timeout_s: float = 1.0) -> bool:
+        """Whether the rig has a live ``alive/<role>`` token (of a process the session reaches)."""
+        replies = self.session.liveliness().get(self.key(f"alive/{role}"), timeout=timeout_s)
+        return any(r.ok is not None for r in replies)
+
     def alive(self) -> None:
-        """Declare ``teleop/<rig>/alive/<role>`` (health checks and ``teleop up`` watch it)."""
-        if self.token is None:
-            self.token = self.session.liveliness().declare_token(self.key(f"alive/{self.role}"))
+        """Declare ``teleop/<rig>/alive/<role>`` (health checks and ``teleop up`` watch it). A rig has
+        one master, one slave and one relay: a second one would drive the other side with two robots'
+        waves in turn (the relay forwards whichever packet of a seq comes first), so it is refused."""
+        if self.token is not None:
+            return
+        if self.role in UNIQUE_ROLES:
+            # A peer's tokens reach a new session some time after it opened (≈ 0.5 s on loopback; at
+            # once for a client of a router): ask until DISCOVERY_S after the open.
+            while True:
+                if self.running(self.role, 0.25):
+                    raise UserError(
+                        f"rig {self.rig!r} already has a {self.role} running; stop it, or use another --rig "
+                        f"(the token of a {self.role} that was just killed goes within Zenoh's lease, 10 s)"
+                    )
+                if time.monotonic() >= self.opened_at + DISCOVERY_S:
+                    break
+                time.sleep(0.05)
+        self.token = self.session.liveliness().declare_token(self.key(f"alive/{self.role}"))
 
     def close(self) -> None:
         if self.token is not None:

@@ -169,6 +169,7 @@ def run(args: argparse.Namespace) -> int:
     from shared.bus import StopFlag, check_rig, say
     from shared.config import load_scenario
     from teleop.cli import COMMANDS
+    from teleop.errors import UserError
     from teleop.scenarios import path as scenario_path
 
     rig = check_rig(args.rig)
@@ -238,6 +239,12 @@ def run(args: argparse.Namespace) -> int:
                 failed.append("router")
                 raise _Abort(f"the router did not come up on {router_ep}")
         session, alive = _watch(router_ep, rig, args.zenoh_config)
+        if args.router:  # a router of someone else's: is this rig already running there?
+            busy = _running(alive, stop)
+            if busy:
+                raise UserError(
+                    f"rig {rig!r} is already running on {router_ep} ({', '.join(busy)}); stop it, or use another --rig"
+                )
         say("up", f"router {router_ep} (connect other tools here, e.g. teleop dashboard --connect {router_ep})")
         for role in ("recorder", "channel", "slave", "dashboard"):
             if role in children:
@@ -319,6 +326,18 @@ def _watch(router_ep: str, rig: str, zenoh_config: str | None) -> tuple[Any, set
 
     session.liveliness().declare_subscriber(f"teleop/{rig}/alive/*", on_token, history=True)
     return session, alive
+
+
+def _running(alive: set[str], stop: Any, wait_s: float = 1.0) -> list[str]:
+    """The rig's master, slave and relay that already hold a liveliness token on the router: the
+    tokens come to ``_watch``'s subscriber (its history) shortly after it connects, so give them
+    ``wait_s``."""
+    from shared.bus import UNIQUE_ROLES
+
+    deadline = time.monotonic() + wait_s
+    while not stop and time.monotonic() < deadline and not alive & set(UNIQUE_ROLES):
+        stop.wait(0.05)
+    return [r for r in UNIQUE_ROLES if r in alive]
 
 
 def _wait_alive(

@@ -106,6 +106,14 @@ def test_kill_restart_relay_master_slave_and_recorder(tmp_path: Path) -> None:
         epoch_ns = int(master.stderr().split("epoch_ns ")[1].split()[0].strip(","))
         wait_until(lambda: _rig_t(epoch_ns) > 3.0, 10, "rig time 3 s")
 
+        # 0. A second master for the running rig is refused (it would drive the slave in turns with the
+        # first one), as is a second slave; through the router alone, as a user on another host would.
+        for role in ("master", "slave"):
+            dup = r.start(f"{role}2", role, "paper_loss2", f"--set=run.rate_hz={RATE_HZ}", "--rig", name,
+                          "--connect", router)  # fmt: skip
+            assert dup.wait(90) == 2, dup.stderr()
+            assert f"rig {name!r} already has a {role} running" in dup.stderr().strip().splitlines()[-1]
+
         chan.send_signal(signal.SIGKILL)  # 1. the relay dies ...
         marks["relay_kill"] = _rig_t(epoch_ns)
         chan.wait(10)

@@ -119,11 +119,18 @@ def test_two_rigs_and_drop_decisions(tmp_path: Path) -> None:
     sets_a = ['channel.loss.model="bernoulli"', 'channel.loss.apply="drop"', "channel.loss.p=0.1", "run.rate_hz=250"]
     sets_b = ["run.rate_hz=250", "slave.q0=[0.25]"]
     log_a, log_b = tmp_path / "a.mcap", tmp_path / "b.mcap"
-    duration = 5.0
+    duration = 8.0
     with rig(tmp_path) as r:
         up_a = _up(r, "up_a", a, log_a, "--duration", str(duration), "--router-listen", router, sets=sets_a)
         wait_until(lambda: "router" in up_a.stderr() or not up_a.alive(), 60, "rig A's router")
         up_b = _up(r, "up_b", b, log_b, "--router", router, sets=sets_b)
+        # A second `up` of rig A on its router (the same --rig by mistake) is refused before it starts
+        # anything; it used to join the running rig with a second master, slave and relay.
+        wait_until(lambda: "all processes are up" in up_a.stderr() or not up_a.alive(), 60, "rig A up")
+        up_c = _up(r, "up_c", a, tmp_path / "c.mcap", "--router", router, sets=sets_a)
+        assert up_c.wait(60) == 2, up_c.stderr()
+        assert f"rig {a!r} is already running on {router} (master, slave, channel)" in up_c.stderr(), up_c.stderr()
+        assert not (tmp_path / "c.mcap").exists() and "[recorder]" not in up_c.stderr()
         assert up_a.wait(120) == 0, r.stderr()
         wait_until(lambda: "all processes are up" in up_b.stderr() or not up_b.alive(), 60, "rig B up")
         kids = [c.pid for c in psutil.Process(up_b.pid).children(recursive=True)]
