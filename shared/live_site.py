@@ -5,8 +5,8 @@ simulator's loop does for its site, with the same functions (:mod:`shared.sim` `
 
 1. take the newest wave packet received from the relay without blocking (:class:`Receiver`), then
    :func:`shared.step.receive` (grace ``live.grace_ticks``, then ``channel.on_missing``);
-2. the external force: the operator's F_h on the master, −F_e from
-   :func:`shared.step.slave_env_force` on the slave;
+2. the external force: the operator's F_h on the master; the slave's environment −Jᵀ F_e acts inside
+   the integration, and the state reports F_e from :func:`shared.step.slave_env_force`;
 3. :func:`shared.step.site_tick` → τ, the outgoing wave, r, and the state at t + dt;
 4. publish the wave packet ``{seq: k, t, wave}`` first (it is on the critical path), then the state
    (DESIGN §5 plus ``late_us``, ``rx_age_us``, ``rx_seq``, ``peer``).
@@ -154,9 +154,9 @@ class SiteModel:
         self.q = self.q0.copy()
         self.qd = self.qd0.copy()
 
-    def env_force(self) -> F64:
-        """F_e at the current state (slave)."""
-        f: F64 = slave_env_force(self.env_kind, self.env_p, self.p, self.q, self.qd)
+    def env_force(self, q: F64, qd: F64, tau: F64) -> F64:
+        """F_e at the state (q, q̇) under the tick's torque τ (slave; :func:`shared.step.slave_env_force`)."""
+        f: F64 = slave_env_force(self.env_kind, self.env_p, self.p, q, qd, tau, self.added)
         return f
 
     def task_state(self) -> tuple[F64, F64]:
@@ -184,7 +184,7 @@ class SiteModel:
         z = np.zeros(self.n)
         receive(True, 0, z, -1, z, 0, 3, False)
         receive(False, -1, z, -1, z, 1, 3, True)
-        self.env_force()
+        self.env_force(q, qd, z)
         self.task_state()
         self.step(z, np.zeros(self.m))
         self.q, self.qd = q, qd
@@ -331,13 +331,14 @@ def run_site(args: argparse.Namespace, role: str) -> int:
                     f_ext = opin.force(k, t)
                 f_task = f_ext
             else:
-                f_ext = model.env_force()
-                f_task = no_force  # F_e is applied inside the integration; f_ext is its value now
+                f_ext = f_task = no_force  # F_e is applied inside the integration
             q, qd = model.q, model.qd
             tau, wave, r, x, stored = model.step(w, f_task)
             wave_pub.put(encode({"seq": k, "t": t, "wave": wave.tolist()}))
             stats.sent(time.monotonic_ns() - now)
             if k % state_every == 0:
+                if not is_master:  # F_e at the tick's start under its τ, as the simulator logs it
+                    f_ext = model.env_force(q, qd, tau)
                 state_pub.put(
                     encode(
                         {

@@ -16,7 +16,18 @@ from numpy.typing import NDArray
 
 from shared.config import EnvironmentCfg
 from shared.jit import njit
-from shared.robots import accel, feedback_torque, forward, joint_torque, mass_quadratic, rk4_step, task_velocity
+from shared.robots import (
+    accel,
+    feedback_torque,
+    forward,
+    jacobian,
+    joint_torque,
+    mass_quadratic,
+    matvec,
+    rk4_step,
+    task_velocity,
+    tip_bias_acceleration,
+)
 from shared.wave import master_coupling, slave_coupling
 
 __all__ = [
@@ -45,7 +56,8 @@ def environment_params(cfg: EnvironmentCfg) -> tuple[int, Vec]:
 def environment_force(kind: int, e: Vec, x: Vec, xd: Vec) -> Vec:
     """F_e, the force the slave applies to the environment (the slave feels −Jᵀ F_e).
 
-    msd: F_e = k (x − x₀) + c ẋ (its mass enters the dynamics as added mass);
+    msd: F_e = k (x − x₀) + c ẋ, the spring and damper (its mass enters the dynamics as added mass,
+    and the reported force with it, :func:`slave_env_force`);
     wall: along the first task coordinate, F_e = max(0, k (x − x_w) + c ẋ) while x > x_w, never pulling.
     """
     f = np.zeros(x.shape[0])
@@ -185,9 +197,19 @@ def integrate(
 
 
 @njit
-def slave_env_force(kind: int, e: Vec, p: Vec, q: Vec, qd: Vec) -> Vec:
-    """F_e at the slave's current state (task space)."""
-    return environment_force(kind, e, forward(p, q), task_velocity(p, q, qd))
+def slave_env_force(kind: int, e: Vec, p: Vec, q: Vec, qd: Vec, tau: Vec, added_mass: float) -> Vec:
+    """F_e, the whole force between the slave and its environment at the tick's start (task space):
+    msd: F_e = k (x − x₀) + c ẋ + m ẍ, with ẍ = J q̈ + J̇ q̇ and q̈ the dynamics' own (the first stage of
+    :func:`integrate`, under the tick's held τ); wall: :func:`environment_force`. The mass term is
+    what the slave feels of the environment's inertia; the dynamics carry it as added mass."""
+    f = environment_force(kind, e, forward(p, q), task_velocity(p, q, qd))
+    if added_mass > 0.0:
+        qdd = _accel_env(p, q, qd, tau, added_mass, kind, e)
+        xdd = matvec(jacobian(p, q), qdd)
+        bias = tip_bias_acceleration(p, q, qd)
+        for i in range(f.shape[0]):
+            f[i] += added_mass * (xdd[i] + bias[i])
+    return f
 
 
 @njit

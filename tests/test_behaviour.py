@@ -538,3 +538,33 @@ def test_a_stiff_spring_decays_as_the_continuous_system(stiffness: float) -> Non
     energy = 0.5 * r.qd_s[:, 0] ** 2 + 0.5 * stiffness * r.q_s[:, 0] ** 2
     c = s.control.k_s * s.control.b / (s.control.k_s + s.control.b)
     assert energy[-1] / energy[0] == pytest.approx(np.exp(-c * 5.0), rel=0.1)
+
+
+@pytest.mark.parametrize("robot", ["mass", "planar2r"])
+def test_reported_environment_force_includes_its_inertia(robot: str) -> None:
+    """F_e = k (x − x₀) + c ẋ + m ẍ (the msd environment of the config): the logged force is the whole
+    force between slave and environment, its mass term too (a review found it missing: 39 % of the
+    peak in sim_pulse). ẍ is checked against the finite difference of the logged task velocity, which
+    agrees with the tick-start acceleration to O(dt)."""
+    from shared import robots
+
+    env: dict[str, Any] = {"kind": "msd", "mass": 0.4, "damping": 0.5, "stiffness": 2.0}
+    edits: dict[str, Any] = {
+        "run": {"duration_s": 4.0, "rate_hz": 2000},
+        "operator": {"kind": "sine", "amplitude": 1.0, "frequency_hz": 0.5},
+    }
+    if robot == "planar2r":
+        edits |= {k: v for k, v in ARMS.items() if k in ("robot", "master", "slave")}
+        env["position"] = [1.0, 1.0]
+    else:
+        env["position"] = [0.2]
+    res = run(edits | {"environment": env})
+    p = robots.params(res.scenario.slave.robot)
+    xd = np.array([robots.task_velocity(p, q, qd) for q, qd in zip(res.q_s, res.qd_s, strict=True)])
+    x = res.x_s
+    xdd = np.diff(xd, axis=0) * res.scenario.run.rate_hz  # mean over each tick
+    spring_damper = env["stiffness"] * (x - np.array(env["position"])) + env["damping"] * xd
+    inertia = env["mass"] * xdd
+    got = res.f_e[:-1] - spring_damper[:-1]
+    assert np.abs(inertia).max() > 0.05  # the term is there to be checked
+    assert np.abs(got - inertia).max() < 0.02 * np.abs(inertia).max(), np.abs(got - inertia).max()
