@@ -52,7 +52,11 @@ class Summary:
     def verdict(self) -> str:
         if self.diverged_t >= 0:
             return f"DIVERGED: the state is not finite from t = {self.diverged_t:.4g} s"
-        return "passive" if self.energy_min >= -1e-12 else "ACTIVE: the channel generated energy"
+        if self.energy_min < -1e-12:
+            return "ACTIVE: the channel gave out more energy than it took in"
+        if self.generated > 1e-12:  # |L| > 1 at some packets (the Fourier forms' overshoot)
+            return f"net passive: E_ch ≥ 0 throughout, but packets with |L| > 1 generated {self.generated:.3g} J"
+        return "passive"
 
 
 def summarize(

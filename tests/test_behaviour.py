@@ -278,6 +278,8 @@ def test_fourier_generation_is_reported(tmp_path: Path, capsys: pytest.CaptureFi
         summ = summarize_sim(res)
         assert (summ.generated > 0.0) is positive
         assert any(line.startswith("generated") for line in summ.lines())
+        # The one-word verdict does not call a run that generated energy simply "passive".
+        assert (summ.verdict() == "passive") is not positive
         path = tmp_path / f"{form}.toml"
         path.write_text(
             "[run]\nduration_s = 4.0\nrate_hz = 500\n[slave]\nq0 = [0.5]\n"
@@ -304,6 +306,8 @@ def test_fourier_30s_paper_run_stays_net_passive() -> None:
     assert 0.4 < np.mean(step < 0.0) < 0.6
     assert res.generated[-1] > 0.0
     assert res.energy.min() > 0.0
+    verdict = summarize_sim(res).verdict()  # said as such, not as a plain "passive"
+    assert verdict.startswith("net passive: E_ch ≥ 0 throughout, but packets with |L| > 1 generated "), verdict
 
 
 def test_paper_form_is_passive_but_destroys_transparency() -> None:
