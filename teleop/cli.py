@@ -76,6 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
 RUNNING_COMMANDS = frozenset({"master", "slave", "channel", "record", "router", "dashboard", "up"})
 
 
+PATH_OPTIONS = ("log", "out", "zenoh_config")  # argparse dests of options that name files
+
+
 def main(argv: list[str] | None = None) -> int:
     die_with_parent()
     args: argparse.Namespace | None = None
@@ -85,6 +88,11 @@ def main(argv: list[str] | None = None) -> int:
         if not getattr(args, "_module", None):
             parser.print_help()
             return 2
+        for name in PATH_OPTIONS:  # `--log ''` (an unset shell variable) once meant the default path
+            if getattr(args, name, None) == "":
+                raise UserError(f"--{name.replace('_', '-')}: an empty path")
+        if getattr(args, "scenario", None) == "":
+            raise UserError("SCENARIO: an empty path (a file, or a shipped name such as paper_loss2)")
         rc: int = importlib.import_module(args._module).run(args)
     except (ConfigError, UserError) as e:
         print(f"teleop {args.command if args else ''}: error: {e}", file=sys.stderr)

@@ -105,8 +105,10 @@ class Child:
         self.proc = subprocess.Popen(self.argv, start_new_session=True, stdin=subprocess.DEVNULL, env=env)
 
     def poll(self) -> int | None:
+        """Its exit status once it exited, a signal death as the shell says it (128 + N)."""
         if self.proc is not None and self.rc is None:
-            self.rc = self.proc.poll()
+            rc = self.proc.poll()
+            self.rc = 128 - rc if rc is not None and rc < 0 else rc
         return self.rc
 
     def send_signal(self, sig: int) -> None:
@@ -135,7 +137,29 @@ def _check_endpoints(args: argparse.Namespace, router_ep: str) -> int:
     if not m or not 0 < int(m.group(3)) < 65536:
         raise UserError(f"{flag} {router_ep!r}: expected <protocol>/<host>:<port>, e.g. tcp/127.0.0.1:7447")
     make_config(argparse.Namespace(mode="client", connect=[router_ep], listen=[], zenoh_config=args.zenoh_config))
+    if args.router_listen and not args.router and _locator(router_ep).split("/", 1)[0] in ("tcp", "tls"):
+        _check_port_free(router_ep, m.group(1).strip("[]"), int(m.group(3)))
     return int(m.group(3))
+
+
+def _check_port_free(endpoint: str, host: str, port: int) -> None:
+    """The router up would start must be able to listen there: a port another program holds was
+    reported, 10 s later, as "cannot reach the router"."""
+    import socket
+
+    from teleop.errors import UserError
+
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except (socket.gaierror, UnicodeError):
+        return  # the router's own error names it
+    family, kind, proto, _name, addr = infos[0]
+    with socket.socket(family, kind, proto) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the router's own listener
+        try:
+            sock.bind(addr)
+        except OSError as e:
+            raise UserError(f"--router-listen {endpoint}: cannot listen there: {e.strerror or e}") from None
 
 
 def _wait_port(endpoint: str, timeout_s: float, child: Child) -> bool:

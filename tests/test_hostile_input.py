@@ -339,3 +339,30 @@ def test_a_closed_stdout_ends_a_command_quietly() -> None:
             proc.kill()
             proc.wait()
     assert rc == 128 + signal.SIGPIPE and "Traceback" not in err and "Exception" not in err, err
+
+
+def test_up_names_a_router_port_another_program_holds(tmp_path: Path) -> None:
+    """It said, 10 s later, "cannot reach the router" (its own router had failed to listen)."""
+    import socket
+
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen()
+        ep = f"tcp/127.0.0.1:{held.getsockname()[1]}"
+        log = str(tmp_path / "x.mcap")
+        res = teleop("up", "--router-listen", ep, "--no-dashboard", "--duration", "2", "--log", log, timeout=60)
+    assert f"--router-listen {ep}: cannot listen there: Address already in use" in _one_line_error(res)
+    assert "[router]" not in res.stderr and not (tmp_path / "x.mcap").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "says"),
+    [
+        (["up", "--log", "", "--no-dashboard", "--duration", "1"], "--log: an empty path"),
+        (["record", "--log", ""], "--log: an empty path"),
+        (["plot", "x.mcap", "-o", ""], "--out: an empty path"),
+        (["sim", ""], "SCENARIO: an empty path"),
+    ],
+)
+def test_an_empty_path_is_an_error_not_the_default(args: list[str], says: str) -> None:
+    assert says in _one_line_error(teleop(*args, timeout=60))
