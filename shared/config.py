@@ -213,7 +213,7 @@ def _num(d: dict[str, Any], key: str, path: str, default: float) -> float:
     f = finite_float(v)
     if f is None:
         raise ConfigError(_dotted(path, key), f"must be finite, got {short_repr(v)}")
-    return f
+    return f + 0.0  # -0.0 is 0.0 (it was echoed back as -0.0)
 
 
 def _int(d: dict[str, Any], key: str, path: str, default: int) -> int:
@@ -409,6 +409,12 @@ def parse_scenario(raw: dict[str, Any], base_dir: str = ".") -> Scenario:
     )
     _range("channel.delay_s", channel.delay_s, 0.0, 60.0)
     _range("channel.jitter_s", channel.jitter_s, 0.0, 60.0)
+    if loss.model in ("pulse", "paper", "fourier", "fejer") and loss.period_s < 2.0 * run.dt_s:
+        raise ConfigError(
+            "channel.loss.period_s",
+            f"{loss.period_s:g} s is shorter than two ticks at run.rate_hz = {run.rate_hz:g} Hz "
+            "(the tick grid cannot sample the loss form)",
+        )
 
     d = _table(raw.get("live", {}), "live")
     _check_keys(d, {f.name for f in fields(LiveCfg)}, "live")
@@ -454,7 +460,8 @@ def parse_loss(d: dict[str, Any], path: str, base: LossCfg) -> LossCfg:
         loss_good=_num(d, "loss_good", path, base.loss_good),
         loss_bad=_num(d, "loss_bad", path, base.loss_bad),
     )
-    _range(f"{path}.period_s", loss.period_s, 0.0, None, lo_open=True)
+    _range(f"{path}.period_s", loss.period_s, 0.0, 1e6, lo_open=True)
+    _range(f"{path}.phase_s", loss.phase_s, -1e6, 1e6)  # past that, t − phase loses the tick's precision
     _range(f"{path}.rate", loss.rate, 0.0, 1.0, hi_open=True)
     _range(f"{path}.terms", loss.terms, 1, 10000)
     for name in ("p", "p_gb", "p_bg", "loss_good", "loss_bad"):

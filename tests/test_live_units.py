@@ -202,6 +202,8 @@ def test_runtime_settings_validated_like_the_file() -> None:
         ({"delay_s": -1}, "channel.delay_s"),
         ({"terms": 2.5}, "must be an integer"),
         ({"terms": 10000}, "more than the live relay can evaluate in time (at most 500 at this rate"),
+        ({"period_s": 1e-300}, "channel.loss.period_s: 1e-300 s is shorter than two ticks"),
+        ({"phase_s": 1e308}, "channel.loss.phase_s: must be in [-1e+06, 1e+06]"),
         ({"on_missing": "hold"}, "unknown key"),
         ({}, "nothing to change"),
         ([1], "JSON object"),
@@ -211,6 +213,7 @@ def test_runtime_settings_validated_like_the_file() -> None:
     assert st.scenario.channel.loss.model == "fejer" and st.scenario.channel.loss.rate == 0.05  # kept
     msg = st.message(1.0, True, "", None)
     assert msg["loss"]["rate"] == 0.05 and msg["delay_s"] == 0.01
+    assert st.change({"jitter_s": -0.0})[0] and str(st.message(1.0, True, "", None)["jitter_s"]) == "0.0"
 
 
 def test_the_relay_refuses_at_start_a_loss_form_it_cannot_evaluate_in_time(tmp_path: Path) -> None:
