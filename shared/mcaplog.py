@@ -19,6 +19,7 @@ Two writers, one file format:
 from __future__ import annotations
 
 import json
+import os
 import struct
 import zlib
 from collections.abc import Iterator, Sequence
@@ -96,6 +97,10 @@ class LogWriter:
         self._seq[topic] = seq + 1
         self._w.add_message(channel_id=cid, log_time=log_time_ns, data=data, publish_time=publish_time_ns, sequence=seq)
         self.count += 1
+
+    def file_stat(self) -> os.stat_result:
+        """The open file's own status (``os.fstat``: which file it is, whatever its path names now)."""
+        return os.fstat(self._f.fileno())
 
     def flush(self) -> None:
         """Close the open chunk and push it to disk: what a crash can lose is bounded by flush cadence."""

@@ -66,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
         bus.close()
         raise UserError(f"cannot write {path}: {e}") from None
     failed: OSError | None = None  # the file could not be written (disk full, I/O error)
+    problem: str | None = None  # the file was deleted, moved or replaced while being written
     try:
         sub = bus.ring("**", RING)
         events = bus.events(quiet=args.quiet)
@@ -74,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
         if not args.quiet:
             say("recorder", f"recording teleop/{args.rig}/** to {path}")
         try:
-            _record(rec, sub, stop, events, status, path)
+            problem = _record(rec, sub, stop, events, status, path)
         except OSError as e:
             failed = e
             detail = {"path": str(path), "error": e.strerror or str(e), "messages": sum(rec.counts.values())}
@@ -94,6 +95,13 @@ def run(args: argparse.Namespace) -> int:
             f"{path}: cannot write: {failed.strerror or failed} after {total} messages; the file holds what "
             f"was flushed before (teleop recover {path} -o FIXED.mcap)"
         )
+    if problem == "deleted":
+        raise UserError(f"{path}: was deleted while recording; the {total} messages written to it are lost")
+    if problem is not None:
+        raise UserError(
+            f"{path}: was moved or replaced while recording; the {total} messages went to the moved file, not to "
+            f"what {path} is now"
+        )
     if not args.quiet:
         say(
             "recorder",
@@ -103,15 +111,23 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _record(rec: Recorder, sub: RingSubscriber, stop: StopFlag, events: Events, status: Publisher, path: Path) -> None:
+def _record(
+    rec: Recorder, sub: RingSubscriber, stop: StopFlag, events: Events, status: Publisher, path: Path
+) -> str | None:
     """The recording loop, until a stop: drain the ring into the file, status at 1 Hz, bad payloads
-    as rate-limited events."""
+    as rate-limited events. Returns what happened to the file's path, if anything (checked at 1 Hz:
+    deleted, or moved or replaced; said once as a ``log file lost`` event)."""
     reported = 0
     next_status = 0.0
+    problem: str | None = None
     while not stop.wait(0.005):
         rec.pump(sub.drain())
         if time.monotonic() >= next_status:  # 1 Hz, for the dashboard: which file, how much
             next_status = time.monotonic() + 1.0
+            if problem is None:
+                problem = rec.path_problem()
+                if problem is not None:
+                    events.emit(rec.rig_time(), "log file lost", {"path": str(path), "what": problem})
             status.put_obj(
                 {
                     "t": rec.rig_time(),
@@ -120,6 +136,7 @@ def _record(rec: Recorder, sub: RingSubscriber, stop: StopFlag, events: Events, 
                     "messages": sum(rec.counts.values()),
                     "bad": sum(rec.bad.values()),
                 }
+                | ({"error": f"the log file was {problem}"} if problem else {})
             )
         n_bad = sum(rec.bad.values())
         if n_bad != reported and events.rate_limited(
@@ -127,3 +144,4 @@ def _record(rec: Recorder, sub: RingSubscriber, stop: StopFlag, events: Events, 
         ):
             reported = n_bad
     rec.pump(sub.drain())  # what arrived before the stop
+    return problem or rec.path_problem()

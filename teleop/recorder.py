@@ -16,6 +16,7 @@ metadata) chunk by chunk, stops at the first truncated or corrupt one, and write
 
 from __future__ import annotations
 
+import os
 import time
 from collections import Counter
 from collections.abc import Iterable
@@ -83,6 +84,18 @@ class Recorder:
     def rig_time(self) -> float:
         """Rig time now (s), or 0 before the first epoch announcement."""
         return (time.time_ns() - self.epoch_ns) / 1e9 if self.epoch_ns is not None else 0.0
+
+    def path_problem(self) -> str | None:
+        """Whether the file being written is still the one at its path: ``deleted`` (what is written
+        goes nowhere), ``moved or replaced`` (it goes to the file under its new name), or None."""
+        st = self.writer.file_stat()
+        if st.st_nlink == 0:
+            return "deleted"
+        try:
+            cur = os.stat(self.path)
+        except OSError:
+            return "moved or replaced"
+        return None if (cur.st_dev, cur.st_ino) == (st.st_dev, st.st_ino) else "moved or replaced"
 
     def close(self) -> None:
         self.writer.close()

@@ -356,3 +356,31 @@ def test_a_full_disk_ends_the_recorder_in_one_line_and_its_file_recovers(tmp_pat
         assert len(junk) > 100  # what was flushed before the disk filled
     finally:
         subprocess.run(["umount", "-l", str(small)], check=False)
+
+
+@pytest.mark.parametrize("what", ["deleted", "moved or replaced"])
+def test_a_log_file_deleted_or_moved_while_recording_is_said(tmp_path: Path, what: str) -> None:
+    """The recorder used to report "wrote N messages to PATH", exit 0, when PATH had been deleted (the
+    data gone) or replaced while it wrote. Now: a `log file lost` event, the status says so, and it
+    ends with one line and exit 2."""
+    name = rig_name("m")
+    router = endpoint()
+    log = tmp_path / "x.mcap"
+    with rig(tmp_path) as r:
+        router_p = r.start("router", "router", "--listen", router)
+        rec = r.start("recorder", "record", "--log", str(log), "--rig", name, "--connect", router)
+        wait_until(lambda: "recorder" in alive_roles(router, name), 90, "recorder up", 0.5, [router_p, rec])
+        if what == "deleted":
+            log.unlink()
+        else:
+            log.rename(tmp_path / "moved.mcap")
+            log.write_bytes(b"someone else's file")
+        wait_until(lambda: "log file lost" in rec.stderr(), 10, "the recorder to notice", 0.2, [rec])
+        assert rec.stop(signal.SIGINT, 30) == 2
+        assert router_p.stop(signal.SIGTERM, 30) == 0
+    last = rec.stderr().strip().splitlines()[-1]
+    assert last.startswith(f"teleop record: error: {log}: was {what} while recording"), rec.stderr()
+    if what != "deleted":
+        assert log.read_bytes() == b"someone else's file"  # left alone
+        moved = read_log(tmp_path / "moved.mcap")  # the log is whole under its new name, with what it heard
+        assert any(e["event"] == "log file lost" for e in payloads(moved, f"teleop/{name}/events")), sorted(moved)
