@@ -295,6 +295,8 @@ def run(args: argparse.Namespace) -> int:
                     if args.duration is not None and c.role in ("master", "slave", "channel") and c.rc == 0:
                         c.expected_exit = True  # stopped by itself at --duration
                         continue
+                    if c.role == "router" and _restart_router(c, router_ep, say):
+                        continue
                     failed.append(c.role)
                     raise _Abort(f"{c.role} exited with status {c.rc}")
             sites = [children[r] for r in ("master", "slave", "channel")]
@@ -350,6 +352,28 @@ def _watch(router_ep: str, rig: str, zenoh_config: str | None) -> tuple[Any, set
 
     session.liveliness().declare_subscriber(f"teleop/{rig}/alive/*", on_token, history=True)
     return session, alive
+
+
+ROUTER_RESTARTS = 3  # a router that dies more often than this within a minute ends the run
+
+
+def _restart_router(c: Child, router_ep: str, say: Any) -> bool:
+    """The router only brings processes together (the data path is peer to peer, and keeps running
+    without it): one that died is started again on its endpoint, so late joiners (a dashboard, a
+    recorder) find the rig, unless it keeps dying. True if restarted."""
+    now = time.monotonic()
+    deaths = [t for t in c.extra.get("deaths", []) if now - t < 60.0] + [now]
+    c.extra["deaths"] = deaths
+    if len(deaths) > ROUTER_RESTARTS:
+        return False
+    say("up", f"warning: the router exited with status {c.rc}; the rig runs on (peer to peer); restarting it")
+    c.rc = None
+    c.start()
+    if not _wait_port(router_ep, 15.0, c):
+        c.poll()
+        return False
+    say("up", f"router {router_ep} is back")
+    return True
 
 
 def _running(alive: set[str], stop: Any, wait_s: float = 1.0) -> list[str]:

@@ -384,3 +384,32 @@ def test_a_log_file_deleted_or_moved_while_recording_is_said(tmp_path: Path, wha
         assert log.read_bytes() == b"someone else's file"  # left alone
         moved = read_log(tmp_path / "moved.mcap")  # the log is whole under its new name, with what it heard
         assert any(e["event"] == "log file lost" for e in payloads(moved, f"teleop/{name}/events")), sorted(moved)
+
+
+def test_up_restarts_a_dead_router_and_the_rig_runs_on(tmp_path: Path) -> None:
+    """The router only brings processes together: when it dies under `teleop up`, the sites keep
+    ticking and coupled (the data path is peer to peer), up starts it again, and a late joiner finds
+    the rig through it. Up used to end the whole run ("failed: router")."""
+    import psutil
+
+    name = rig_name("r")
+    router = endpoint()
+    log = tmp_path / "x.mcap"
+    with rig(tmp_path) as r:
+        up = r.start("up", "up", "paper_loss2", f"--set=run.rate_hz={RATE_HZ}", "--duration", "9", "--no-dashboard",
+                     "--rig", name, "--router-listen", router, "--log", str(log))  # fmt: skip
+        wait_for_text(up, "all processes are up", 90, "the rig")
+        routers = [c for c in psutil.Process(up.pid).children() if "router" in c.cmdline()]
+        assert len(routers) == 1
+        routers[0].kill()
+        wait_for_text(up, "is back", 30, "the router to be back")
+        wait_until(lambda: {"master", "slave", "channel", "recorder"} <= alive_roles(router, name), 20,
+                   "the rig's tokens through the new router", 0.5, [up])  # fmt: skip
+        assert up.wait(60) == 0, up.stderr()
+    assert "warning: the router exited with status 137" in up.stderr()
+    got = read_log(log)
+    for site in ("master", "slave"):
+        states = payloads(got, f"teleop/{name}/{site}/state")
+        after = [m for m in states if m["t"] > 1.0]
+        assert len(after) > 0.9 * (9 - 1) * RATE_HZ, site
+        assert not [e for e in events(got, name, site, "peer gone")], site  # coupled throughout
