@@ -393,7 +393,7 @@ def run_site(args: argparse.Namespace, role: str) -> int:
             k, skipped = ticker.next(k)
             if skipped:
                 stats.skipped += skipped
-                events.emit(t, "skipped ticks", {"count": skipped, "resume_tick": k})
+                events.emit(k * dt, "skipped ticks", {"count": skipped, "resume_tick": k, "late_tick_t": t})
         summary = stats.summary() | {
             "rx": dict(rx.counts),
             "bad_operator": bad_seen["operator"],

@@ -149,10 +149,10 @@ def test_kill_restart_relay_master_slave_and_recorder(tmp_path: Path) -> None:
 
         # 6. The relay, then the slave, stall (SIGSTOP) for a second: what queued up meanwhile in
         # their sockets is old, and no site may resume on it.
-        for p, key in ((chan, "relay_stall"), (slave, "slave_stall")):
+        for p, key, stall_s in ((chan, "relay_stall", 1.0), (slave, "slave_stall", 1.5)):
             p.send_signal(signal.SIGSTOP)
             marks[key] = _rig_t(epoch_ns)
-            time.sleep(1.0)
+            time.sleep(stall_s)  # the slave's 1.5 s: more than the 1 s after which a site skips ticks
             p.send_signal(signal.SIGCONT)
             marks[key + "_end"] = _rig_t(epoch_ns)
             time.sleep(1.0)
@@ -214,6 +214,11 @@ def test_kill_restart_relay_master_slave_and_recorder(tmp_path: Path) -> None:
             report[f"{site}_after_{key}_max_age_ms"] = 1e3 * float(age_s.max(initial=0.0))
             assert age_s.max(initial=0.0) <= WATCHDOG_S + 0.03, (key, site, float(age_s.max()))
             assert after.sum() > 0.5 * 0.9 * RATE_HZ, (key, site)  # coupled again
+    # The slave skipped the ticks it slept through, and says so at the time it resumed (it said the
+    # time of the late tick, a second and a half earlier).
+    skips = [e for e in events(log, name, "slave", "skipped ticks") if e["t"] > marks["slave_stall"]]
+    assert len(skips) == 1 and abs(skips[0]["t"] - marks["slave_stall_end"]) < 0.3, (skips, marks["slave_stall_end"])
+    assert skips[0]["detail"]["count"] > 0.4 * RATE_HZ
     late = {src: events(log, name, src, "stopped")[-1]["detail"]["rx" if src != "channel" else "late"]
             for src in ("channel", "slave")}  # fmt: skip
     assert late["channel"] > 0 and late["slave"]["late"] > 0, late
