@@ -220,7 +220,12 @@ def load_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:
         raise UserError(f"{p}: cannot read: {e.strerror or e}") from None
     except _mcap_errors() as e:
         reason = (str(e) or type(e).__name__).splitlines()[0][:120]
-        hint = f"; if its writer was killed, try: teleop recover {p} -o FIXED.mcap" if _is_mcap(p) else ""
+        hint = (
+            f"; if a recorder is still writing it, its summary comes at the recorder's stop; if its writer was "
+            f"killed, try: teleop recover {p} -o FIXED.mcap"
+            if _is_mcap(p)
+            else ""
+        )
         raise UserError(f"{p}: not a readable MCAP file (truncated or corrupt): {reason}{hint}") from None
     streams = {}
     for topic in list(raw):

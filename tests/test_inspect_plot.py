@@ -262,6 +262,8 @@ def test_broken_files_are_one_line_errors(logs: dict[str, Any], tmp_path: Path) 
             assert len(lines) == 1 and lines[0].startswith(f"teleop {cmd[0]}: error: "), (name, r.stderr)
             assert "Traceback" not in r.stderr
             assert r.stdout == ""
+            if name == "truncated":  # what a file still being recorded looks like, or one whose writer died
+                assert "still writing it" in lines[0] and f"teleop recover {p}" in lines[0], lines[0]
         assert not (tmp_path / "o.png").exists()
 
 
