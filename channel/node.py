@@ -155,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
                 f"ready: rig {bus.rig!r}, {s.run.rate_hz:g} Hz, loss {s.channel.loss.model}/"
                 f"{s.channel.loss.apply}, delay {s.channel.delay_s:g} s, {sched}",
             )
-        epoch = wait_for_epoch(bus, stop, s.run.rate_hz, n, "channel")
+        epoch = wait_for_epoch(bus, stop, s.run.rate_hz, n, "channel", events=events)
         if epoch is None:
             return 0
         service = EpochService(bus, epoch, announce=False)

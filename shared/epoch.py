@@ -35,7 +35,7 @@ from typing import Any
 import msgspec
 import zenoh
 
-from shared.bus import Bus, Publisher, RingQueryable, RingSubscriber, StopFlag, say
+from shared.bus import Bus, Events, Publisher, RingQueryable, RingSubscriber, StopFlag, say
 from shared.messages import encode
 from shared.numbers import finite_float
 from teleop.errors import UserError
@@ -121,9 +121,17 @@ def resolve_master_epoch(
 
 
 def wait_for_epoch(
-    bus: Bus, stop: StopFlag, rate_hz: float, n_joints: int, role: str, report_every_s: float = 3.0
+    bus: Bus,
+    stop: StopFlag,
+    rate_hz: float,
+    n_joints: int,
+    role: str,
+    report_every_s: float = 3.0,
+    events: Events | None = None,
 ) -> Epoch | None:
-    """Block (polling, signal-aware) until an epoch is heard; None if stopped first."""
+    """Block (polling, signal-aware) until an epoch is heard; None if stopped first. Every
+    ``report_every_s`` it says that it waits, on stderr and (with ``events``) as a ``waiting for
+    master`` event (t = 0: there is no rig time yet), so a dashboard can tell waiting from hung."""
     sub = RingSubscriber(bus.session, bus.key("epoch"), 4)
     try:
         t0 = last_report = time.monotonic()
@@ -141,6 +149,8 @@ def wait_for_epoch(
             now = time.monotonic()
             if now - last_report >= report_every_s:
                 say(role, f"waiting for master (rig {bus.rig!r}, {now - t0:.0f} s)")
+                if events is not None:
+                    events.emit(0.0, "waiting for master", {"waited_s": round(now - t0, 1)}, echo=False)
                 last_report = now
             stop.wait(0.1)
         return None

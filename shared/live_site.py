@@ -275,7 +275,7 @@ def run_site(args: argparse.Namespace, role: str) -> int:
             if not quiet:
                 say(role, ("joined the running rig" if reused else "new rig") + f", epoch_ns {epoch.epoch_ns}")
         else:
-            epoch = wait_for_epoch(bus, stop, s.run.rate_hz, n, role)
+            epoch = wait_for_epoch(bus, stop, s.run.rate_hz, n, role, events=events)
             if epoch is None:
                 return 0
         service = EpochService(bus, epoch, announce=is_master)

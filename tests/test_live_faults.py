@@ -418,3 +418,25 @@ def test_up_restarts_a_dead_router_and_the_rig_runs_on(tmp_path: Path) -> None:
         after = [m for m in states if m["t"] > 1.0]
         assert len(after) > 0.9 * (9 - 1) * RATE_HZ, site
         assert not [e for e in events(got, name, site, "peer gone")], site  # coupled throughout
+
+
+def test_a_slave_without_a_master_says_so_on_the_bus(tmp_path: Path) -> None:
+    """A slave waiting for its master said so only on stderr: on the bus a dashboard could not tell
+    waiting from hung. It publishes a `waiting for master` event every 3 s."""
+    name = rig_name("w")
+    router = endpoint()
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", json.dumps([router]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    heard: list[dict[str, Any]] = []
+    with rig(tmp_path) as r:
+        router_p = r.start("router", "router", "--listen", router)
+        wait_until(lambda: "listening" in router_p.stderr() or not router_p.alive(), 60, "the router", 0.2)
+        with zenoh.open(conf) as z:
+            z.declare_subscriber(f"teleop/{name}/events", lambda smp: heard.append(json.loads(smp.payload.to_bytes())))
+            slave = r.start("slave", "slave", "paper_loss2", "--rig", name, "--connect", router)
+            wait_until(lambda: any(e["event"] == "waiting for master" for e in heard), 90, "the event", 0.2, [slave])
+        assert slave.stop(signal.SIGTERM, 30) == 0 and router_p.stop(signal.SIGTERM, 30) == 0
+    waiting = [e for e in heard if e["event"] == "waiting for master"]
+    assert waiting[0]["source"] == "slave" and waiting[0]["detail"]["waited_s"] >= 3.0
