@@ -45,7 +45,7 @@ WAVE_GARBAGE = [
     b'{"seq": 12, "t": 5.0, "wave": [0.1]}',  # t does not match seq
     b'{"seq": 900000000, "t": 1800000.0, "wave": [0.1]}',  # far in the future
     b'{"seq": -3, "t": -0.006, "wave": [0.1]}',
-    b'{"seq": 0, "t": 0.0, "wave": [0.0]}',  # valid but stale
+    b'{"seq": 0, "t": 0.0, "wave": [0.0]}',  # valid but stale (the sites) or late (the relay: made long ago)
     b'{"seq": %s, "t": 0.0, "wave": [0.1]}' % BIG,
     b'{"seq": 12, "t": %s, "wave": [%s]}' % (BIG, BIG),
     b"[1, 2, 3]",
@@ -159,7 +159,7 @@ def test_garbage_everywhere_then_signals(tmp_path: Path) -> None:
     stopped = {e["source"]: e["detail"] for e in events(log, name, event="stopped")}
     assert stopped["master"]["rx"]["bad"] > 10 and stopped["slave"]["rx"]["bad"] > 10, stopped
     assert stopped["master"]["rx"]["stale"] > 0 and stopped["slave"]["rx"]["stale"] > 0, stopped
-    assert stopped["channel"]["bad"] > 10 and stopped["channel"]["stale"] > 0, stopped
+    assert stopped["channel"]["bad"] > 10 and stopped["channel"]["late"] > 0, stopped
     assert stopped["master"]["bad_operator"] > 3 and stopped["slave"]["bad_epoch"] > 3, stopped
     for source in ("master", "slave", "channel"):
         assert events(log, name, source, "bad packets"), source
