@@ -33,7 +33,7 @@ import msgspec
 from channel.relay import DIRECTIONS, RelayCore
 from shared.bus import Bus, StopFlag, say, send_time_ns
 from shared.config import ConfigError, LossCfg, Scenario, apply_overrides, load_raw, parse_scenario
-from shared.epoch import EpochService, EpochWatch, wait_for_epoch
+from shared.epoch import EpochService, EpochWatch, check_not_past, wait_for_epoch
 from shared.loss import TO_MASTER, TO_SLAVE
 from shared.messages import encode
 from shared.ticker import Ticker, set_realtime, set_timer_slack
@@ -195,6 +195,7 @@ def run(args: argparse.Namespace) -> int:
         bus.subscribe("*/wave", on_any_wave)
         ticker = clock["ticker"]
         k = ticker.first_tick()
+        check_not_past(args.duration, k * dt, bus.rig)
         events.emit(k * dt, "started", {"tick": k, "epoch_ns": epoch.epoch_ns, "scheduling": sched})
         stats_every = max(1, round(s.run.rate_hz / s.live.stats_hz))
         settings_every = max(1, round(s.run.rate_hz))

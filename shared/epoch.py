@@ -40,7 +40,15 @@ from shared.messages import encode
 from shared.numbers import finite_float
 from teleop.errors import UserError
 
-__all__ = ["Epoch", "EpochService", "EpochWatch", "parse_epoch", "resolve_master_epoch", "wait_for_epoch"]
+__all__ = [
+    "Epoch",
+    "EpochService",
+    "EpochWatch",
+    "check_not_past",
+    "parse_epoch",
+    "resolve_master_epoch",
+    "wait_for_epoch",
+]
 
 
 @dataclass(frozen=True)
@@ -156,6 +164,15 @@ def wait_for_epoch(
         return None
     finally:
         sub.undeclare()
+
+
+def check_not_past(duration_s: float | None, t: float, rig: str) -> None:
+    """A process joining a rig that is already past its ``--duration`` would run no tick and exit 0
+    as if it had: say so instead (one line, exit 2)."""
+    if duration_s is not None and t >= duration_s:
+        from teleop.errors import UserError
+
+        raise UserError(f"rig {rig!r} is at t = {t:.3f} s, past --duration {duration_s:g}: there is nothing to run")
 
 
 class EpochService:

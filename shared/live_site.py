@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 from shared import robots
 from shared.bus import Bus, StopFlag, say, send_time_ns
 from shared.config import Scenario
-from shared.epoch import Epoch, EpochService, EpochWatch, resolve_master_epoch, wait_for_epoch
+from shared.epoch import Epoch, EpochService, EpochWatch, check_not_past, resolve_master_epoch, wait_for_epoch
 from shared.messages import decode_wave, encode
 from shared.step import ENV_FREE, environment_params, receive, site_tick, slave_env_force, stored_energy
 from shared.ticker import Ticker, set_realtime, set_timer_slack
@@ -282,8 +282,9 @@ def run_site(args: argparse.Namespace, role: str) -> int:
         watch = None if is_master else EpochWatch(bus, epoch)
         ticker = Ticker(epoch.epoch_ns, s.run.rate_hz, spin_us=args.spin_us)
         k = ticker.first_tick()
-        events.emit(k * dt, "started", {"tick": k, "epoch_ns": epoch.epoch_ns, "scheduling": sched})
         duration = args.duration
+        check_not_past(duration, k * dt, bus.rig)
+        events.emit(k * dt, "started", {"tick": k, "epoch_ns": epoch.epoch_ns, "scheduling": sched})
         state_every = s.live.state_every
         poll_every = max(1, round(s.run.rate_hz / 100.0))
         no_force = np.zeros(model.m)

@@ -514,3 +514,14 @@ def test_a_status_line_whose_reader_is_gone_does_not_end_the_process(tmp_path: P
             proc.kill()
             proc.wait()
     assert rc == 0 and done.read_text() == "ok"
+
+
+def test_a_process_joining_past_its_duration_says_so() -> None:
+    """It ran 0 ticks and exited 0, as if it had run (a second `up` joining a rig past its --duration)."""
+    from shared.epoch import check_not_past
+    from teleop.errors import UserError
+
+    check_not_past(None, 100.0, "demo")
+    check_not_past(5.0, 4.999, "demo")
+    with pytest.raises(UserError, match=r"rig 'demo' is at t = 5.000 s, past --duration 5: there is nothing to run"):
+        check_not_past(5.0, 5.0, "demo")
