@@ -108,9 +108,13 @@ def test_kill_restart_relay_master_slave_and_recorder(tmp_path: Path) -> None:
 
         # 0. A second master for the running rig is refused (it would drive the slave in turns with the
         # first one), as is a second slave; through the router alone, as a user on another host would.
-        for role in ("master", "slave"):
-            dup = r.start(f"{role}2", role, "paper_loss2", f"--set=run.rate_hz={RATE_HZ}", "--rig", name,
-                          "--connect", router)  # fmt: skip
+        dups = {
+            role: r.start(
+                f"{role}2", role, "paper_loss2", f"--set=run.rate_hz={RATE_HZ}", "--rig", name, "--connect", router
+            )
+            for role in ("master", "slave")
+        }
+        for role, dup in dups.items():
             assert dup.wait(90) == 2, dup.stderr()
             assert f"rig {name!r} already has a {role} running" in dup.stderr().strip().splitlines()[-1]
 
@@ -401,7 +405,7 @@ def test_up_restarts_a_dead_router_and_the_rig_runs_on(tmp_path: Path) -> None:
     router = endpoint()
     log = tmp_path / "x.mcap"
     with rig(tmp_path) as r:
-        up = r.start("up", "up", "paper_loss2", f"--set=run.rate_hz={RATE_HZ}", "--duration", "9", "--no-dashboard",
+        up = r.start("up", "up", "paper_loss2", f"--set=run.rate_hz={RATE_HZ}", "--duration", "6", "--no-dashboard",
                      "--rig", name, "--router-listen", router, "--log", str(log))  # fmt: skip
         wait_for_text(up, "all processes are up", 90, "the rig")
         routers = [c for c in psutil.Process(up.pid).children() if "router" in c.cmdline()]
@@ -416,7 +420,7 @@ def test_up_restarts_a_dead_router_and_the_rig_runs_on(tmp_path: Path) -> None:
     for site in ("master", "slave"):
         states = payloads(got, f"teleop/{name}/{site}/state")
         after = [m for m in states if m["t"] > 1.0]
-        assert len(after) > 0.9 * (9 - 1) * RATE_HZ, site
+        assert len(after) > 0.9 * (6 - 1) * RATE_HZ, site
         assert not [e for e in events(got, name, site, "peer gone")], site  # coupled throughout
 
 
