@@ -141,6 +141,7 @@ def run(args: argparse.Namespace) -> int:
     sched = set_realtime(args.rt_priority)
     bus = Bus(args, "channel")
     try:
+        bus.claim_role()  # before anything is declared: a second relay's channel/set would never answer
         pubs = {d: bus.publisher(name, realtime=True) for d, name in DIRECTIONS.items()}
         stats_pub = bus.publisher("channel/stats")
         settings_pub = bus.publisher("channel/settings")

@@ -191,7 +191,7 @@ class RelayCore:
         late_after_s: float = 0.0,
     ) -> None:
         self.dt = 1.0 / rate_hz
-        self.late_ticks = round(late_after_s * rate_hz)  # 0: no age check
+        self.late_ticks = max(1, round(late_after_s * rate_hz)) if late_after_s > 0 else 0  # 0: no age check
         self.rate_hz = rate_hz
         self.n = n_joints
         self.ch = ch

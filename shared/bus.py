@@ -355,6 +355,7 @@ class Bus:
         self.role = role
         self.session = open_session(args)
         self.opened_at = time.monotonic()
+        self._claimed = False
         self._owned: list[Any] = []
         self.token: zenoh.LivelinessToken | None = None
 
@@ -398,19 +399,26 @@ class Bus:
         waves in turn (the relay forwards whichever packet of a seq comes first), so it is refused."""
         if self.token is not None:
             return
-        if self.role in UNIQUE_ROLES:
-            # A peer's tokens reach a new session some time after it opened (≈ 0.5 s on loopback; at
-            # once for a client of a router): ask until DISCOVERY_S after the open.
-            while True:
-                if self.running(self.role, 0.25):
-                    raise UserError(
-                        f"rig {self.rig!r} already has a {self.role} running; stop it, or use another --rig "
-                        f"(the token of a {self.role} that was just killed goes within Zenoh's lease, 10 s)"
-                    )
-                if time.monotonic() >= self.opened_at + DISCOVERY_S:
-                    break
-                time.sleep(0.05)
+        self.claim_role()
         self.token = self.session.liveliness().declare_token(self.key(f"alive/{self.role}"))
+
+    def claim_role(self) -> None:
+        """UserError if the rig already has a process in this role (master, slave, relay); call it
+        before declaring anything others would use (a doomed relay's queryable would not answer)."""
+        if self._claimed or self.role not in UNIQUE_ROLES:
+            return
+        # A peer's tokens reach a new session some time after it opened (≈ 0.5 s on loopback; at
+        # once for a client of a router): ask until DISCOVERY_S after the open.
+        while True:
+            if self.running(self.role, 0.25):
+                raise UserError(
+                    f"rig {self.rig!r} already has a {self.role} running; stop it, or use another --rig "
+                    f"(the token of a {self.role} that was just killed goes within Zenoh's lease, 10 s)"
+                )
+            if time.monotonic() >= self.opened_at + DISCOVERY_S:
+                break
+            time.sleep(0.05)
+        self._claimed = True
 
     def close(self) -> None:
         if self.token is not None:

@@ -261,6 +261,7 @@ def run_site(args: argparse.Namespace, role: str) -> int:
     bus = Bus(args, role)
     stats = _Stats()
     try:
+        bus.claim_role()  # before anything is declared: a second master or slave is refused
         wave_pub = bus.publisher(f"{role}/wave", realtime=True)
         state_pub = bus.publisher(f"{role}/state")
         rx_sub = bus.ring("channel/to_master" if is_master else "channel/to_slave", 64)

@@ -276,18 +276,10 @@ class BulkWriter:
     ) -> None:
         """Messages next in the file: message i goes to ``topics[channel[i]]`` with its times and
         ``payloads[i]``."""
-        ch = np.asarray(channel, dtype=np.int64)
-        log = np.asarray(log_time_ns, dtype=np.int64)
-        pub = np.asarray(publish_time_ns, dtype=np.int64)
+        ch, log, pub = _check_batch(len(self.topics), channel, log_time_ns, publish_time_ns, payloads)
         n = len(payloads)
-        if not (ch.shape == log.shape == pub.shape == (n,)):
-            raise ValueError("channel, log_time_ns, publish_time_ns and payloads must have one entry per message")
         if n == 0:
             return
-        if ch.min() < 0 or ch.max() >= len(self.topics):
-            raise ValueError("channel: index outside topics")
-        if log.min() < 0 or pub.min() < 0:
-            raise ValueError("times must be non-negative nanoseconds")
         sequence = np.empty(n, dtype=np.int64)
         for c in range(len(self.topics)):
             idx = np.flatnonzero(ch == c)
@@ -426,9 +418,32 @@ def write_bulk(
     ``chunk_size`` uncompressed bytes with their message indexes, then the summary (schemas,
     channels, statistics, chunk, attachment and metadata indexes, summary offsets) and footer.
     """
+    _check_batch(len(topics), channel, log_time_ns, publish_time_ns, payloads)  # before the file is opened
     with BulkWriter(path, topics, chunk_size=chunk_size, metadata=metadata) as w:
         w.add(channel, log_time_ns, publish_time_ns, payloads)
     return w.count
+
+
+def _check_batch(
+    n_topics: int,
+    channel: NDArray[np.integer[Any]],
+    log_time_ns: NDArray[np.integer[Any]],
+    publish_time_ns: NDArray[np.integer[Any]],
+    payloads: Sequence[bytes],
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """ValueError unless the columns have one entry per message, channels index ``topics`` and times
+    are non-negative; the columns as int64."""
+    ch = np.asarray(channel, dtype=np.int64)
+    log = np.asarray(log_time_ns, dtype=np.int64)
+    pub = np.asarray(publish_time_ns, dtype=np.int64)
+    n = len(payloads)
+    if not (ch.shape == log.shape == pub.shape == (n,)):
+        raise ValueError("channel, log_time_ns, publish_time_ns and payloads must have one entry per message")
+    if n and (ch.min() < 0 or ch.max() >= n_topics):
+        raise ValueError("channel: index outside topics")
+    if n and (log.min() < 0 or pub.min() < 0):
+        raise ValueError("times must be non-negative nanoseconds")
+    return ch, log, pub
 
 
 def _write_summary(

@@ -52,6 +52,8 @@ class Summary:
     def verdict(self) -> str:
         if self.diverged_t >= 0:
             return f"DIVERGED: the state is not finite from t = {self.diverged_t:.4g} s"
+        if not np.isfinite(self.energy_min):
+            return "channel energy unknown (no finite E_ch in the log)"
         if self.energy_min < -1e-12:
             return "ACTIVE: the channel gave out more energy than it took in"
         if self.generated > 1e-12:  # |L| > 1 at some packets (the Fourier forms' overshoot)

@@ -76,7 +76,18 @@ def build_parser() -> argparse.ArgumentParser:
 RUNNING_COMMANDS = frozenset({"master", "slave", "channel", "record", "router", "dashboard", "up"})
 
 
-PATH_OPTIONS = ("log", "out", "zenoh_config")  # argparse dests of options that name files
+PATH_DESTS = ("log", "out", "zenoh_config", "scenario")  # argparse dests that name files
+
+
+def _check_no_empty_paths(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """`--log ''` (an unset shell variable) once meant the default path: an empty path is an error,
+    named as the command spells the argument (``--log``, ``-o/--out``, ``SCENARIO``)."""
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices[args.command]
+    for action in sub._actions:
+        if action.dest in PATH_DESTS and getattr(args, action.dest, None) == "":
+            name = action.option_strings[-1] if action.option_strings else (action.metavar or action.dest.upper())
+            hint = " (a file, or a shipped name such as paper_loss2)" if action.dest == "scenario" else ""
+            raise UserError(f"{name}: an empty path{hint}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -88,12 +99,9 @@ def main(argv: list[str] | None = None) -> int:
         if not getattr(args, "_module", None):
             parser.print_help()
             return 2
-        for name in PATH_OPTIONS:  # `--log ''` (an unset shell variable) once meant the default path
-            if getattr(args, name, None) == "":
-                raise UserError(f"--{name.replace('_', '-')}: an empty path")
-        if getattr(args, "scenario", None) == "":
-            raise UserError("SCENARIO: an empty path (a file, or a shipped name such as paper_loss2)")
+        _check_no_empty_paths(parser, args)
         rc: int = importlib.import_module(args._module).run(args)
+        sys.stdout.flush()  # here, not at exit: a reader that went away is then the handler's below
     except (ConfigError, UserError) as e:
         print(f"teleop {args.command if args else ''}: error: {e}", file=sys.stderr)
         return 2

@@ -98,33 +98,52 @@ UNLIMITED = 1 << 60  # cgroup "no limit" reads as max or as 2^63 rounded to a pa
 
 def _cgroup_free_bytes(root: Path = Path("/sys/fs/cgroup"), own: Path = Path("/proc/self/cgroup")) -> int | None:
     """Room left under this process's cgroup memory limits (v2 ``memory.max − memory.current``, v1
-    ``memory.limit_in_bytes − memory.usage_in_bytes``), the tightest of its cgroup and the parents
-    above it; None without a limit. A container's limit is one that /proc/meminfo does not show."""
+    ``memory.limit_in_bytes − memory.usage_in_bytes``, the inactive page cache of ``memory.stat`` not
+    counted as used), the tightest of its cgroup and the parents above it; None without a limit. A
+    container's limit is one that /proc/meminfo does not show."""
     try:
         lines = own.read_text().splitlines()
     except OSError:
         return None
-    levels: list[tuple[Path, Path, str, str]] = []  # (hierarchy's mount, own cgroup in it, limit, usage)
+    # (hierarchy's mount, own cgroup in it, limit file, usage file, memory.stat's reclaimable page cache)
+    levels: list[tuple[Path, Path, str, str, str]] = []
     for line in lines:
         hier, _, rest = line.partition(":")
         controllers, _, path = rest.partition(":")
         rel = path.strip().lstrip("/")
         if hier == "0" and controllers == "":  # v2 unified hierarchy
-            levels.append((root, root / rel, "memory.max", "memory.current"))
+            levels.append((root, root / rel, "memory.max", "memory.current", "inactive_file"))
         elif "memory" in controllers.split(","):  # v1 memory controller
-            levels.append((root / "memory", root / "memory" / rel, "memory.limit_in_bytes", "memory.usage_in_bytes"))
+            levels.append(
+                (root / "memory", root / "memory" / rel, "memory.limit_in_bytes", "memory.usage_in_bytes",
+                 "total_inactive_file")
+            )  # fmt: skip
     free: int | None = None
-    for top, own_dir, limit_name, usage_name in levels:
+    for top, own_dir, limit_name, usage_name, cache_name in levels:
         for d in (own_dir, *(p for p in own_dir.parents if p == top or top in p.parents)):
             try:
                 limit_text = (d / limit_name).read_text().strip()
                 limit = UNLIMITED if limit_text == "max" else int(limit_text)
                 if limit < UNLIMITED:
-                    room = max(limit - int((d / usage_name).read_text().strip()), 0)
+                    used = int((d / usage_name).read_text().strip()) - _stat_value(d / "memory.stat", cache_name)
+                    room = max(limit - used, 0)
                     free = room if free is None else min(free, room)
             except (OSError, ValueError):
                 pass  # no such file at this level (the root cgroup has none) or not this view of it
     return free
+
+
+def _stat_value(path: Path, key: str) -> int:
+    """A value of a cgroup's memory.stat (0 if absent): the inactive page cache is in the usage but
+    is given back under pressure, so it does not count against the room."""
+    try:
+        for line in path.read_text().splitlines():
+            name, _, value = line.partition(" ")
+            if name == key:
+                return int(value)
+    except (OSError, ValueError):
+        pass
+    return 0
 
 
 def _available_bytes() -> int | None:

@@ -162,13 +162,14 @@ def _check_port_free(endpoint: str, host: str, port: int) -> None:
             raise UserError(f"--router-listen {endpoint}: cannot listen there: {e.strerror or e}") from None
 
 
-def _wait_port(endpoint: str, timeout_s: float, child: Child) -> bool:
+def _wait_port(endpoint: str, timeout_s: float, child: Child, stop: Any = None) -> bool:
+    """Until ``endpoint`` accepts a connection (True), ``child`` exits, the time is up or a stop."""
     import socket
 
     host, _, port = _locator(endpoint).split("/", 1)[1].rpartition(":")
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        if child.poll() is not None:
+        if child.poll() is not None or (stop is not None and stop):
             return False
         try:
             with socket.create_connection((host.strip("[]"), int(port)), timeout=0.2):
@@ -295,9 +296,11 @@ def run(args: argparse.Namespace) -> int:
                     if args.duration is not None and c.role in ("master", "slave", "channel") and c.rc == 0:
                         c.expected_exit = True  # stopped by itself at --duration
                         continue
-                    if c.role == "router" and _restart_router(c, router_ep, say):
+                    if c.role == "router" and _restart_router(c, router_ep, say, stop):
                         continue
                     failed.append(c.role)
+                    if c.rc is None:  # a restarted router that never listened
+                        raise _Abort(f"the restarted router did not listen on {router_ep}")
                     raise _Abort(f"{c.role} exited with status {c.rc}")
             sites = [children[r] for r in ("master", "slave", "channel")]
             if args.duration is not None and all(c.rc is not None for c in sites):
@@ -357,7 +360,7 @@ def _watch(router_ep: str, rig: str, zenoh_config: str | None) -> tuple[Any, set
 ROUTER_RESTARTS = 3  # a router that dies more often than this within a minute ends the run
 
 
-def _restart_router(c: Child, router_ep: str, say: Any) -> bool:
+def _restart_router(c: Child, router_ep: str, say: Any, stop: Any) -> bool:
     """The router only brings processes together (the data path is peer to peer, and keeps running
     without it): one that died is started again on its endpoint, so late joiners (a dashboard, a
     recorder) find the rig, unless it keeps dying. True if restarted."""
@@ -369,9 +372,9 @@ def _restart_router(c: Child, router_ep: str, say: Any) -> bool:
     say("up", f"warning: the router exited with status {c.rc}; the rig runs on (peer to peer); restarting it")
     c.rc = None
     c.start()
-    if not _wait_port(router_ep, 15.0, c):
+    if not _wait_port(router_ep, 15.0, c, stop):
         c.poll()
-        return False
+        return bool(stop) and c.rc is None  # stopped meanwhile: the stop goes on as usual
     say("up", f"router {router_ep} is back")
     return True
 
@@ -383,8 +386,8 @@ def _running(alive: set[str], stop: Any, wait_s: float = 1.0) -> list[str]:
     from shared.bus import UNIQUE_ROLES
 
     deadline = time.monotonic() + wait_s
-    while not stop and time.monotonic() < deadline and not alive & set(UNIQUE_ROLES):
-        stop.wait(0.05)
+    while not stop and time.monotonic() < deadline and not set(UNIQUE_ROLES) <= alive:
+        stop.wait(0.05)  # the whole second unless all three came: the message names them all
     return [r for r in UNIQUE_ROLES if r in alive]
 
 

@@ -249,8 +249,8 @@ def _file_order(f: BinaryIO, reader: Any, wanted: list[str] | None) -> Iterator[
         return
     topic_of = {cid: ch.topic for cid, ch in summary.channels.items() if wanted is None or ch.topic in wanted}
     for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-        if wanted is not None and not topic_of.keys() & index.message_index_offsets.keys():
-            continue  # none of the wanted topics in this chunk
+        if wanted is not None and index.message_index_offsets and not topic_of.keys() & index.message_index_offsets:
+            continue  # none of the wanted topics in this chunk (a file without message indexes: read it)
         f.seek(index.chunk_start_offset + 1 + 8)  # past the record's opcode and length
         for record in breakup_chunk(Chunk.read(ReadDataStream(f)), validate_crc=True):
             if isinstance(record, Message):

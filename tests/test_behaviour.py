@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 from shared.config import Scenario, parse_scenario
 from shared.loss import loss_form
 from shared.sim import SimResult, simulate
-from shared.summary import summarize_sim
+from shared.summary import summarize, summarize_sim
 from tests.cli_util import run as run_child
 
 F64 = NDArray[np.float64]
@@ -518,8 +518,11 @@ def test_a_run_that_blows_up_says_so() -> None:
     s = load_scenario(scenario_path("paper_loss2"), ["control.b=3000", "run.duration_s=5"])
     summ = summarize_sim(simulate(s))
     assert 0 < summ.diverged_t < 5 and summ.verdict().startswith("DIVERGED"), summ
-    good = summarize_sim(simulate(load_scenario(scenario_path("paper_loss2"), ["run.duration_s=2"])))
+    good_res = simulate(load_scenario(scenario_path("paper_loss2"), ["run.duration_s=2"]))
+    good = summarize_sim(good_res)
     assert good.diverged_t == -1.0 and good.verdict() == "passive"
+    unknown = summarize(good_res.t, good_res.q_m, good_res.q_s, np.full(good_res.t.size, np.nan), 0.0, 1, 0, 0)
+    assert unknown.verdict() == "channel energy unknown (no finite E_ch in the log)"  # it said "passive"
     r = teleop("sim", "paper_loss2", "--set", "control.b=3000", "--duration", "5")
     assert r.returncode == 1 and "DIVERGED" in r.stdout, r.stdout
     assert r.stderr.strip().splitlines() == [r.stderr.strip()] and "diverged at t =" in r.stderr, r.stderr

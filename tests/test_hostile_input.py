@@ -138,6 +138,8 @@ def test_memory_check_sees_cgroup_limits(tmp_path: Path, monkeypatch: pytest.Mon
     files({
         "v2/a/memory.max": "1000000\n", "v2/a/memory.current": "400000\n",
         "v2/a/b/memory.max": "max\n", "v2/a/b/memory.current": "300000\n",
+        "v2c/memory.max": "1000000\n", "v2c/memory.current": "950000\n",
+        "v2c/memory.stat": "anon 100000\ninactive_file 800000\nactive_file 50000\n",
         "v1/memory/memory.limit_in_bytes": "5000\n", "v1/memory/memory.usage_in_bytes": "1000\n",
         "v1/memory/x/memory.limit_in_bytes": "9223372036854771712\n", "v1/memory/x/memory.usage_in_bytes": "9\n",
         "own_v2": "0::/a/b\n", "own_v1": "9:cpu:/x\n4:memory:/x\n0::/\n", "own_none": "0::/\n",
@@ -145,6 +147,8 @@ def test_memory_check_sees_cgroup_limits(tmp_path: Path, monkeypatch: pytest.Mon
     assert cmd_sim._cgroup_free_bytes(tmp_path / "v2", tmp_path / "own_v2") == 600000
     assert cmd_sim._cgroup_free_bytes(tmp_path / "v1", tmp_path / "own_v1") == 4000
     assert cmd_sim._cgroup_free_bytes(tmp_path / "v2", tmp_path / "own_none") is None
+    # A container that is mostly page cache: the inactive file cache is given back, not in the way.
+    assert cmd_sim._cgroup_free_bytes(tmp_path / "v2c", tmp_path / "own_none") == 1000000 - (950000 - 800000)
     assert cmd_sim._cgroup_free_bytes(tmp_path / "v2", tmp_path / "missing") is None
 
     monkeypatch.setattr(cmd_sim, "_cgroup_free_bytes", lambda: 1 << 30)  # a 1 GiB container
@@ -327,8 +331,9 @@ def test_a_closed_stdout_ends_a_command_quietly() -> None:
     import signal
     import sys
 
-    proc = subprocess.Popen([sys.executable, "-m", "teleop.cli", "sim", "paper_loss2", "--duration", "1"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)  # fmt: skip
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}  # buffered, as in a plain shell
+    argv = [sys.executable, "-m", "teleop.cli", "sim", "paper_loss2", "--duration", "1"]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, env=env)
     assert proc.stdout is not None and proc.stderr is not None
     proc.stdout.close()  # before it prints its summary
     try:
@@ -362,6 +367,7 @@ def test_up_names_a_router_port_another_program_holds(tmp_path: Path) -> None:
         (["record", "--log", ""], "--log: an empty path"),
         (["plot", "x.mcap", "-o", ""], "--out: an empty path"),
         (["sim", ""], "SCENARIO: an empty path"),
+        (["inspect", ""], "LOG.mcap: an empty path"),
     ],
 )
 def test_an_empty_path_is_an_error_not_the_default(args: list[str], says: str) -> None:

@@ -452,3 +452,31 @@ def test_plot_of_values_near_the_float_limit_is_a_one_line_error(tmp_path: Path)
     lines = [ln for ln in r.stderr.strip().splitlines() if ln]
     assert r.returncode == 2 and len(lines) == 1 and "cannot draw" in lines[0], r.stderr
     assert png.read_bytes() == b"an older plot"
+
+
+def test_a_subset_of_topics_from_a_file_without_message_indexes(tmp_path: Path) -> None:
+    """A writer may leave out the per-chunk message indexes (only chunk indexes): the chunk then says
+    nothing of its topics and must be read, not skipped (it was: no message at all for a subset)."""
+    from mcap.writer import CompressionType, IndexType, Writer
+
+    from teleop.logdata import load_log
+
+    path = tmp_path / "noidx.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f, chunk_size=256, compression=CompressionType.ZSTD, index_types=IndexType.CHUNK)
+        w.start()
+        sid = w.register_schema(name="x", encoding="jsonschema", data=b"{}")
+        cids = {
+            t: w.register_channel(topic=t, message_encoding="json", schema_id=sid)
+            for t in ("teleop/a/epoch", "teleop/a/events")
+        }
+        for i in range(40):
+            w.add_message(
+                channel_id=cids["teleop/a/events" if i % 2 else "teleop/a/epoch"],
+                log_time=i,
+                publish_time=i,
+                data=b'{"i": %d}' % i,
+            )
+        w.finish()
+    log = load_log(path, topics=["teleop/a/events"])
+    assert len(log.streams["teleop/a/events"]) == 20 and "teleop/a/epoch" not in log.streams

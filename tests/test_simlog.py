@@ -234,8 +234,10 @@ def test_write_log_rejects_an_empty_slice(results: dict[str, SimResult], tmp_pat
 
 def test_write_bulk_rejects_mismatched_columns(tmp_path: Path) -> None:
     z1, z2 = np.zeros(1, dtype=np.int64), np.zeros(2, dtype=np.int64)
+    (tmp_path / "x.mcap").write_bytes(b"an old log")
     with pytest.raises(ValueError, match="one entry per message"):
         write_bulk(tmp_path / "x.mcap", ["a"], z2, z2, z2, [b"{}"])
+    assert (tmp_path / "x.mcap").read_bytes() == b"an old log"  # checked before the file is opened
     with pytest.raises(ValueError, match="outside topics"):
         write_bulk(tmp_path / "x.mcap", ["a"], np.ones(1, dtype=np.int64), z1, z1, [b"{}"])
 
