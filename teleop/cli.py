@@ -12,6 +12,7 @@ import importlib
 import os
 import signal
 import sys
+from typing import NoReturn
 
 from shared.config import ConfigError
 from teleop.errors import UserError
@@ -58,13 +59,22 @@ def die_with_parent() -> bool:
     return True
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with its errors on one line (the usage block it prints first made a bad option
+    several lines, where every other bad input is one): ``teleop sim: error: … (see teleop sim --help)``."""
+
+    def error(self, message: str) -> NoReturn:
+        name = self.prog if self.prog.startswith("teleop") else f"teleop {self.prog}"
+        self.exit(2, f"{name}: error: {message} (see {name} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="teleop",
         description="Bilateral teleoperation with wave variables under data loss "
         "(Bakhshi et al.): offline simulator, live Zenoh rig, MCAP logs, Viser dashboard.",
     )
-    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name, (mod, help_) in COMMANDS.items():
         sp = sub.add_parser(name, help=help_, description=help_)
         importlib.import_module(mod).add_arguments(sp)

@@ -27,8 +27,8 @@ DEEP = b"[" * 2000 + b"]" * 2000  # past the JSON parsers' nesting limit: Recurs
 
 
 def _one_line_error(res: subprocess.CompletedProcess[str]) -> str:
-    """The error line (argparse's usage lines before it aside); exit 2, no traceback."""
-    lines = [ln for ln in res.stderr.strip().splitlines() if not ln.startswith(("usage:", " "))]
+    """The one line of stderr (argparse's usage block no longer comes before it); exit 2, no traceback."""
+    lines = res.stderr.strip().splitlines()
     assert res.returncode == 2 and len(lines) == 1 and "Traceback" not in res.stderr, res.stderr
     return lines[0]
 
@@ -372,3 +372,20 @@ def test_up_names_a_router_port_another_program_holds(tmp_path: Path) -> None:
 )
 def test_an_empty_path_is_an_error_not_the_default(args: list[str], says: str) -> None:
     assert says in _one_line_error(teleop(*args, timeout=60))
+
+
+@pytest.mark.parametrize(
+    ("args", "says"),
+    [
+        (
+            ["master", "paper_loss2", "--start-delay", "60"],
+            "teleop master: error: argument --start-delay: '60': must be",
+        ),
+        (["sim", "--duration", "x", "paper_loss2"], "teleop sim: error: argument --duration: invalid float value"),
+        (["sim"], "teleop sim: error: the following arguments are required: scenario (see teleop sim --help)"),
+        (["bogus"], "teleop: error: argument COMMAND: invalid choice: 'bogus'"),
+    ],
+)
+def test_option_errors_are_one_line_too(args: list[str], says: str) -> None:
+    """argparse printed its usage block first: a bad option was several lines, unlike every other bad input."""
+    assert _one_line_error(teleop(*args, timeout=60)).startswith(says)
