@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import struct
+import zlib
 from array import array
 from collections import Counter
 from collections.abc import Iterable, Iterator
@@ -197,11 +198,11 @@ def load_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:
     try:
         with open(p, "rb") as f:
             reader = make_reader(f, validate_crcs=True)
-            for topic, message in _file_order(f, reader, wanted):
+            for topic, log_time, publish_time, data in _file_order(f, reader, wanted):
                 cols = raw.get(topic)
                 if cols is None:
                     cols = raw[topic] = _TopicColumns(topic)
-                cols.add(message.log_time, message.publish_time, message.data)
+                cols.add(log_time, publish_time, data)
             summary = reader.get_summary()
             if summary is not None:
                 by_id = {cid: ch.topic for cid, ch in summary.channels.items()}
@@ -233,32 +234,76 @@ def load_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:
     return LogData(path=p, size_bytes=p.stat().st_size, metadata=meta, streams=streams, message_counts=counts)
 
 
-def _file_order(f: BinaryIO, reader: Any, wanted: list[str] | None) -> Iterator[tuple[str, Any]]:
-    """(topic, message) in file order, one chunk in memory at a time. File order, not a merged
-    log-time order: twice as fast, and each topic is sorted afterwards. Not mcap's own
-    ``iter_messages(log_time_order=False)``: in mcap 1.6 it decompresses every chunk of the file
-    before it yields the first message (an hour at 1 kHz: > 11 GB)."""
+def _file_order(f: BinaryIO, reader: Any, wanted: list[str] | None) -> Iterator[tuple[str, int, int, bytes]]:
+    """(topic, log_time, publish_time, data) of each message in file order, one chunk in memory at a
+    time. File order, not a merged log-time order: twice as fast, and each topic is sorted afterwards.
+    Not mcap's own ``iter_messages(log_time_order=False)``: in mcap 1.6 it decompresses every chunk of
+    the file before it yields the first message (an hour at 1 kHz: > 11 GB)."""
     from mcap.data_stream import ReadDataStream
-    from mcap.records import Chunk, Message
-    from mcap.stream_reader import breakup_chunk
+    from mcap.records import Chunk
 
     summary = reader.get_summary()
     if summary is None or not summary.chunk_indexes:  # no index: mcap reads the file linearly
-        for _schema, channel, message in reader.iter_messages(topics=wanted, log_time_order=False):
-            yield channel.topic, message
+        for _schema, channel, m in reader.iter_messages(topics=wanted, log_time_order=False):
+            yield channel.topic, m.log_time, m.publish_time, m.data
         return
     topic_of = {cid: ch.topic for cid, ch in summary.channels.items() if wanted is None or ch.topic in wanted}
     for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
         if wanted is not None and index.message_index_offsets and not topic_of.keys() & index.message_index_offsets:
             continue  # none of the wanted topics in this chunk (a file without message indexes: read it)
         f.seek(index.chunk_start_offset + 1 + 8)  # past the record's opcode and length
-        for record in breakup_chunk(Chunk.read(ReadDataStream(f)), validate_crc=True):
-            if isinstance(record, Message):
-                topic = topic_of.get(record.channel_id)
-                if topic is not None:
-                    yield topic, record
-                elif wanted is None:
-                    raise KeyError(f"message on channel {record.channel_id}, which the summary does not list")
+        for cid, log_time, publish_time, data in _chunk_messages(Chunk.read(ReadDataStream(f))):
+            topic = topic_of.get(cid)
+            if topic is not None:
+                yield topic, log_time, publish_time, data
+            elif wanted is None:
+                raise KeyError(f"message on channel {cid}, which the summary does not list")
+
+
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, record length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_OP_MESSAGE = 0x05
+
+
+def _chunk_messages(chunk: Any) -> Iterator[tuple[int, int, int, bytes]]:
+    """(channel id, log_time, publish_time, data) of the Message records of one chunk, its CRC
+    checked. The records are read straight from the chunk's bytes (MCAP spec: opcode, u64 length,
+    body; a Message body is u16 channel, u32 sequence, u64 log and publish times, then the data):
+    mcap's ``breakup_chunk`` builds a Python object per record, which was 70 % of reading a log. A
+    compression other than zstd or none goes through mcap's own reader."""
+    from mcap.exceptions import McapError
+    from mcap.records import Message
+    from mcap.stream_reader import breakup_chunk
+
+    if chunk.compression not in ("zstd", ""):
+        for rec in breakup_chunk(chunk, validate_crc=True):
+            if isinstance(rec, Message):
+                yield rec.channel_id, rec.log_time, rec.publish_time, rec.data
+        return
+    if chunk.compression == "zstd":
+        import zstandard
+
+        data = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+    else:
+        data = chunk.data
+    if len(data) != chunk.uncompressed_size:
+        raise McapError(f"chunk holds {len(data)} bytes, its record says {chunk.uncompressed_size}")
+    if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise McapError("chunk CRC mismatch")
+    view = memoryview(data)
+    pos, end = 0, len(data)
+    head, msg = _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from
+    while pos < end:
+        op, length = head(data, pos)
+        body = pos + 9
+        pos = body + length
+        if pos > end:
+            raise McapError("a record runs past the end of its chunk")
+        if op == _OP_MESSAGE:
+            if length < 22:
+                raise McapError("a message record shorter than its header")
+            cid, _seq, log_time, publish_time = msg(data, body)
+            yield cid, log_time, publish_time, bytes(view[body + 22 : pos])
 
 
 def _is_mcap(p: Path) -> bool:

@@ -375,9 +375,10 @@ def test_log_reading_order_is_mcaps_file_order(tmp_path: Path, wanted: list[str]
         reader = make_reader(f, validate_crcs=True)
         assert len(reader.get_summary().chunk_indexes) > 20  # type: ignore[union-attr]
         ref = [
-            (c.topic, m.log_time, m.sequence, m.data) for _s, c, m in reader.iter_messages(wanted, log_time_order=False)
+            (c.topic, m.log_time, m.publish_time, m.data)
+            for _s, c, m in reader.iter_messages(wanted, log_time_order=False)
         ]
-        got = [(t, m.log_time, m.sequence, m.data) for t, m in _file_order(f, reader, wanted)]
+        got = list(_file_order(f, reader, wanted))
     assert got == ref
     assert len(ref) > 900
 
@@ -480,3 +481,45 @@ def test_a_subset_of_topics_from_a_file_without_message_indexes(tmp_path: Path) 
         w.finish()
     log = load_log(path, topics=["teleop/a/events"])
     assert len(log.streams["teleop/a/events"]) == 20 and "teleop/a/epoch" not in log.streams
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_logs_read_alike_whatever_their_compression(tmp_path: Path, compression: str) -> None:
+    """Chunks are parsed straight from their bytes for zstd and none, through mcap for the rest: one
+    log written three ways loads the same."""
+    from mcap.writer import CompressionType, Writer
+
+    from teleop.logdata import load_log
+
+    path = tmp_path / f"{compression}.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f, chunk_size=512, compression=CompressionType[compression.upper()])
+        w.start()
+        sid = w.register_schema(name="x", encoding="jsonschema", data=b"{}")
+        cid = w.register_channel(topic="teleop/a/master/state", message_encoding="json", schema_id=sid)
+        for i in range(300):
+            w.add_message(channel_id=cid, log_time=10 * i, publish_time=10 * i + 1, sequence=i,
+                          data=b'{"seq": %d, "t": %r, "q": [%r]}' % (i, i / 1000, i / 7))  # fmt: skip
+        w.finish()
+    st = load_log(path).streams["teleop/a/master/state"]
+    assert st["seq"].tolist() == list(range(300)) and st.vec("q")[:, 0].tolist() == [i / 7 for i in range(300)]
+    assert st.log_time_ns.tolist() == [10 * i for i in range(300)]
+    assert st.publish_time_ns.tolist() == [10 * i + 1 for i in range(300)]
+
+
+def test_a_corrupt_chunk_is_a_one_line_error(logs: dict[str, Any], tmp_path: Path) -> None:
+    """A byte flipped inside a chunk (the file's summary intact): the CRC or zstd says so, one line."""
+    from mcap.reader import make_reader
+
+    good = logs["fourier"][0]
+    with open(good, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    chunk = summary.chunk_indexes[len(summary.chunk_indexes) // 2]
+    data = bytearray(good.read_bytes())
+    data[chunk.chunk_start_offset + chunk.chunk_length - 100] ^= 0xFF
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    r = teleop("inspect", str(bad))
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and "not a readable MCAP file" in lines[0], r.stderr
