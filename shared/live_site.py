@@ -190,6 +190,18 @@ class SiteModel:
         self.q, self.qd = q, qd
 
 
+def _diverged(events: Any, role: str, t: float) -> None:
+    """The simulated robot's state stopped being finite (a numerically unstable setting): publishing
+    NaN states and garbage waves for ever helps no one. Said on the bus, then one line, exit 2."""
+    from teleop.errors import UserError
+
+    events.emit(t, "diverged", {"reason": "the state is not finite"})
+    raise UserError(
+        f"the {role}'s state is not finite from t = {t:.3f} s: a numerically unstable setting (e.g. "
+        "control.b·dt/M above ~2, or a stiff environment at this run.rate_hz); teleop sim shows the same"
+    )
+
+
 def load_live_scenario(args: argparse.Namespace) -> Scenario:
     from shared.config import load_scenario
     from teleop.scenarios import path as scenario_path
@@ -363,6 +375,8 @@ def run_site(args: argparse.Namespace, role: str) -> int:
             # Housekeeping after the time-critical part.
             if rare:
                 service.poll()
+                if not (np.isfinite(model.q).all() and np.isfinite(model.qd).all()):
+                    _diverged(events, role, t)
             if peer_ok != peer_was:
                 if peer_ok:
                     events.emit(t, "peer ok" if peer_was is None else "peer resumed", {"rx_seq": rx.newest_seen})

@@ -444,3 +444,26 @@ def test_a_slave_without_a_master_says_so_on_the_bus(tmp_path: Path) -> None:
         assert slave.stop(signal.SIGTERM, 30) == 0 and router_p.stop(signal.SIGTERM, 30) == 0
     waiting = [e for e in heard if e["event"] == "waiting for master"]
     assert waiting[0]["source"] == "slave" and waiting[0]["detail"]["waited_s"] >= 3.0
+
+
+def test_a_diverging_setting_stops_the_sites_in_one_line(tmp_path: Path) -> None:
+    """control.b = 3000 at 500 Hz (b·dt/M = 6): the simulated robots' states blow up. The sites used
+    to go on publishing NaN states and waves the relay counted as bad, for ever; now each says so on
+    the bus (`diverged`) and ends with one line, exit 2, like `teleop sim`."""
+    name = rig_name("x")
+    router = endpoint()
+    ep = {k: endpoint() for k in ("channel", "slave", "master")}
+    sets = [f"--set=run.rate_hz={RATE_HZ}", "--set=control.b=3000"]
+    with rig(tmp_path) as r:
+        router_p = r.start("router", "router", "--listen", router)
+        chan = r.start("channel", "channel", "paper_loss2", *sets, "--rig", name, *mesh(ep, "channel", router))
+        slave = r.start("slave", "slave", "paper_loss2", *sets, "--rig", name, *mesh(ep, "slave", router))
+        wait_until(lambda: {"channel", "slave"} <= alive_roles(router, name), 90, "rig up", 0.5, [chan, slave])
+        master = r.start("master", "master", "paper_loss2", *sets, "--rig", name, *mesh(ep, "master", router))
+        rcs = {p.name: p.wait(90) for p in (master, slave)}
+        assert rcs == {"master": 2, "slave": 2}, r.stderr()
+        for p in (master, slave):
+            last = p.stderr().strip().splitlines()[-1]
+            assert last.startswith(f"teleop {p.name}: error: the {p.name}'s state is not finite from t = "), last
+            assert "Traceback" not in p.stderr()
+        assert chan.stop(signal.SIGTERM, 30) == 0 and router_p.stop(signal.SIGTERM, 30) == 0
