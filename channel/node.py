@@ -32,7 +32,15 @@ import msgspec
 
 from channel.relay import DIRECTIONS, RelayCore
 from shared.bus import Bus, StopFlag, say, send_time_ns
-from shared.config import ConfigError, LossCfg, Scenario, apply_overrides, load_raw, parse_scenario
+from shared.config import (
+    PERIODIC_FORMS,
+    ConfigError,
+    LossCfg,
+    Scenario,
+    apply_overrides,
+    load_raw,
+    parse_scenario,
+)
 from shared.epoch import EpochService, EpochWatch, check_not_past, wait_for_epoch
 from shared.loss import TO_MASTER, TO_SLAVE
 from shared.messages import encode
@@ -54,7 +62,7 @@ LIVE_TERMS_HZ = 500_000
 def check_live(s: Scenario) -> None:
     """ConfigError for a channel setting the simulator can run but the live relay cannot keep up with."""
     loss = s.channel.loss
-    if loss.model in ("paper", "fourier", "fejer") and loss.terms * s.run.rate_hz > LIVE_TERMS_HZ:
+    if loss.model in PERIODIC_FORMS and loss.model != "pulse" and loss.terms * s.run.rate_hz > LIVE_TERMS_HZ:
         most = int(LIVE_TERMS_HZ // s.run.rate_hz)
         raise ConfigError(
             "channel.loss.terms",

@@ -35,6 +35,7 @@ ROBOT_MODELS = ("mass", "planar2r")
 OPERATOR_KINDS = ("none", "pulse", "step", "sine", "trace")
 ENVIRONMENT_KINDS = ("free", "msd", "wall")
 LOSS_MODELS = ("none", "pulse", "paper", "fourier", "fejer", "bernoulli", "gilbert-elliott")
+PERIODIC_FORMS = ("pulse", "paper", "fourier", "fejer")  # L(t) with a period; all but pulse are series
 LOSS_APPLY = ("scale", "drop")
 ON_MISSING = ("zero", "hold")
 
@@ -409,7 +410,7 @@ def parse_scenario(raw: dict[str, Any], base_dir: str = ".") -> Scenario:
     )
     _range("channel.delay_s", channel.delay_s, 0.0, 60.0)
     _range("channel.jitter_s", channel.jitter_s, 0.0, 60.0)
-    if loss.model in ("pulse", "paper", "fourier", "fejer") and loss.period_s < 2.0 * run.dt_s:
+    if loss.model in PERIODIC_FORMS and loss.period_s < 2.0 * run.dt_s:
         raise ConfigError(
             "channel.loss.period_s",
             f"{loss.period_s:g} s is shorter than two ticks at run.rate_hz = {run.rate_hz:g} Hz "

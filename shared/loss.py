@@ -22,14 +22,13 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from shared.config import LossCfg
+from shared.config import PERIODIC_FORMS, LossCfg
 from shared.rng import STREAM_DROP, STREAM_GE_LOSS, STREAM_GE_TRANSITION, uniform
 
 __all__ = ["PERIODIC_FORMS", "TO_MASTER", "TO_SLAVE", "LossStage", "loss_form"]
 
 TO_SLAVE = 0
 TO_MASTER = 1
-PERIODIC_FORMS = ("pulse", "paper", "fourier", "fejer")
 _CHUNK_CELLS = 1 << 18  # rows × terms evaluated at once in loss_form (a few MB)
 F64 = NDArray[np.float64]
 
