@@ -239,6 +239,7 @@ def run(args: argparse.Namespace) -> int:
                     pubs[d].put(payload, t0 or None)
                 stats = core.stats(t)
             core.prefetch(lock)
+            bus.check_links(t)
             stats_pub.put(encode(stats))
             # Settings, operator, epoch: between packets, applied from the next one on.
             for smp in set_sub.drain():

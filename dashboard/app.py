@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -21,6 +21,9 @@ from dashboard.controls import Controls
 from dashboard.model import RigInfo, loss_level
 from dashboard.scene import Frame, RigScene
 from shared.numbers import finite_float
+
+if TYPE_CHECKING:
+    from shared.bus import LinkWatch
 
 __all__ = ["Dashboard", "run"]
 
@@ -38,9 +41,11 @@ class Dashboard:
         chart_hz: float = 2.0,
         status_hz: float = 2.0,
         window_s: float = 15.0,
+        link: LinkWatch | None = None,
     ) -> None:
         self.server = server
         self.view = view
+        self.link = link
         self.scene_hz = scene_hz
         self.chart_every = max(1, round(scene_hz / chart_hz))
         self.status_every = max(1, round(scene_hz / status_hz))
@@ -147,6 +152,9 @@ class Dashboard:
         alive = v.alive
         if status == "waiting":
             head = f"**rig `{v.rig}`: waiting for rig …**"
+            why = self.link.unlinked() if self.link is not None else None
+            if why:  # a wrong --connect would otherwise look like a rig that is not running
+                head += f"\n\n⚠ {why} (still trying)"
         elif status == "stopped":
             head = f"**rig `{v.rig}`: ⏹ stopped** (no data for {now - v.last_data:.0f} s)"
         else:
@@ -272,7 +280,7 @@ def check_host(host: str) -> None:
 def run(args: argparse.Namespace) -> int:
     import viser
 
-    from shared.bus import StopFlag, open_session
+    from shared.bus import LinkWatch, StopFlag, connect_endpoints, make_config, open_session
     from shared.config import load_scenario
 
     info = None
@@ -284,6 +292,7 @@ def run(args: argparse.Namespace) -> int:
     check_host(args.host)  # viser retries a bad address for ever, deaf to --duration and SIGTERM
     stop = StopFlag()
     session = open_session(args)
+    link = LinkWatch(session, "dashboard", connect_endpoints(make_config(args)))
     server = None
     view = None
     try:
@@ -292,13 +301,14 @@ def run(args: argparse.Namespace) -> int:
         port = server.get_port()
         note = "" if port == args.port else f" (port {args.port} was taken)"
         print(f"teleop dashboard: rig {args.rig!r} at http://{args.host}:{port}{note}", flush=True)
-        dash = Dashboard(server, view, scene_hz=args.rate_hz, chart_hz=args.chart_hz)
+        dash = Dashboard(server, view, scene_hz=args.rate_hz, chart_hz=args.chart_hz, link=link)
         period = 1.0 / args.rate_hz
         deadline = time.monotonic()
         t_end = None if args.duration is None else deadline + args.duration
         failures, next_report = 0, 0.0
         while not stop and (t_end is None or time.monotonic() < t_end):
             try:
+                link.poll()
                 dash.step(time.monotonic())
             except Exception as e:
                 failures += 1

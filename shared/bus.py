@@ -41,9 +41,11 @@ __all__ = [
     "ROLES",
     "Bus",
     "Events",
+    "LinkWatch",
     "RingSubscriber",
     "StopFlag",
     "add_zenoh_arguments",
+    "connect_endpoints",
     "free_port",
     "make_config",
     "mute_stream",
@@ -56,6 +58,7 @@ __all__ = [
 ROLES = ("master", "slave", "channel", "recorder", "dashboard", "router", "up")
 UNIQUE_ROLES = ("master", "slave", "channel")  # one of each per rig (Bus.alive)
 DISCOVERY_S = 1.0  # how long after its session opened a process looks for another one in its role
+LINK_WARN_S = 3.0  # a process that connects somewhere and has no link this long after its start says so
 _RIG_RE = re.compile(r"^[A-Za-z0-9_\-]+$")
 _STAMP = struct.Struct("<q")
 _STAMP2 = struct.Struct("<qq")
@@ -147,11 +150,25 @@ def zenoh_message(e: BaseException) -> str:
 def open_session(args: argparse.Namespace) -> zenoh.Session:
     """Open the session described by the bus flags; a bad endpoint or a taken port is a one-line error."""
     check_rig(args.rig)
-    conf = make_config(args)
+    return _open(make_config(args))
+
+
+def _open(conf: zenoh.Config) -> zenoh.Session:
     try:
         return zenoh.open(conf)
     except Exception as e:
         raise UserError(f"cannot open the zenoh session: {zenoh_message(e)}") from None
+
+
+def connect_endpoints(conf: zenoh.Config) -> list[str]:
+    """The endpoints a configuration connects to (``connect/endpoints``: a list, or one per mode)."""
+    try:
+        value = json.loads(conf.get_json("connect/endpoints"))
+    except Exception:
+        return []
+    if isinstance(value, dict):  # {"router": [...], "peer": [...], "client": [...]}
+        value = [e for v in value.values() if isinstance(v, list) for e in v]
+    return [str(e) for e in value] if isinstance(value, list) else []
 
 
 def _ephemeral_low() -> int:
@@ -346,6 +363,60 @@ class Events:
         self._pub.undeclare()
 
 
+class LinkWatch:
+    """Whether a session that connects somewhere has any Zenoh link. Zenoh retries a ``--connect``
+    that nothing answers for ever, silently: a process given a wrong address, a port a firewall
+    blocks, or a router that is not up yet, otherwise only waits, as if its peers were missing."""
+
+    def __init__(self, session: zenoh.Session, role: str, connect: list[str]) -> None:
+        self.session = session
+        self.role = role
+        self.connect = connect
+        self.opened_at = time.monotonic()
+        self._next = 0.0
+        self._said = False
+
+    def links(self) -> tuple[int, int]:
+        """How many Zenoh peers and routers the session has a link to now (≈ 8 µs)."""
+        info = self.session.info
+        return len(list(info.peers_zid())), len(list(info.routers_zid()))
+
+    def unlinked(self) -> str | None:
+        """Why this process hears nobody, when it connects somewhere and has no link at all; else None."""
+        if not self.connect or any(self.links()):
+            return None
+        return f"no Zenoh link: nothing answers at {', '.join(self.connect)}"
+
+    def poll(self, t: float = 0.0, events: Events | None = None) -> None:
+        """Call from the process's loop (it looks at most once a second). Once the session has had no
+        link for ``LINK_WARN_S`` after it opened, say so on stderr and as a ``no link`` event (which
+        reaches nobody yet; a recorder logs its own), and ``linked`` when a link comes."""
+        now = time.monotonic()
+        if now < self._next or not self.connect:
+            return
+        self._next = now + 1.0
+        peers, routers = self.links()
+        quiet = events is not None and events.quiet
+        if not (peers or routers):
+            if not self._said and now - self.opened_at >= LINK_WARN_S:
+                self._said = True
+                after = round(now - self.opened_at)
+                if not quiet:
+                    say(
+                        self.role,
+                        f"no Zenoh link {after} s after start: nothing answers at {', '.join(self.connect)} "
+                        "(still trying; check the address and port, a firewall, and that the peer or router is up)",
+                    )
+                if events is not None:
+                    events.emit(t, "no link", {"connect": self.connect, "after_s": after}, echo=False)
+        elif self._said:
+            self._said = False
+            if not quiet:
+                say(self.role, f"linked: {peers} peer(s), {routers} router(s)")
+            if events is not None:
+                events.emit(t, "linked", {"peers": peers, "routers": routers}, echo=False)
+
+
 class Bus:
     """One process's session plus everything it declared, undeclared and closed in ``close()``
     (NOTES.md: a live callback subscriber keeps the interpreter from exiting unless the session closes)."""
@@ -353,10 +424,13 @@ class Bus:
     def __init__(self, args: argparse.Namespace, role: str) -> None:
         self.rig = check_rig(args.rig)
         self.role = role
-        self.session = open_session(args)
+        conf = make_config(args)
+        self.session = _open(conf)
         self.opened_at = time.monotonic()
         self._claimed = False
         self._owned: list[Any] = []
+        self._events: Events | None = None
+        self.link = LinkWatch(self.session, role, connect_endpoints(conf))
         self.token: zenoh.LivelinessToken | None = None
 
     def key(self, name: str) -> str:
@@ -386,7 +460,15 @@ class Bus:
     def events(self, quiet: bool = False) -> Events:
         e = Events(self.session, self.rig, self.role, quiet)
         self._owned.append(e)
+        self._events = self._events or e
         return e
+
+    def check_links(self, t: float = 0.0) -> None:
+        """Poll from the process's loop: ``LinkWatch.poll``."""
+        self.link.poll(t, self._events)
+
+    def unlinked(self) -> str | None:
+        return self.link.unlinked()
 
     def running(self, role: str, timeout_s: float = 1.0) -> bool:
         """Whether the rig has a live ``alive/<role>`` token (of a process the session reaches)."""

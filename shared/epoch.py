@@ -154,11 +154,14 @@ def wait_for_epoch(
                 ep = _pick(found)
                 ep.check(rate_hz, n_joints, bus.rig)
                 return ep
+            bus.check_links()
             now = time.monotonic()
             if now - last_report >= report_every_s:
-                say(role, f"waiting for master (rig {bus.rig!r}, {now - t0:.0f} s)")
+                why = bus.unlinked()
+                say(role, f"waiting for master (rig {bus.rig!r}, {now - t0:.0f} s" + (f"; {why})" if why else ")"))
                 if events is not None:
-                    events.emit(0.0, "waiting for master", {"waited_s": round(now - t0, 1)}, echo=False)
+                    detail = {"waited_s": round(now - t0, 1)} | ({"why": why} if why else {})
+                    events.emit(0.0, "waiting for master", detail, echo=False)
                 last_report = now
             stop.wait(0.1)
         return None

@@ -375,6 +375,7 @@ def run_site(args: argparse.Namespace, role: str) -> int:
             # Housekeeping after the time-critical part.
             if rare:
                 service.poll()
+                bus.check_links(t)
                 if not (np.isfinite(model.q).all() and np.isfinite(model.qd).all()):
                     _diverged(events, role, t)
             if peer_ok != peer_was:

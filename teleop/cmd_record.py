@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from shared.bus import Events, Publisher, RingSubscriber, StopFlag
+    from shared.bus import Bus, Events, Publisher, RingSubscriber, StopFlag
     from teleop.recorder import Recorder
 
 
@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
         if not args.quiet:
             say("recorder", f"recording teleop/{args.rig}/** to {path}")
         try:
-            problem = _record(rec, sub, stop, events, status, path)
+            problem = _record(rec, sub, stop, events, status, path, bus)
         except OSError as e:
             failed = e
             detail = {"path": str(path), "error": e.strerror or str(e), "messages": sum(rec.counts.values())}
@@ -112,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _record(
-    rec: Recorder, sub: RingSubscriber, stop: StopFlag, events: Events, status: Publisher, path: Path
+    rec: Recorder, sub: RingSubscriber, stop: StopFlag, events: Events, status: Publisher, path: Path, bus: Bus
 ) -> str | None:
     """The recording loop, until a stop: drain the ring into the file, status at 1 Hz, bad payloads
     as rate-limited events. Returns what happened to the file's path, if anything (checked at 1 Hz:
@@ -124,6 +124,7 @@ def _record(
         rec.pump(sub.drain())
         if time.monotonic() >= next_status:  # 1 Hz, for the dashboard: which file, how much
             next_status = time.monotonic() + 1.0
+            bus.check_links(rec.rig_time())
             if problem is None:
                 problem = rec.path_problem()
                 if problem is not None:

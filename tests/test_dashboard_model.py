@@ -425,3 +425,34 @@ def test_the_recorder_line_says_why_it_stopped() -> None:
     assert _recorder_text(full, True).endswith("**failed: No space left on device**")
     assert _recorder_text(None, True) == "running (no status received yet)"
     assert _recorder_text({"error": 5}, False) == "not running (last file `?`)"  # odd payloads: no crash
+
+
+def test_the_page_says_when_the_dashboard_reaches_nobody() -> None:
+    """A dashboard whose --connect nothing answers showed "waiting for rig …", as if the rig were not
+    running. The page now says that there is no Zenoh link and names the endpoint; once something
+    listens there and the link comes, that line goes."""
+    import viser
+
+    from dashboard.app import Dashboard
+    from dashboard.bus_view import RigView
+    from dashboard.model import RigInfo
+    from shared.bus import LinkWatch, free_port
+    from shared.config import load_scenario
+    from teleop.scenarios import path as scenario_path
+    from tests.live_util import wait_until
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"  # nothing listens here yet
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        with _peer(connect=endpoint) as a:
+            view = RigView(a, "lonely", RigInfo.from_scenario(load_scenario(scenario_path("paper_loss2"), [])))
+            dash = Dashboard(server, view, scene_hz=30.0, link=LinkWatch(a, "dashboard", [endpoint]))
+            dash.step(time.monotonic())
+            text = dash.status_text(view.status(time.monotonic()), time.monotonic())
+            assert "waiting for rig" in text and f"no Zenoh link: nothing answers at {endpoint}" in text, text
+            with _peer(listen=endpoint):
+                wait_until(lambda: any(LinkWatch(a, "x", [endpoint]).links()), 30, "the link", 0.2)
+                text = dash.status_text(view.status(time.monotonic()), time.monotonic())
+                assert "waiting for rig" in text and "no Zenoh link" not in text, text
+    finally:
+        server.stop()

@@ -446,6 +446,38 @@ def test_a_slave_without_a_master_says_so_on_the_bus(tmp_path: Path) -> None:
     assert waiting[0]["source"] == "slave" and waiting[0]["detail"]["waited_s"] >= 3.0
 
 
+def test_a_connect_that_nothing_answers_is_said_and_the_link_that_comes_too(tmp_path: Path) -> None:
+    """Zenoh retries a --connect that nothing answers for ever, silently: a slave given a wrong router
+    address only said "waiting for master", as if the master were missing. Now a process that has no
+    link 3 s after its start names the endpoints nothing answers at (also in its waiting line and
+    event), and says `linked` once a router appears there; its `no link` event is in the log."""
+    name = rig_name("n")
+    router = endpoint()  # nothing listens here yet
+    log = tmp_path / "run.mcap"
+    with rig(tmp_path) as r:
+        slave = r.start("slave", "slave", "paper_loss2", "--rig", name, "--connect", router)
+        rec = r.start("recorder", "record", "--log", str(log), "--rig", name, "--connect", router)
+        for p in (slave, rec):
+            wait_for_text(p, "no Zenoh link", 90, f"{p.name}'s no-link warning")
+            assert f"nothing answers at {router}" in p.stderr(), p.stderr()
+        wait_for_text(slave, f"no Zenoh link: nothing answers at {router})", 30, "the waiting line's reason")
+        assert "linked" not in slave.stderr()
+        router_p = r.start("router", "router", "--listen", router)
+        for p in (slave, rec):
+            wait_for_text(p, "linked: ", 60, f"{p.name} linking up")
+        assert "1 router(s)" in slave.stderr().split("linked: ", 1)[1].splitlines()[0]
+        time.sleep(4.0)  # the next waiting line (every 3 s) has no reason any more
+        last_wait = slave.stderr().rsplit("waiting for master", 1)[1].splitlines()[0]
+        assert "nothing answers" not in last_wait, last_wait
+        assert slave.stop(signal.SIGINT, 30) == 0 and rec.stop(signal.SIGINT, 30) == 0
+        assert router_p.stop(signal.SIGINT, 30) == 0
+    got = read_log(log)  # the recorder hears its own events even with no link
+    (no_link,) = events(got, name, "recorder", "no link")
+    assert no_link["detail"]["connect"] == [router] and no_link["detail"]["after_s"] >= 3
+    (linked,) = events(got, name, "recorder", "linked")
+    assert linked["detail"]["routers"] == 1 and linked["t"] >= no_link["t"]
+
+
 def test_a_diverging_setting_stops_the_sites_in_one_line(tmp_path: Path) -> None:
     """control.b = 3000 at 500 Hz (b·dt/M = 6): the simulated robots' states blow up. The sites used
     to go on publishing NaN states and waves the relay counted as bad, for ever; now each says so on
