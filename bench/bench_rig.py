@@ -19,6 +19,9 @@ Measured per rate, over the steady part of the run (rig time 2 s to the end − 
   after a tick, when the master puts its wave — which loads the machine with three more 1 kHz
   processes), and the ratio rig / baseline.
 
+``--null-relay`` runs the same rig with a relay that forwards every wave as it came (plus ``"L": 1.0``)
+and does no work of its own (``bench/null_relay/sitecustomize.py``): the floor any relay could reach.
+
 Run it when the machine is quiet (``uptime``): it refuses to start above a load of ``--max-load``
 unless ``--force``. Results: ``bench/results/rig_<rate>hz[_tag].json``, and a summary on stdout.
 """
@@ -213,6 +216,8 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
         up_argv += ["--spin-us", str(args.spin_us)]
     flag = "1" if args.express else "0"
     env = os.environ | {"TELEOP_EXPRESS": flag, "BASELINE_EXPRESS": flag}
+    if args.null_relay:  # bench/null_relay/sitecustomize.py: the relay forwards as is
+        env["PYTHONPATH"] = os.pathsep.join([str(HERE / "null_relay"), *filter(None, [env.get("PYTHONPATH")])])
     up_err = open(tmp / "up.stderr", "wb")  # noqa: SIM115 - closed after the run
     up = subprocess.Popen(up_argv, cwd=REPO, start_new_session=True, stderr=up_err, env=env)
     extra: list[subprocess.Popen[bytes]] = []
@@ -271,8 +276,12 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
     seqs: dict[str, list[int]] = {"master": [], "slave": []}
     skipped = {"master": 0, "slave": 0}
     stopped: dict[str, Any] = {}
+    forwarded = [0, 0]  # packets on channel/to_*, and those with L exactly 1 (all of them for --null-relay)
     for topic, _lt, _pt, msg in iter_json(log):
         parts = topic.split("/")
+        if parts[-2] == "channel" and parts[-1] in ("to_slave", "to_master"):
+            forwarded[0] += 1
+            forwarded[1] += msg.get("L") == 1.0
         if parts[-1] == "state" and parts[-2] in late and 2.0 <= msg["t"] <= args.duration - 1.0:
             late[parts[-2]].append(msg["late_us"])
             seqs[parts[-2]].append(msg["seq"])
@@ -324,6 +333,9 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
         "up_exit": rc,
         "dashboard": bool(args.dashboard),
         "express": bool(args.express),
+        "null_relay": bool(args.null_relay),
+        "forwarded_with_L_1": forwarded[1],
+        "forwarded": forwarded[0],
         "spin_us": args.spin_us,
         "rt_priority": args.rt_priority,
         "load_before": args.load_before,
@@ -382,6 +394,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rt-priority", type=int, default=10, help="SCHED_FIFO for sites and relay (0: normal)")
     p.add_argument("--spin-us", type=float, help="the sites' spin before each deadline (default: theirs, 200)")
     p.add_argument("--express", action="store_true", help="express (unbatched) data path, rig and baseline")
+    p.add_argument(
+        "--null-relay",
+        action="store_true",
+        help="the relay forwards every wave as it came, with no work of its own (the floor a relay could reach)",
+    )
     p.add_argument("--max-load", type=float, default=0.7, help="refuse to start above this 1-min load")
     p.add_argument("--force", action="store_true")
     p.add_argument("--tag", default="", help="suffix of the result files")

@@ -44,13 +44,19 @@ def rig_name(prefix: str = "t") -> str:
 class Proc:
     """One teleop subcommand as a child process (own session, stderr to a file)."""
 
-    def __init__(self, name: str, argv: list[str], log_dir: Path) -> None:
+    def __init__(self, name: str, argv: list[str], log_dir: Path, env: dict[str, str] | None = None) -> None:
         self.name = name
         self.argv = argv
         self.err_path = log_dir / f"{name}.{uuid.uuid4().hex[:4]}.stderr"
         self._err = open(self.err_path, "wb")  # noqa: SIM115 - closed in wait()
         self.p = subprocess.Popen(
-            argv, cwd=REPO, stdin=subprocess.DEVNULL, stdout=self._err, stderr=self._err, start_new_session=True
+            argv,
+            cwd=REPO,
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=self._err,
+            stderr=self._err,
+            start_new_session=True,
         )
         self.pid = self.p.pid
 

@@ -26,3 +26,53 @@ def test_baseline_runs_and_measures(tmp_path: Path, work: str, transport: str) -
     assert r["received_with_level"] == (r["received"] if work == "core" else 0)
     assert 0 < r["one_way_p50_us"] <= r["one_way_p99_us"] < 1e6
     assert r["half_rtt_p50_us"] > 0
+
+
+@pytest.mark.parametrize("null", [True, False])
+def test_null_relay_forwards_as_it_came(tmp_path: Path, null: bool) -> None:
+    """``bench_rig.py --null-relay`` puts bench/null_relay on the rig's PYTHONPATH: the real `teleop
+    channel` process then forwards each wave unchanged but for ``"L": 1.0`` (the floor any relay could
+    reach). Without it, the same process applies the scenario's loss: some of paper_loss2's L are not 1."""
+    import os
+    import time
+
+    import zenoh
+
+    from shared.bus import free_port
+    from shared.epoch import Epoch
+    from shared.messages import encode
+    from tests.live_util import Proc, rig_name, wait_until
+
+    name, ep = rig_name("null"), f"tcp/127.0.0.1:{free_port()}"
+    env = dict(os.environ)
+    if null:
+        env["PYTHONPATH"] = str(BENCH.parent / "null_relay")
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps([ep]))
+    got: list[bytes] = []
+    rate = 200.0
+    epoch = Epoch(time.time_ns(), rate, 1)
+    argv = [sys.executable, "-m", "teleop.cli", "channel", "paper_loss2", f"--set=run.rate_hz={rate:g}"]
+    with zenoh.open(conf) as z:
+        z.declare_queryable(f"teleop/{name}/epoch", lambda q: q.reply(q.key_expr, epoch.to_bytes()))
+        z.declare_subscriber(f"teleop/{name}/channel/to_slave", lambda smp: got.append(smp.payload.to_bytes()))
+        chan = Proc("channel", [*argv, "--rig", name, "--connect", ep], tmp_path, env=env)
+        try:
+            wait_until(lambda: "started" in chan.stderr(), 90, "the relay", 0.2, [chan])
+            sent = {}
+            k0 = round((time.time_ns() - epoch.epoch_ns) / 1e9 * rate) + 2
+            for k in range(k0, k0 + 200):
+                sent[k] = encode({"seq": k, "t": k / rate, "wave": [0.5]})
+                z.put(f"teleop/{name}/master/wave", sent[k])
+                time.sleep(1 / rate)
+            wait_until(lambda: len(got) >= 150, 10, "the forwarded waves", 0.1, [chan])
+        finally:
+            assert chan.stop() == 0, chan.stderr()
+    forwarded = [json.loads(b) for b in got]
+    if null:
+        assert all(b == sent[json.loads(b)["seq"]][:-1] + b',"L":1.0}' for b in got)
+    else:
+        scaled = [m for m in forwarded if m["L"] != 1.0]  # 40 of these 200 packets fall in a loss window
+        assert scaled and all(m["wave"] == [0.5 * m["L"]] for m in scaled)
