@@ -486,16 +486,38 @@ class Bus:
 
     def claim_role(self) -> None:
         """UserError if the rig already has a process in this role (master, slave, relay); call it
-        before declaring anything others would use (a doomed relay's queryable would not answer)."""
+        before declaring anything others would use (a doomed relay's queryable would not answer).
+
+        Two ways to lose: a live ``alive/<role>`` token (a process that is running), or an earlier
+        claim. Each claimant answers queries on ``claim/<role>`` with ``{"start_ns", "zid"}`` from the
+        moment it looks, and the earliest (start_ns, zid) keeps the role: two processes started
+        within the same second, neither of which has a token yet, see each other's claims and agree
+        on the one to stay (a total order, also across hosts whose clocks differ)."""
         if self._claimed or self.role not in UNIQUE_ROLES:
             return
-        # A peer's tokens reach a new session some time after it opened (≈ 0.5 s on loopback; at
-        # once for a client of a router): ask until DISCOVERY_S after the open.
+        mine = (time.time_ns(), str(self.session.info.zid()))
+        claim = encode({"start_ns": mine[0], "zid": mine[1]})
+        key = self.key(f"claim/{self.role}")
+
+        def answer(query: zenoh.Query) -> None:
+            try:
+                query.reply(key, claim)
+            finally:
+                query.drop()
+
+        self._owned.append(self.session.declare_queryable(key, answer))
+        # A peer's declarations reach a new session some time after it opened (≈ 0.5 s on loopback;
+        # at once for a client of a router): look until DISCOVERY_S after the open.
         while True:
             if self.running(self.role, 0.25):
                 raise UserError(
                     f"rig {self.rig!r} already has a {self.role} running; stop it, or use another --rig "
                     f"(the token of a {self.role} that was just killed goes within Zenoh's lease, 10 s)"
+                )
+            if any(other < mine for other in _claims(self.session, key, mine[1])):
+                raise UserError(
+                    f"rig {self.rig!r} already has a {self.role}: another one started at the same time and "
+                    "keeps the role; stop one of them, or use another --rig"
                 )
             if time.monotonic() >= self.opened_at + DISCOVERY_S:
                 break
@@ -517,6 +539,22 @@ class Bus:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _claims(session: zenoh.Session, key: str, own_zid: str) -> list[tuple[int, str]]:
+    """The other claimants' (start_ns, zid) on ``key`` (Bus.claim_role); what does not parse is ignored."""
+    out = []
+    for reply in session.get(key, timeout=0.25):
+        if reply.ok is None:
+            continue
+        try:
+            d = json.loads(reply.ok.payload.to_bytes())
+            other = (int(d["start_ns"]), str(d["zid"]))
+        except (ValueError, TypeError, KeyError, RecursionError):
+            continue
+        if other[1] != own_zid:
+            out.append(other)
+    return out
 
 
 class StopFlag:

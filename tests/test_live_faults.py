@@ -446,6 +446,33 @@ def test_a_slave_without_a_master_says_so_on_the_bus(tmp_path: Path) -> None:
     assert waiting[0]["source"] == "slave" and waiting[0]["detail"]["waited_s"] >= 3.0
 
 
+@pytest.mark.parametrize("role", ["slave", "channel"])
+def test_two_started_at_the_same_instant_agree_on_one(tmp_path: Path, role: str) -> None:
+    """Two slaves (or relays) started together: neither had a liveliness token yet when the other
+    looked, so both ran and the rig had two. Now each answers on claim/<role> from the moment it
+    looks, and the earlier claim keeps the role: exactly one ends (one line, exit 2), the other runs."""
+    name = rig_name("c")
+    router = endpoint()
+    with rig(tmp_path) as r:
+        router_p = r.start("router", "router", "--listen", router)
+        wait_until(lambda: "listening" in router_p.stderr() or not router_p.alive(), 60, "the router", 0.2)
+        argv = [role, "paper_loss2", f"--set=run.rate_hz={RATE_HZ}", "--rig", name, "--connect", router]
+        pair = [r.start(f"{role}{i}", *argv) for i in (1, 2)]
+        for p in pair:  # held in start-up, then let go together: their sessions open within ms
+            p.send_signal(signal.SIGSTOP)
+        for p in pair:
+            p.send_signal(signal.SIGCONT)
+        wait_until(lambda: any(not p.alive() for p in pair), 90, "one of them to give way", 0.2)
+        time.sleep(3.0)  # the other one stays
+        (lost,) = [p for p in pair if not p.alive()]
+        (kept,) = [p for p in pair if p.alive()]
+        assert lost.wait(1) == 2, lost.stderr()
+        assert f"rig {name!r} already has a {role}" in lost.stderr().strip().splitlines()[-1], lost.stderr()
+        assert "waiting for master" in kept.stderr() or "ready" in kept.stderr(), kept.stderr()
+        assert {role} <= alive_roles(router, name)
+        assert kept.stop(signal.SIGINT, 30) == 0 and router_p.stop(signal.SIGINT, 30) == 0
+
+
 def test_a_connect_that_nothing_answers_is_said_and_the_link_that_comes_too(tmp_path: Path) -> None:
     """Zenoh retries a --connect that nothing answers for ever, silently: a slave given a wrong router
     address only said "waiting for master", as if the master were missing. Now a process that has no

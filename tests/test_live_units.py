@@ -525,3 +525,51 @@ def test_a_process_joining_past_its_duration_says_so() -> None:
     check_not_past(5.0, 4.999, "demo")
     with pytest.raises(UserError, match=r"rig 'demo' is at t = 5.000 s, past --duration 5: there is nothing to run"):
         check_not_past(5.0, 5.0, "demo")
+
+
+def test_two_claims_at_the_same_instant_leave_exactly_one() -> None:
+    """Two masters whose sessions open together (real Zenoh sessions, linked on loopback): neither has
+    a liveliness token while the other looks, so both used to pass the check and the rig had two
+    masters. Their claims on claim/master decide: the earlier (start_ns, zid) keeps the role, the
+    other is refused in one line; a third, later one is refused too."""
+    import argparse
+    import threading
+
+    from shared.bus import Bus, free_port
+    from teleop.errors import UserError
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+
+    def args(**kw: Any) -> argparse.Namespace:
+        return argparse.Namespace(rig="claimtest", mode="peer", zenoh_config=None, **kw)
+
+    buses = [Bus(args(listen=[ep], connect=[]), "master"), Bus(args(listen=[], connect=[ep]), "master")]
+    outcome: dict[int, str] = {}
+    go = threading.Barrier(2)
+
+    def claim(i: int) -> None:
+        go.wait()
+        try:
+            buses[i].claim_role()
+            outcome[i] = "kept"
+        except UserError as e:
+            outcome[i] = str(e)
+
+    try:
+        threads = [threading.Thread(target=claim, args=(i,)) for i in (0, 1)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(30)
+        assert sorted(outcome) == [0, 1], outcome
+        kept = [i for i, o in outcome.items() if o == "kept"]
+        assert len(kept) == 1, outcome
+        (lost,) = [o for o in outcome.values() if o != "kept"]
+        assert "rig 'claimtest' already has a master" in lost and "\n" not in lost
+        late = Bus(args(listen=[], connect=[ep]), "master")
+        buses.append(late)
+        with pytest.raises(UserError, match="already has a master"):
+            late.claim_role()
+    finally:
+        for b in buses:
+            b.close()
