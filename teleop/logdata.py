@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import struct
+import sys
 import zlib
 from array import array
 from collections import Counter
@@ -375,15 +376,22 @@ class _TopicColumns:
     def stream(self) -> Stream:
         self._flush()
         lt = _ns(self.log_time)
-        order = np.argsort(lt, kind="stable")
+        pt = _ns(self.publish_time)
+        self.log_time = self.publish_time = array("Q")
+        # A recorder's log is in log-time order already: then no sorted copy of every column.
+        order = None if lt.size < 2 or bool(np.all(lt[1:] >= lt[:-1])) else np.argsort(lt, kind="stable")
         keys: dict[str, None] = {}
         for _n, cols in self.parts:
             keys.update(dict.fromkeys(cols))
-        columns = {k: _join([(n, cols.get(k)) for n, cols in self.parts])[order] for k in keys}
+        columns: dict[str, NDArray[Any]] = {}
+        for k in keys:  # column by column, each batch's piece freed once joined: peak ≈ the result + one column
+            col = _join([(n, cols.pop(k, None)) for n, cols in self.parts])
+            columns[k] = col if order is None else col[order]
+        self.parts = []
         return Stream(
             topic=self.topic,
-            log_time_ns=lt[order],
-            publish_time_ns=_ns(self.publish_time)[order],
+            log_time_ns=lt if order is None else lt[order],
+            publish_time_ns=pt if order is None else pt[order],
             columns=columns,
             bad=self.bad,
         )
@@ -460,8 +468,10 @@ def _column(values: list[Any], bools: bool = True) -> NDArray[Any]:
             and all(v is None or (isinstance(v, int | float) and not isinstance(v, bool)) for v in values)
         ):
             return np.asarray([np.nan if v is None else _as_float(v) for v in values], dtype=np.float64)
+    # Text (a state's "peer": "ok" / "gone", an event's name) is a few distinct strings repeated: one
+    # object each, shared, instead of one per message (≈ 50 B a message in a long log).
     out = np.empty(len(values), dtype=object)
-    out[:] = values
+    out[:] = [sys.intern(v) if type(v) is str else v for v in values]
     return out
 
 

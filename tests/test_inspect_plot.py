@@ -356,6 +356,25 @@ def test_log_columns_do_not_depend_on_the_decode_batch(payloads: list[bytes], ti
     _same_stream(_columns("x", lt, pt, payloads, batch=batch), _columns("x", lt, pt, payloads))
 
 
+def test_log_text_columns_share_their_strings_and_order_is_kept_or_made() -> None:
+    """A long log's text columns (every state's "peer": "ok" / "gone") hold one string object per
+    distinct value, not one per message (≈ 50 B a message), across decode batches too. A topic
+    already in log-time order comes out as it went in; one that is not, sorted by log time."""
+    from teleop.logdata import _columns
+
+    n = 1000
+    payloads = [json.dumps({"seq": k, "peer": "ok" if k % 3 else "gone"}).encode() for k in range(n)]
+    s = _columns("x", list(range(n)), [3 * k for k in range(n)], payloads, batch=64)
+    peer = s.columns["peer"].tolist()
+    assert peer == ["ok" if k % 3 else "gone" for k in range(n)]
+    assert len({id(v) for v in peer}) == 2
+    assert s.columns["seq"].tolist() == list(range(n)) and s.publish_time_ns.tolist() == [3 * k for k in range(n)]
+    back = _columns("x", list(range(n, 0, -1)), list(range(n)), payloads, batch=64)
+    assert back.columns["seq"].tolist() == list(range(n - 1, -1, -1))
+    assert back.log_time_ns.tolist() == list(range(1, n + 1))
+    assert back.publish_time_ns.tolist() == list(range(n - 1, -1, -1))
+
+
 @pytest.mark.parametrize("wanted", [None, ["teleop/t/slave/state", "teleop/t/channel/to_master"]])
 def test_log_reading_order_is_mcaps_file_order(tmp_path: Path, wanted: list[str] | None) -> None:
     """``load_log`` reads a chunk at a time (mcap's file-order iterator decompresses the whole file
