@@ -161,13 +161,15 @@ def _open(conf: zenoh.Config) -> zenoh.Session:
 
 
 def connect_endpoints(conf: zenoh.Config) -> list[str]:
-    """The endpoints a configuration connects to (``connect/endpoints``: a list, or one per mode)."""
+    """The endpoints a configuration connects to in its mode (``connect/endpoints``: a list, or one
+    list per mode, ``{"router": [...], "peer": [...], "client": [...]}``)."""
     try:
         value = json.loads(conf.get_json("connect/endpoints"))
+        mode = json.loads(conf.get_json("mode"))
     except Exception:
         return []
-    if isinstance(value, dict):  # {"router": [...], "peer": [...], "client": [...]}
-        value = [e for v in value.values() if isinstance(v, list) for e in v]
+    if isinstance(value, dict):
+        value = value.get(mode, [])
     return [str(e) for e in value] if isinstance(value, list) else []
 
 
@@ -374,6 +376,8 @@ class LinkWatch:
         self.connect = connect
         self.opened_at = time.monotonic()
         self._next = 0.0
+        self._ever_linked = False
+        self._unlinked_since: float | None = self.opened_at
         self._said = False
 
     def links(self) -> tuple[int, int]:
@@ -388,33 +392,47 @@ class LinkWatch:
         return f"no Zenoh link: nothing answers at {', '.join(self.connect)}"
 
     def poll(self, t: float = 0.0, events: Events | None = None) -> None:
-        """Call from the process's loop (it looks at most once a second). Once the session has had no
-        link for ``LINK_WARN_S`` after it opened, say so on stderr and as a ``no link`` event (which
-        reaches nobody yet; a recorder logs its own), and ``linked`` when a link comes."""
+        """Call from the process's loop (it looks at most once a second). After ``LINK_WARN_S``
+        without any link — from the start, or after the last link was lost (a router that stopped)
+        — say so once on stderr and as a ``no link`` event (which reaches nobody yet; a recorder logs
+        its own), and ``linked`` when a link comes back."""
         now = time.monotonic()
         if now < self._next or not self.connect:
             return
         self._next = now + 1.0
         peers, routers = self.links()
         quiet = events is not None and events.quiet
-        if not (peers or routers):
-            if not self._said and now - self.opened_at >= LINK_WARN_S:
-                self._said = True
-                after = round(now - self.opened_at)
+        if peers or routers:
+            self._unlinked_since = None
+            if self._said:
+                self._said = False
                 if not quiet:
-                    say(
-                        self.role,
-                        f"no Zenoh link {after} s after start: nothing answers at {', '.join(self.connect)} "
-                        "(still trying; check the address and port, a firewall, and that the peer or router is up)",
-                    )
+                    say(self.role, f"linked: {peers} peer(s), {routers} router(s)")
                 if events is not None:
-                    events.emit(t, "no link", {"connect": self.connect, "after_s": after}, echo=False)
-        elif self._said:
-            self._said = False
-            if not quiet:
-                say(self.role, f"linked: {peers} peer(s), {routers} router(s)")
-            if events is not None:
-                events.emit(t, "linked", {"peers": peers, "routers": routers}, echo=False)
+                    events.emit(t, "linked", {"peers": peers, "routers": routers}, echo=False)
+            self._ever_linked = True
+            return
+        if self._unlinked_since is None:
+            self._unlinked_since = now
+        if self._said or now - self._unlinked_since < LINK_WARN_S:
+            return
+        self._said = True
+        where = ", ".join(self.connect)
+        if self._ever_linked:
+            since = round(now - self._unlinked_since)
+            line = f"lost every Zenoh link {since} s ago: nothing answers at {where} any more (still trying)"
+            detail = {"connect": self.connect, "lost": True, "for_s": since}
+        else:
+            after = round(now - self.opened_at)
+            line = (
+                f"no Zenoh link {after} s after start: nothing answers at {where} "
+                "(still trying; check the address and port, a firewall, and that the peer or router is up)"
+            )
+            detail = {"connect": self.connect, "lost": False, "after_s": after}
+        if not quiet:
+            say(self.role, line)
+        if events is not None:
+            events.emit(t, "no link", detail, echo=False)
 
 
 class Bus:

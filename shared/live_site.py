@@ -303,6 +303,10 @@ def run_site(args: argparse.Namespace, role: str) -> int:
         no_force = np.zeros(model.m)
         bad_seen = {"rx": 0, "late": 0, "operator": 0, "epoch": 0}
         peer_was: bool | None = None
+        while not stop and ticker.deadline_mono_ns(k) - time.monotonic_ns() > 1_000_000_000:
+            service.poll()  # a long --start-delay: answer epoch queries and watch the links meanwhile
+            bus.check_links(k * dt)
+            stop.wait(0.2)
         gc.collect()
         gc.freeze()  # everything allocated so far is permanent: collections stay short
         while not stop:

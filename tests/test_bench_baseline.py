@@ -32,7 +32,8 @@ def test_baseline_runs_and_measures(tmp_path: Path, work: str, transport: str) -
 def test_null_relay_forwards_as_it_came(tmp_path: Path, null: bool) -> None:
     """``bench_rig.py --null-relay`` puts bench/null_relay on the rig's PYTHONPATH: the real `teleop
     channel` process then forwards each wave unchanged but for ``"L": 1.0`` (the floor any relay could
-    reach). Without it, the same process applies the scenario's loss: some of paper_loss2's L are not 1."""
+    reach). Without it, the same process applies the scenario's loss (here Bernoulli, p = 0.5, in scale
+    mode: half the packets go on with L = 0)."""
     import os
     import time
 
@@ -55,6 +56,7 @@ def test_null_relay_forwards_as_it_came(tmp_path: Path, null: bool) -> None:
     rate = 200.0
     epoch = Epoch(time.time_ns(), rate, 1)
     argv = [sys.executable, "-m", "teleop.cli", "channel", "paper_loss2", f"--set=run.rate_hz={rate:g}"]
+    argv += ["--set=channel.loss.model=bernoulli", "--set=channel.loss.p=0.5"]  # L = 0 for half, at any t
     with zenoh.open(conf) as z:
         z.declare_queryable(f"teleop/{name}/epoch", lambda q: q.reply(q.key_expr, epoch.to_bytes()))
         z.declare_subscriber(f"teleop/{name}/channel/to_slave", lambda smp: got.append(smp.payload.to_bytes()))
@@ -74,5 +76,6 @@ def test_null_relay_forwards_as_it_came(tmp_path: Path, null: bool) -> None:
     if null:
         assert all(b == sent[json.loads(b)["seq"]][:-1] + b',"L":1.0}' for b in got)
     else:
-        scaled = [m for m in forwarded if m["L"] != 1.0]  # 40 of these 200 packets fall in a loss window
-        assert scaled and all(m["wave"] == [0.5 * m["L"]] for m in scaled)
+        scaled = [m for m in forwarded if m["L"] != 1.0]  # scale mode: a lost packet goes on as L = 0
+        assert 0.3 * len(forwarded) < len(scaled) < 0.7 * len(forwarded)
+        assert all(m["L"] == 0.0 and m["wave"] == [0.0] for m in scaled)

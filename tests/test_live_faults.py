@@ -479,11 +479,16 @@ def test_a_connect_that_nothing_answers_is_said_and_the_link_that_comes_too(tmp_
     link 3 s after its start names the endpoints nothing answers at (also in its waiting line and
     event), and says `linked` once a router appears there; its `no link` event is in the log."""
     name = rig_name("n")
-    router = endpoint()  # nothing listens here yet
+    router, nowhere = endpoint(), endpoint()  # nothing listens at either yet
     log = tmp_path / "run.mcap"
     with rig(tmp_path) as r:
+        # A master alone, with a long start delay: it says so before its first tick, not at t = 0.
+        alone = r.start("master", "master", "paper_loss2", "--rig", rig_name("a"), "--connect", nowhere,
+                        "--start-delay", "30")  # fmt: skip
         slave = r.start("slave", "slave", "paper_loss2", "--rig", name, "--connect", router)
         rec = r.start("recorder", "record", "--log", str(log), "--rig", name, "--connect", router)
+        wait_for_text(alone, f"nothing answers at {nowhere}", 25, "the lone master's warning")  # t < 0 still
+        assert alone.stop(signal.SIGINT, 30) == 0
         for p in (slave, rec):
             wait_for_text(p, "no Zenoh link", 90, f"{p.name}'s no-link warning")
             assert f"nothing answers at {router}" in p.stderr(), p.stderr()
@@ -496,13 +501,20 @@ def test_a_connect_that_nothing_answers_is_said_and_the_link_that_comes_too(tmp_
         time.sleep(4.0)  # the next waiting line (every 3 s) has no reason any more
         last_wait = slave.stderr().rsplit("waiting for master", 1)[1].splitlines()[0]
         assert "nothing answers" not in last_wait, last_wait
-        assert slave.stop(signal.SIGINT, 30) == 0 and rec.stop(signal.SIGINT, 30) == 0
+        assert slave.stop(signal.SIGINT, 30) == 0  # (it and the recorder had linked up as peers too)
+        # The router, now the recorder's only link, stops: said as a lost link, not as a wrong address.
         assert router_p.stop(signal.SIGINT, 30) == 0
+        wait_for_text(rec, "lost every Zenoh link", 30, "the recorder's lost-link warning")
+        router_p = r.start("router2", "router", "--listen", router)
+        wait_until(lambda: rec.stderr().count("linked: ") == 2, 60, "the recorder linking again", 0.2, [rec])
+        assert rec.stop(signal.SIGINT, 30) == 0 and router_p.stop(signal.SIGINT, 30) == 0
     got = read_log(log)  # the recorder hears its own events even with no link
-    (no_link,) = events(got, name, "recorder", "no link")
-    assert no_link["detail"]["connect"] == [router] and no_link["detail"]["after_s"] >= 3
-    (linked,) = events(got, name, "recorder", "linked")
-    assert linked["detail"]["routers"] == 1 and linked["t"] >= no_link["t"]
+    no_link = events(got, name, "recorder", "no link")
+    assert [e["detail"]["lost"] for e in no_link] == [False, True], no_link
+    assert no_link[0]["detail"]["connect"] == [router] and no_link[0]["detail"]["after_s"] >= 3
+    assert no_link[1]["detail"]["for_s"] >= 3
+    linked = events(got, name, "recorder", "linked")
+    assert len(linked) == 2 and all(e["detail"]["routers"] == 1 for e in linked)
 
 
 def test_a_diverging_setting_stops_the_sites_in_one_line(tmp_path: Path) -> None:

@@ -573,3 +573,25 @@ def test_two_claims_at_the_same_instant_leave_exactly_one() -> None:
     finally:
         for b in buses:
             b.close()
+
+
+def test_the_endpoints_a_configuration_connects_to_are_its_modes() -> None:
+    """``connect/endpoints`` may hold one list per mode: the link watch names only the current
+    mode's (a peer given only a client's list connects to nothing, and must not warn about it)."""
+    import json
+
+    import zenoh
+
+    from shared.bus import connect_endpoints
+
+    def conf(mode: str, endpoints: Any) -> zenoh.Config:
+        c = zenoh.Config()
+        c.insert_json5("mode", json.dumps(mode))
+        c.insert_json5("connect/endpoints", json.dumps(endpoints))
+        return c
+
+    per_mode = {"router": ["tcp/127.0.0.1:7447"], "peer": [], "client": ["tcp/127.0.0.1:7448"]}
+    assert connect_endpoints(conf("peer", per_mode)) == []
+    assert connect_endpoints(conf("client", per_mode)) == ["tcp/127.0.0.1:7448"]
+    assert connect_endpoints(conf("peer", ["tcp/127.0.0.1:7449"])) == ["tcp/127.0.0.1:7449"]
+    assert connect_endpoints(zenoh.Config()) == []
