@@ -158,7 +158,8 @@ def wait_for_epoch(
             now = time.monotonic()
             if now - last_report >= report_every_s:
                 why = bus.unlinked()
-                say(role, f"waiting for master (rig {bus.rig!r}, {now - t0:.0f} s" + (f"; {why})" if why else ")"))
+                if events is None or not events.quiet:  # --quiet: no status lines
+                    say(role, f"waiting for master (rig {bus.rig!r}, {now - t0:.0f} s" + (f"; {why})" if why else ")"))
                 if events is not None:
                     detail = {"waited_s": round(now - t0, 1)} | ({"why": why} if why else {})
                     events.emit(0.0, "waiting for master", detail, echo=False)

@@ -424,9 +424,11 @@ def test_up_restarts_a_dead_router_and_the_rig_runs_on(tmp_path: Path) -> None:
         assert not [e for e in events(got, name, site, "peer gone")], site  # coupled throughout
 
 
-def test_a_slave_without_a_master_says_so_on_the_bus(tmp_path: Path) -> None:
+@pytest.mark.parametrize("quiet", [False, True])
+def test_a_slave_without_a_master_says_so_on_the_bus(tmp_path: Path, quiet: bool) -> None:
     """A slave waiting for its master said so only on stderr: on the bus a dashboard could not tell
-    waiting from hung. It publishes a `waiting for master` event every 3 s."""
+    waiting from hung. It publishes a `waiting for master` event every 3 s; with --quiet, only there
+    (its waiting line used to ignore --quiet, "no status lines on stderr")."""
     name = rig_name("w")
     router = endpoint()
     conf = zenoh.Config()
@@ -439,9 +441,13 @@ def test_a_slave_without_a_master_says_so_on_the_bus(tmp_path: Path) -> None:
         wait_until(lambda: "listening" in router_p.stderr() or not router_p.alive(), 60, "the router", 0.2)
         with zenoh.open(conf) as z:
             z.declare_subscriber(f"teleop/{name}/events", lambda smp: heard.append(json.loads(smp.payload.to_bytes())))
-            slave = r.start("slave", "slave", "paper_loss2", "--rig", name, "--connect", router)
+            argv = ["slave", "paper_loss2", "--rig", name, "--connect", router, *(["--quiet"] if quiet else [])]
+            slave = r.start("slave", *argv)
             wait_until(lambda: any(e["event"] == "waiting for master" for e in heard), 90, "the event", 0.2, [slave])
         assert slave.stop(signal.SIGTERM, 30) == 0 and router_p.stop(signal.SIGTERM, 30) == 0
+        assert ("waiting for master" in slave.stderr()) is not quiet, slave.stderr()
+        if quiet:
+            assert slave.stderr().strip() == "", slave.stderr()
     waiting = [e for e in heard if e["event"] == "waiting for master"]
     assert waiting[0]["source"] == "slave" and waiting[0]["detail"]["waited_s"] >= 3.0
 
