@@ -446,6 +446,7 @@ class Bus:
         self.session = _open(conf)
         self.opened_at = time.monotonic()
         self._claimed = False
+        self._claim: zenoh.Queryable[None] | None = None
         self._owned: list[Any] = []
         self._events: Events | None = None
         self.link = LinkWatch(self.session, role, connect_endpoints(conf))
@@ -501,6 +502,10 @@ class Bus:
             return
         self.claim_role()
         self.token = self.session.liveliness().declare_token(self.key(f"alive/{self.role}"))
+        if self._claim is not None:  # the token refuses newcomers from now on (it reaches them first)
+            self._claim.undeclare()
+            self._owned.remove(self._claim)
+            self._claim = None
 
     def claim_role(self) -> None:
         """UserError if the rig already has a process in this role (master, slave, relay); call it
@@ -523,7 +528,9 @@ class Bus:
             finally:
                 query.drop()
 
-        self._owned.append(self.session.declare_queryable(key, answer))
+        # Answered on Zenoh's thread (a query needs no tick), and only until the token is declared.
+        self._claim = self.session.declare_queryable(key, answer)
+        self._owned.append(self._claim)
         # A peer's declarations reach a new session some time after it opened (≈ 0.5 s on loopback;
         # at once for a client of a router): look until DISCOVERY_S after the open.
         while True:
@@ -562,16 +569,18 @@ class Bus:
 def _claims(session: zenoh.Session, key: str, own_zid: str) -> list[tuple[int, str]]:
     """The other claimants' (start_ns, zid) on ``key`` (Bus.claim_role); what does not parse is ignored."""
     out = []
-    for reply in session.get(key, timeout=0.25):
+    # Every claimant answers on the same key: without NONE, Zenoh hands on one reply per key (the last
+    # to come), and a later claim, or garbage, would hide the earlier one.
+    for reply in session.get(key, timeout=0.25, consolidation=zenoh.ConsolidationMode.NONE):
         if reply.ok is None:
             continue
         try:
             d = json.loads(reply.ok.payload.to_bytes())
-            other = (int(d["start_ns"]), str(d["zid"]))
+            start, zid = d["start_ns"], d["zid"]
         except (ValueError, TypeError, KeyError, RecursionError):
             continue
-        if other[1] != own_zid:
-            out.append(other)
+        if type(start) is int and type(zid) is str and zid != own_zid:  # 1e999 is a float (inf), not a claim
+            out.append((start, zid))
     return out
 
 

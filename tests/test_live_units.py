@@ -527,18 +527,41 @@ def test_a_process_joining_past_its_duration_says_so() -> None:
         check_not_past(5.0, 5.0, "demo")
 
 
-def test_two_claims_at_the_same_instant_leave_exactly_one() -> None:
+@pytest.mark.parametrize("hostile", [False, True])
+def test_two_claims_at_the_same_instant_leave_exactly_one(hostile: bool) -> None:
     """Two masters whose sessions open together (real Zenoh sessions, linked on loopback): neither has
     a liveliness token while the other looks, so both used to pass the check and the rig had two
     masters. Their claims on claim/master decide: the earlier (start_ns, zid) keeps the role, the
-    other is refused in one line; a third, later one is refused too."""
+    other is refused in one line; a third, later one is refused too. ``hostile``: a third session
+    answers every claim query late, with a later claim and with garbage (``1e999`` is a float, inf):
+    with Zenoh's default consolidation its reply hid the real one and both masters ran, and the inf
+    ended them with a traceback."""
     import argparse
+    import json
     import threading
+    import time
+
+    import zenoh
 
     from shared.bus import Bus, free_port
     from teleop.errors import UserError
 
     ep = f"tcp/127.0.0.1:{free_port()}"
+    spoiler = None
+    if hostile:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"peer"')
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("connect/endpoints", json.dumps([ep]))
+        spoiler = zenoh.open(conf)
+
+        def spoil(q: zenoh.Query) -> None:
+            time.sleep(0.05)  # after the real claims: the one Zenoh would have kept
+            for body in (b'{"start_ns": 1e999, "zid": "x"}', b'{"start_ns": 9000000000000000000, "zid": "z"}'):
+                q.reply(q.key_expr, body)
+            q.drop()
+
+        spoiler.declare_queryable("teleop/claimtest/claim/master", spoil)
 
     def args(**kw: Any) -> argparse.Namespace:
         return argparse.Namespace(rig="claimtest", mode="peer", zenoh_config=None, **kw)
@@ -570,9 +593,27 @@ def test_two_claims_at_the_same_instant_leave_exactly_one() -> None:
         buses.append(late)
         with pytest.raises(UserError, match="already has a master"):
             late.claim_role()
+        # Once its token is declared the winner's claim goes: it answered queries on Zenoh's thread
+        # (a query flood cost the loop), and the token refuses newcomers from then on.
+        winner = buses[kept[0]]
+        zid = str(winner.session.info.zid())
+
+        def winner_claims() -> int:
+            replies = late.session.get("teleop/claimtest/claim/master", timeout=0.5,
+                                       consolidation=zenoh.ConsolidationMode.NONE)  # fmt: skip
+            return sum(1 for r in replies if r.ok is not None and zid.encode() in r.ok.payload.to_bytes())
+
+        assert winner_claims() == 1
+        winner.alive()
+        deadline = time.monotonic() + 5
+        while winner_claims() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert winner_claims() == 0 and late.running("master")
     finally:
         for b in buses:
             b.close()
+        if spoiler is not None:
+            spoiler.close()
 
 
 def test_the_endpoints_a_configuration_connects_to_are_its_modes() -> None:
