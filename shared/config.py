@@ -36,6 +36,16 @@ OPERATOR_KINDS = ("none", "pulse", "step", "sine", "trace")
 ENVIRONMENT_KINDS = ("free", "msd", "wall")
 LOSS_MODELS = ("none", "pulse", "paper", "fourier", "fejer", "bernoulli", "gilbert-elliott")
 PERIODIC_FORMS = ("pulse", "paper", "fourier", "fejer")  # L(t) with a period; all but pulse are series
+_SERIES = ("apply", "period_s", "rate", "terms", "phase_s")
+LOSS_PARAMS = {  # the [channel.loss] keys each model reads (shared.loss)
+    "none": (),
+    "pulse": ("apply", "period_s", "rate", "phase_s"),
+    "paper": _SERIES,
+    "fourier": _SERIES,
+    "fejer": _SERIES,
+    "bernoulli": ("apply", "p"),
+    "gilbert-elliott": ("apply", "p_gb", "p_bg", "loss_good", "loss_bad"),
+}
 LOSS_APPLY = ("scale", "drop")
 ON_MISSING = ("zero", "hold")
 
@@ -507,7 +517,28 @@ def apply_overrides(raw: dict[str, Any], assignments: list[str]) -> dict[str, An
         if parts[-1] == "file" and isinstance(v, str) and v and not Path(v).is_absolute():
             v = str(Path.cwd() / v)  # a file named on the command line is where the user stands
         node[parts[-1]] = v
+    _check_loss_overrides(raw, [a.partition("=")[0].strip() for a in assignments])
     return raw
+
+
+_LOSS_FIELDS = frozenset(f.name for f in fields(LossCfg))
+
+
+def _check_loss_overrides(raw: dict[str, Any], keys: list[str]) -> None:
+    """A ``--set channel.loss.X`` that the model in force does not read would change nothing (e.g.
+    ``rate`` for ``bernoulli``, whose parameter is ``p``): an error naming what the model reads. Keys
+    in the file itself are not checked (a scenario may keep every model's settings)."""
+    ch = raw.get("channel")
+    loss = ch.get("loss") if isinstance(ch, dict) else None
+    model = loss.get("model", "none") if isinstance(loss, dict) else "none"
+    if not isinstance(model, str) or model not in LOSS_PARAMS:
+        return  # the parser names a bad model
+    used = LOSS_PARAMS[model]
+    for key in keys:
+        name = key.removeprefix("channel.loss.")
+        if key.startswith("channel.loss.") and name in _LOSS_FIELDS and name != "model" and name not in used:
+            reads = ", ".join(f"channel.loss.{k}" for k in used) if used else "nothing (no loss)"
+            raise ConfigError(key, f"is not used by loss model {model!r}, which reads {reads}")
 
 
 def load_raw(path: str | Path) -> dict[str, Any]:

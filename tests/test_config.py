@@ -220,6 +220,28 @@ def test_bad_overrides_name_the_field(scenario_file: Callable[..., Path], overri
     assert info.value.path == field
 
 
+def test_an_override_the_loss_model_does_not_read_is_an_error(scenario_file: Callable[..., Path]) -> None:
+    """``--set channel.loss.rate=0.5`` with ``bernoulli`` was accepted and changed nothing (its
+    parameter is ``p``): the run was lossless and looked right. Now it is an error naming what the
+    model reads, whatever the order of the overrides; what the model reads, and the file's own keys
+    for other models, are fine."""
+    path = scenario_file(GOOD)  # model pulse, with rate, period_s, ...
+    cases = [
+        (["channel.loss.model=bernoulli", "channel.loss.rate=0.5"], "channel.loss.rate", "channel.loss.p"),
+        (["channel.loss.p=0.5"], "channel.loss.p", "channel.loss.rate"),
+        (["channel.loss.terms=50", "channel.loss.model=pulse"], "channel.loss.terms", "channel.loss.period_s"),
+        (["channel.loss.model=none", "channel.loss.apply=drop"], "channel.loss.apply", "nothing"),
+        (["channel.loss.model=gilbert-elliott", "channel.loss.p=0.1"], "channel.loss.p", "channel.loss.p_gb"),
+    ]
+    for sets, field, reads in cases:
+        with pytest.raises(ConfigError) as info:
+            load_scenario(path, sets)
+        assert info.value.path == field and reads in str(info.value) and "\n" not in str(info.value), sets
+    assert load_scenario(path, ["channel.loss.model=bernoulli", "channel.loss.p=0.5"]).channel.loss.p == 0.5
+    assert load_scenario(path, ["channel.loss.model=pulse", "channel.loss.phase_s=1"]).channel.loss.phase_s == 1
+    assert load_scenario(path, ["channel.loss.model=none"]).channel.loss.rate == 0.02  # the file's rate stays
+
+
 def test_override_without_equals(scenario_file: Callable[..., Path]) -> None:
     with pytest.raises(ConfigError, match="KEY=VALUE"):
         load_scenario(scenario_file(GOOD), ["channel.loss.rate"])
