@@ -280,7 +280,7 @@ def check_host(host: str) -> None:
 def run(args: argparse.Namespace) -> int:
     import viser
 
-    from shared.bus import LinkWatch, StopFlag, connect_endpoints, make_config, open_session
+    from shared.bus import StopFlag, open_watched
     from shared.config import load_scenario
 
     info = None
@@ -291,8 +291,7 @@ def run(args: argparse.Namespace) -> int:
 
     check_host(args.host)  # viser retries a bad address for ever, deaf to --duration and SIGTERM
     stop = StopFlag()
-    session = open_session(args)
-    link = LinkWatch(session, "dashboard", connect_endpoints(make_config(args)))
+    session, link = open_watched(args, "dashboard")
     server = None
     view = None
     try:

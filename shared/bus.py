@@ -50,6 +50,7 @@ __all__ = [
     "make_config",
     "mute_stream",
     "open_session",
+    "open_watched",
     "origin_time_ns",
     "say",
     "send_time_ns",
@@ -151,6 +152,14 @@ def open_session(args: argparse.Namespace) -> zenoh.Session:
     """Open the session described by the bus flags; a bad endpoint or a taken port is a one-line error."""
     check_rig(args.rig)
     return _open(make_config(args))
+
+
+def open_watched(args: argparse.Namespace, role: str) -> tuple[zenoh.Session, LinkWatch]:
+    """``open_session``, plus the :class:`LinkWatch` for the endpoints its configuration connects to."""
+    check_rig(args.rig)
+    conf = make_config(args)
+    session = _open(conf)
+    return session, LinkWatch(session, role, connect_endpoints(conf))
 
 
 def _open(conf: zenoh.Config) -> zenoh.Session:
@@ -442,14 +451,12 @@ class Bus:
     def __init__(self, args: argparse.Namespace, role: str) -> None:
         self.rig = check_rig(args.rig)
         self.role = role
-        conf = make_config(args)
-        self.session = _open(conf)
+        self.session, self.link = open_watched(args, role)
         self.opened_at = time.monotonic()
         self._claimed = False
         self._claim: zenoh.Queryable[None] | None = None
         self._owned: list[Any] = []
         self._events: Events | None = None
-        self.link = LinkWatch(self.session, role, connect_endpoints(conf))
         self.token: zenoh.LivelinessToken | None = None
 
     def key(self, name: str) -> str:
