@@ -16,9 +16,11 @@ from typing import NoReturn
 
 from shared.config import ConfigError
 from teleop.errors import UserError
+from teleop.version import version_line
 
 # name → (module, one-line help). The order is the order of ``teleop --help``.
 COMMANDS: dict[str, tuple[str, str]] = {
+    "scenarios": ("teleop.cmd_scenarios", "list the shipped scenarios, one line each"),
     "sim": ("teleop.cmd_sim", "simulate a scenario offline (lockstep) and write its MCAP log"),
     "certs": ("teleop.cmd_certs", "make the secure bus: a CA, certificates, passwords, access control"),
     "inspect": ("teleop.cmd_inspect", "summarise an MCAP log: topics, rates, tracking, channel energy, seq gaps"),
@@ -74,6 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Bilateral teleoperation with wave variables under data loss "
         "(Bakhshi et al.): offline simulator, live Zenoh rig, MCAP logs, Viser dashboard.",
     )
+    p.add_argument("--version", action="version", version=version_line(), help="the version (and git commit) and exit")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name, (mod, help_) in COMMANDS.items():
         sp = sub.add_parser(name, help=help_, description=help_)

@@ -7,6 +7,11 @@ from pathlib import Path
 DIR = Path(__file__).resolve().parent
 
 
+def shipped() -> list[tuple[str, Path]]:
+    """(name, file) of every shipped scenario, sorted by name."""
+    return sorted((f.stem, f) for f in DIR.glob("*.toml"))
+
+
 def path(name: str) -> Path:
     """A shipped scenario by name (``paper_loss2``) or a path to a file; a ConfigError naming the
     shipped ones if it is neither."""
@@ -16,6 +21,8 @@ def path(name: str) -> Path:
     if not Path(name).exists():
         from shared.config import ConfigError
 
-        shipped = ", ".join(sorted(f.stem for f in DIR.glob("*.toml")))
-        raise ConfigError("", f"{name}: no such scenario file, and no shipped scenario of that name ({shipped})")
+        names = ", ".join(n for n, _ in shipped())
+        raise ConfigError(
+            "", f"{name}: no such scenario file, and no shipped scenario of that name ({names}; teleop scenarios)"
+        )
     return Path(name)
