@@ -16,7 +16,6 @@ from typing import NoReturn
 
 from shared.config import ConfigError
 from teleop.errors import UserError
-from teleop.version import version_line
 
 # name → (module, one-line help). The order is the order of ``teleop --help``.
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -70,13 +69,25 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{name}: error: {message} (see {name} --help)\n")
 
 
+class _Version(argparse.Action):
+    """``--version``: asks git for the commit only when used (``teleop`` starts without a subprocess)."""
+
+    def __init__(self, option_strings: list[str], dest: str, help: str | None = None) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, help=help)
+
+    def __call__(self, parser: argparse.ArgumentParser, *_: object) -> None:
+        from teleop.version import version_line
+
+        parser.exit(0, version_line() + "\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="teleop",
         description="Bilateral teleoperation with wave variables under data loss "
         "(Bakhshi et al.): offline simulator, live Zenoh rig, MCAP logs, Viser dashboard.",
     )
-    p.add_argument("--version", action="version", version=version_line(), help="the version (and git commit) and exit")
+    p.add_argument("--version", action=_Version, help="print the version (and git commit) and exit")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name, (mod, help_) in COMMANDS.items():
         sp = sub.add_parser(name, help=help_, description=help_)
