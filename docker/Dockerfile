@@ -2,8 +2,9 @@
 # One slim image for every teleop component (master, slave, channel, record, dashboard, sim, ...).
 #   docker compose -f docker/docker-compose.yml up --build        (from the repo root)
 #   docker build -f docker/Dockerfile -t teleop .                  (context: the repo root)
-# Runtime dependencies are pinned by docker/constraints.txt (docker/freeze_constraints.py writes it
-# from the tested venv); the process runs as an unprivileged user.
+# pip, the build backend and the runtime dependencies are installed at their versions in
+# requirements.lock (scripts/lock.sh writes it; scripts/setup.sh installs the same pins); the process
+# runs as an unprivileged user.
 ARG PYTHON_VERSION=3.11.7
 FROM python:${PYTHON_VERSION}-slim-bookworm
 
@@ -21,18 +22,24 @@ RUN useradd --non-unique --uid "${UID}" --user-group --create-home --shell /usr/
  && install -d -o teleop -g teleop /runs /var/cache/teleop/numba
 
 WORKDIR /app
-# Dependencies first: this layer only changes when the pins do.
-COPY docker/constraints.txt docker/constraints.txt
-RUN pip install -r docker/constraints.txt
+# Dependencies first: this layer only changes when the lock or pyproject.toml does. pip and
+# [build-system] requires, then [project] dependencies, each constrained to the lock.
+COPY requirements.lock pyproject.toml ./
+RUN python -c 'import tomllib; p = tomllib.load(open("pyproject.toml", "rb")); \
+open("/tmp/build.txt", "w").write("\n".join(["pip", *p["build-system"]["requires"]])); \
+open("/tmp/runtime.txt", "w").write("\n".join(p["project"]["dependencies"]))' \
+ && pip install -c requirements.lock -r /tmp/build.txt \
+ && pip install -c requirements.lock -r /tmp/runtime.txt \
+ && rm /tmp/build.txt /tmp/runtime.txt
 
-COPY pyproject.toml README.md ./
+COPY README.md ./
 COPY teleop teleop
 COPY shared shared
 COPY master_site master_site
 COPY slave_site slave_site
 COPY channel channel
 COPY dashboard dashboard
-RUN pip install --no-deps . && pip check && rm -rf /app/build
+RUN pip install -c requirements.lock --no-build-isolation . && pip check && rm -rf /app/build
 COPY docker/healthcheck.py /usr/local/lib/teleop/healthcheck.py
 
 USER teleop

@@ -130,8 +130,12 @@ def dockerfile_problems(dockerfile: Path, context: Path, dockerignore: Path) -> 
         out.append("Dockerfile: the final USER must not be root")
     if 'ENTRYPOINT ["teleop"]' not in lines:
         out.append('Dockerfile: ENTRYPOINT must be ["teleop"]')
-    if "-r docker/constraints.txt" not in joined and "-c docker/constraints.txt" not in joined:
-        out.append("Dockerfile: dependencies must be installed from docker/constraints.txt")
+    installs = re.findall(r"pip install [^&\\]*", joined)
+    if not installs:
+        out.append("Dockerfile: no pip install")
+    for cmd in installs:
+        if "-c requirements.lock" not in cmd:
+            out.append(f"Dockerfile: `{cmd.strip()}` must be constrained by -c requirements.lock")
     if not re.search(r"FROM python:\S*slim", joined):
         out.append("Dockerfile: base image must be a slim python image")
     return out
@@ -320,18 +324,6 @@ def test_dockerfile_is_valid() -> None:
     assert "COPY docker/healthcheck.py /usr/local/lib/teleop/healthcheck.py" in (DOCKER / "Dockerfile").read_text()
 
 
-def test_constraints_pin_this_venv() -> None:
-    """docker/constraints.txt is exactly the runtime closure of this venv (regenerate if this fails:
-    .venv/bin/python docker/freeze_constraints.py)."""
-    spec = importlib.util.spec_from_file_location("freeze", DOCKER / "freeze_constraints.py")
-    assert spec and spec.loader
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    want = {f"{n}=={v}" for n, v in mod.closure("teleop").items()}
-    have = {ln for ln in (DOCKER / "constraints.txt").read_text().splitlines() if ln and not ln.startswith("#")}
-    assert have == want
-
-
 def test_scenario_is_chosen_by_environment() -> None:
     env = {"TELEOP_SCENARIO": "/scenarios/paper_loss2.toml", "TELEOP_RIG": "bench"}
     doc = load_compose([COMPOSE], env=env)
@@ -367,11 +359,13 @@ def test_secure_profile_is_valid(tmp_path: Path) -> None:
     # each component gets only its own key: never the CA key, the passwords or another role's key
     for name in TELEOP_SERVICES:
         mounted = set(services[name]["secrets"])
-        assert mounted == {"ca.pem", f"{name}.pem", f"{name}.key", f"{name}.json5"}, name
+        page = {"operator.hash"} if name == "dashboard" else set()  # the hash, never the password
+        assert mounted == {"ca.pem", f"{name}.pem", f"{name}.key", f"{name}.json5", *page}, name
         for path in re.findall(r'"(/run/secrets/[^"]+)"', b.client_configs[name].read_text()):
             assert Path(path).name in mounted, (name, path)
-    assert "ca.key" not in doc["secrets"]
-    # the dashboard's page (no login) only on the host's loopback
+    assert "ca.key" not in doc["secrets"] and "operator-password.txt" not in doc["secrets"]
+    # the dashboard's controls locked behind the operator password; its page only on the host's loopback
+    assert "--operator-hash=/run/secrets/operator.hash" in services["dashboard"]["command"]
     assert services["dashboard"]["ports"] == ["127.0.0.1:8080:8080"]
 
 
@@ -427,3 +421,12 @@ def test_dockerfile_validator_finds_defects(tmp_path: Path) -> None:
     ignore = tmp_path / ".dockerignore"
     ignore.write_text((ROOT / ".dockerignore").read_text().replace("!shared/\n", ""))
     assert any("shared" in p for p in dockerfile_problems(DOCKER / "Dockerfile", ROOT, ignore))
+    # the lock: left out of the context, or one install not constrained by it
+    ignore.write_text((ROOT / ".dockerignore").read_text().replace("!requirements.lock\n", ""))
+    found = dockerfile_problems(DOCKER / "Dockerfile", ROOT, ignore)
+    assert "Dockerfile: COPY requirements.lock: excluded by .dockerignore" in found, found
+    bad.write_text(
+        text.replace("pip install -c requirements.lock -r /tmp/runtime.txt", "pip install -r /tmp/runtime.txt")
+    )
+    found = dockerfile_problems(bad, ROOT, ROOT / ".dockerignore")
+    assert found == ["Dockerfile: `pip install -r /tmp/runtime.txt` must be constrained by -c requirements.lock"], found
