@@ -12,6 +12,11 @@ slack the release time leaves). The loop's other work (stats, settings, epoch) r
 packets arrive; without delay the loop wakes only for that (100 Hz). A lock keeps the callbacks and
 the loop apart.
 
+Every payload on the relay's inputs is checked by its length before it is copied out of Zenoh or
+decoded: a wave longer than :func:`shared.messages.max_payload_bytes`, an operator message longer
+than that for n numbers, a ``channel/set`` request longer than ``SETTINGS_MAX_BYTES``: counted as bad
+(a rejected request, for ``channel/set``) and dropped.
+
 Runtime settings: a JSON object on ``teleop/<rig>/channel/set`` (put, or a query whose payload is the
 object; the query is answered with the resulting settings) with any of the ``[channel.loss]`` keys,
 ``delay_s``, ``jitter_s`` and an optional ``id``. The change is validated exactly like the scenario file
@@ -43,7 +48,7 @@ from shared.config import (
 )
 from shared.epoch import EpochService, EpochWatch, check_not_past, wait_for_epoch
 from shared.loss import TO_MASTER, TO_SLAVE
-from shared.messages import encode
+from shared.messages import SETTINGS_MAX_BYTES, encode, max_payload_bytes
 from shared.ticker import Ticker, set_realtime, set_timer_slack
 
 __all__ = ["SETTABLE", "Settings", "run"]
@@ -127,6 +132,15 @@ def _decode(data: bytes) -> Any:
         return _Invalid(f"not JSON: {e}")
 
 
+def _decode_payload(payload: Any, max_bytes: int) -> Any:
+    """:func:`_decode` of a Zenoh payload, or :class:`_Invalid` if it is longer than ``max_bytes``
+    (checked before the payload is copied: ``len`` of a ZBytes copies nothing)."""
+    size = len(payload)
+    if size > max_bytes:
+        return _Invalid(f"payload of {size} bytes is longer than {max_bytes}")
+    return _decode(payload.to_bytes())
+
+
 class _Invalid:
     def __init__(self, why: str) -> None:
         self.why = why
@@ -179,6 +193,10 @@ def run(args: argparse.Namespace) -> int:
             pub_for = pubs
 
             def callback(sample: Any) -> None:
+                if len(sample.payload) > core.max_bytes:  # before copying 8 MB out of Zenoh
+                    with lock:
+                        core.too_long(len(sample.payload))
+                    return
                 data = sample.payload.to_bytes()
                 origin = send_time_ns(sample.attachment) or 0
                 tick = clock["ticker"].current_tick()
@@ -209,6 +227,7 @@ def run(args: argparse.Namespace) -> int:
         stats_every = max(1, round(s.run.rate_hz / s.live.stats_hz))
         settings_every = max(1, round(s.run.rate_hz))
         reported_bad = 0
+        op_max_bytes = max_payload_bytes(s.master.robot.n_task)
         reported_late = 0
         last_settings = -1
         while not stop:
@@ -243,11 +262,11 @@ def run(args: argparse.Namespace) -> int:
             stats_pub.put(encode(stats))
             # Settings, operator, epoch: between packets, applied from the next one on.
             for smp in set_sub.drain():
-                _apply(settings, core, lock, _decode(smp.payload.to_bytes()), t, settings_pub, events)
+                _apply(settings, core, lock, _decode_payload(smp.payload, SETTINGS_MAX_BYTES), t, settings_pub, events)
 
             def answer(query: Any, t: float = t) -> bytes:
                 pl = query.payload
-                d = _decode(pl.to_bytes()) if pl is not None else None
+                d = _decode_payload(pl, SETTINGS_MAX_BYTES) if pl is not None else None
                 return encode(_apply(settings, core, lock, d, t, settings_pub, events))
 
             set_q.serve(answer)
@@ -255,7 +274,7 @@ def run(args: argparse.Namespace) -> int:
                 last_settings = h // settings_every
                 settings_pub.put(encode(settings.message(t, True, "", None)))
             for smp in op_sub.drain():
-                d_ = _decode(smp.payload.to_bytes())
+                d_ = _decode_payload(smp.payload, op_max_bytes)
                 if isinstance(d_, dict) and d_.get("kind") == "reset":
                     with lock:
                         core.reset_ledger()

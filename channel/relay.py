@@ -4,7 +4,9 @@ queue and the energy ledger — the same decisions and the same accounting as th
 
 Per packet made at tick k (``seq`` = k, ``t`` = k·dt) arriving from a site:
 
-- malformed, truncated, wrong-type, non-finite, t ≠ seq·dt (± dt/2) or far ahead of the rig clock:
+- longer than :func:`shared.messages.max_payload_bytes` (checked on the sample's length, before it is
+  copied or decoded: :meth:`RelayCore.too_long`), malformed, truncated, wrong-type, non-finite,
+  t ≠ seq·dt (± dt/2) or far ahead of the rig clock:
   counted in ``bad`` and dropped; not newer than the newest seen from that sender: ``stale``, dropped;
   made more than ``late_after_s`` (the watchdog) before the relay's current tick on arrival (before any
   delay of its own), or held past its release tick by more than that (the relay itself stalled):
@@ -45,7 +47,7 @@ from shared.config import ChannelCfg
 from shared.energy import generated_energy, wave_energy
 from shared.link import arrival_ticks
 from shared.loss import TO_MASTER, TO_SLAVE, LossStage
-from shared.messages import decode_wave, encode
+from shared.messages import decode_wave, encode, max_payload_bytes
 
 __all__ = ["DIRECTIONS", "Direction", "RelayCore"]
 
@@ -196,6 +198,7 @@ class RelayCore:
         self.n = n_joints
         self.ch = ch
         self.max_ahead = max(10, round(rate_hz))
+        self.max_bytes = max_payload_bytes(n_joints)
         size = max(16, round(block_s * rate_hz))
         self.dirs = {d: Direction(d, ch, seed, rate_hz, size) for d in DIRECTIONS}
         self.heap: list[_Held] = []
@@ -250,10 +253,19 @@ class RelayCore:
         self.bad += 1
         self.last_bad = why
 
+    def too_long(self, size: int) -> bool:
+        """Whether a payload of ``size`` bytes is longer than any wave packet (then counted as bad)."""
+        if size <= self.max_bytes:
+            return False
+        self._bad(f"payload of {size} bytes is longer than {self.max_bytes}")
+        return True
+
     def receive(self, direction: int, data: bytes, now_tick: int, origin_ns: int = 0) -> list[tuple[int, bytes, int]]:
         """Take one packet from a site (``origin_ns``: its sender's stamp, passed on); returns what to
         publish now, in order: (direction, payload, origin_ns) of every held packet that is due, then
         this one if it is due too (else it waits in the queue)."""
+        if self.too_long(len(data)):
+            return []
         pkt = decode_wave(data, self.n)
         if pkt is None:
             self._bad("malformed payload")

@@ -16,7 +16,7 @@ import time
 from collections.abc import Callable, Iterable
 from typing import Any
 
-from shared.config import LOSS_APPLY, LOSS_MODELS
+from shared.config import LOSS_APPLY, LOSS_MODELS, OperatorCfg
 from shared.numbers import finite_float
 
 __all__ = ["Controls"]
@@ -30,7 +30,10 @@ def _times(v: float | None, k: float) -> float | None:
 
 
 class Controls:
-    def __init__(self, server: Any, publish: Publish, n_task: int) -> None:
+    """The page's controls. The pulse inputs take their ranges from ``limits`` (the shipped
+    ``[operator]`` limits unless given); the master enforces its scenario's own (master_site/operator.py)."""
+
+    def __init__(self, server: Any, publish: Publish, n_task: int, limits: OperatorCfg | None = None) -> None:
         self.server = server
         self.publish = publish
         self.n_task = n_task
@@ -49,9 +52,11 @@ class Controls:
             self.period = gui.add_slider("period T (s)", min=0.5, max=30.0, step=0.5, initial_value=10.0)
             self.delay = gui.add_slider("delay (ms, one way)", min=0.0, max=500.0, step=5.0, initial_value=0.0)
             self.reply = gui.add_markdown("relay: –")
+        lim = limits or OperatorCfg()
         with gui.add_folder("Operator"):
-            self.amplitude = gui.add_number("pulse force (N)", initial_value=1.0, step=0.1)
-            self.width = gui.add_number("pulse width (s)", initial_value=0.5, min=0.01, max=10.0, step=0.05)
+            f_max, w_max = lim.force_limit_n, lim.pulse_max_width_s
+            self.amplitude = gui.add_number("pulse force (N)", initial_value=1.0, min=-f_max, max=f_max, step=0.1)
+            self.width = gui.add_number("pulse width (s)", initial_value=0.5, min=0.01, max=w_max, step=0.05)
             self.pulse = gui.add_button("Force pulse on master")
             self.reset = gui.add_button("Reset rig")
             gui.add_markdown("Drag the yellow handle above the master: a spring–damper pulls the master toward it.")
@@ -74,10 +79,11 @@ class Controls:
         self.publish("channel/set", req)
 
     def force_pulse(self) -> None:
-        amp = float(self.amplitude.value)
-        self.publish(
-            "operator", {"kind": "pulse", "amplitude": [amp] * self.n_task, "width_s": float(self.width.value)}
-        )
+        """Publish the pulse the inputs show, inside their ranges (a value typed past them is sent at
+        the range's end; the master rejects what breaks its own limits)."""
+        amp = min(max(float(self.amplitude.value), self.amplitude.min), self.amplitude.max)
+        width = min(max(float(self.width.value), self.width.min), self.width.max)
+        self.publish("operator", {"kind": "pulse", "amplitude": [amp] * self.n_task, "width_s": width})
 
     def hand(self, phase: str, target: list[float]) -> None:
         """The gizmo moved: a spring–damper from ``target`` to the master. Moves are sent at most every

@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from shared import robots
-from shared.config import Scenario
+from shared.config import OperatorCfg, Scenario
 
 __all__ = [
     "ImpliedMaster",
@@ -64,6 +64,8 @@ class RigInfo:
     # comes from slave/state, see :func:`slave_received_wave`)
     p_slave: tuple[float, ...] | None = None
     source: str = "default"
+    # the scenario's [operator] limits, for the page's input ranges (the master enforces its own)
+    limits: OperatorCfg | None = None
 
     @property
     def n_task(self) -> int:
@@ -90,6 +92,7 @@ class RigInfo:
             k_s=s.control.k_s,
             p_slave=tuple(float(x) for x in robots.params(s.slave.robot)),
             source=source,
+            limits=s.operator,
         )
 
     @staticmethod

@@ -8,10 +8,18 @@
 
 The scripted part is evaluated in blocks with the same vectorised :class:`shared.forces.OperatorForce`
 the simulator uses (same t grid, same numbers) so a tick costs a row lookup.
+
+Limits (``[operator]``, :class:`shared.config.OperatorCfg`), enforced here, where a command is applied:
+the total F_h is saturated to ±``force_limit_n`` per task coordinate every tick (so many small pulses
+cannot add up past it); a pulse stronger than the limit or wider than ``pulse_max_width_s``, a pulse
+beyond ``pulses_max`` pending, and any command but a release of the handle beyond ``commands_max_hz``
+(a token bucket, :class:`CommandBucket`) is rejected and counted, with the reason and the limit.
+Pending pulses cost O(1) a tick (:class:`PendingPulses`).
 """
 
 from __future__ import annotations
 
+import heapq
 from typing import Any
 
 import msgspec
@@ -22,11 +30,12 @@ from shared.config import OperatorCfg
 from shared.forces import OperatorForce
 from shared.numbers import finite_float, short_repr
 
-__all__ = ["BadCommand", "OperatorInput", "parse_command"]
+__all__ = ["BadCommand", "CommandBucket", "OperatorInput", "PendingPulses", "parse_command"]
 
 F64 = NDArray[np.float64]
 BLOCK = 1000
-MAX_WIDTH_S = 3600.0
+MAX_WIDTH_S = 3600.0  # what parses at all; the scenario's operator.pulse_max_width_s is what applies
+BURST_S = 0.2  # the command bucket holds commands_max_hz · BURST_S commands (at least 1)
 
 
 class BadCommand(ValueError):
@@ -75,8 +84,68 @@ def parse_command(data: bytes, m: int) -> dict[str, Any]:
     raise BadCommand(f"kind: must be pulse | handle | reset, got {kind!r}")
 
 
+class PendingPulses:
+    """The pulses in force: their summed amplitude and a min-heap of their end times, at most
+    ``capacity`` of them. A tick that ends none costs one comparison (:meth:`total`); each end
+    re-sums the few that remain (exact: no rounding drift from adding and subtracting)."""
+
+    def __init__(self, m: int, capacity: int) -> None:
+        self.m = m
+        self.capacity = capacity
+        self._heap: list[tuple[float, int, F64]] = []  # (t_end, order, amplitude)
+        self._order = 0
+        self._sum: F64 = np.zeros(m)
+
+    def __len__(self) -> int:
+        return len(self._heap)
+
+    def add(self, t_end: float, amplitude: F64) -> bool:
+        """A pulse in force until ``t_end`` (exclusive); False (nothing changed) when full."""
+        if len(self._heap) >= self.capacity:
+            return False
+        self._order += 1
+        heapq.heappush(self._heap, (t_end, self._order, amplitude))
+        self._sum = self._sum + amplitude
+        return True
+
+    def total(self, t: float) -> F64:
+        """Σ amplitude of the pulses with t < t_end; the ended ones are dropped."""
+        h = self._heap
+        if h and h[0][0] <= t:
+            while h and h[0][0] <= t:
+                heapq.heappop(h)
+            self._sum = np.sum([a for _, _, a in h], axis=0) if h else np.zeros(self.m)
+        return self._sum
+
+    def clear(self) -> None:
+        self._heap.clear()
+        self._sum = np.zeros(self.m)
+
+
+class CommandBucket:
+    """A token bucket on rig time: ``rate_hz`` commands per second on average, bursts of
+    max(1, rate_hz · BURST_S); full at the start."""
+
+    def __init__(self, rate_hz: float) -> None:
+        self.rate_hz = rate_hz
+        self.size = max(1.0, rate_hz * BURST_S)
+        self.tokens = self.size
+        self.t_last: float | None = None
+
+    def take(self, t: float) -> bool:
+        """One token at rig time ``t`` if there is one."""
+        if self.t_last is not None:
+            self.tokens = min(self.size, self.tokens + max(0.0, t - self.t_last) * self.rate_hz)
+        self.t_last = t
+        if self.tokens < 1.0:
+            return False
+        self.tokens -= 1.0
+        return True
+
+
 class OperatorInput:
-    """F_h on the master at tick k: scripted (scenario) + pulses + handle."""
+    """F_h on the master at tick k: scripted (scenario) + pulses + handle, saturated to
+    ±``force_limit_n``; commands pass the scenario's limits first (:meth:`apply`)."""
 
     def __init__(self, cfg: OperatorCfg, base_dir: str, n_task: int, dt: float) -> None:
         self.cfg = cfg
@@ -85,11 +154,18 @@ class OperatorInput:
         self._scripted = OperatorForce(cfg, base_dir)
         self._block_k0 = -1
         self._block: F64 = np.zeros((0, n_task))
-        self.pulses: list[tuple[float, float, F64]] = []  # (t_start, t_end, amplitude)
+        self.pulses = PendingPulses(n_task, cfg.pulses_max)
+        self.bucket = CommandBucket(cfg.commands_max_hz)
         self.handle_target: F64 | None = None
+        self.limit_n = cfg.force_limit_n
+        self.accepted = 0
+        self.rejected: dict[str, int] = {}  # reason kind → count
+        self.saturated_ticks = 0
 
     def warm_up(self) -> None:
         self.scripted(0)
+        self.force(0, 0.0)
+        self.saturated_ticks = 0
 
     def scripted(self, k: int) -> F64:
         """The scenario's F_h at tick k (rows of a block evaluated at t = k·dt, as the simulator does)."""
@@ -102,28 +178,58 @@ class OperatorInput:
         row: F64 = self._block[i]
         return row
 
-    def apply(self, cmd: dict[str, Any], t: float) -> None:
+    def check(self, cmd: dict[str, Any]) -> tuple[str, str] | None:
+        """(kind, reason naming the limit) if ``cmd`` breaks a limit other than the rate, else None."""
+        c = self.cfg
         if cmd["kind"] == "pulse":
-            self.pulses.append((t, t + cmd["width_s"], cmd["amplitude"]))
+            amp = float(np.max(np.abs(cmd["amplitude"])))
+            if amp > c.force_limit_n:
+                return "force", f"amplitude {amp:.4g} N is above operator.force_limit_n = {c.force_limit_n:g} N"
+            if cmd["width_s"] > c.pulse_max_width_s:
+                w = cmd["width_s"]
+                return "width", f"width_s {w:.4g} s is above operator.pulse_max_width_s = {c.pulse_max_width_s:g} s"
+            if len(self.pulses) >= c.pulses_max:
+                return "pending", f"{len(self.pulses)} pulses pending: operator.pulses_max = {c.pulses_max}"
+        return None
+
+    def apply(self, cmd: dict[str, Any], t: float) -> str | None:
+        """Apply a parsed command at rig time ``t``, or reject it: None if applied, else the reason
+        (counted in ``rejected``). Letting go of the handle is never refused (it only removes force)."""
+        releases = cmd["kind"] == "handle" and not cmd["active"]
+        why = self.check(cmd)
+        if why is None and not releases and not self.bucket.take(t):
+            why = "rate", f"more than operator.commands_max_hz = {self.cfg.commands_max_hz:g} commands/s"
+        if why is not None:
+            self.rejected[why[0]] = self.rejected.get(why[0], 0) + 1
+            return why[1]
+        self.accepted += 1
+        if cmd["kind"] == "pulse":
+            self.pulses.add(t + cmd["width_s"], cmd["amplitude"])
         elif cmd["kind"] == "handle":
             self.handle_target = cmd["target"] if cmd["active"] else None
         elif cmd["kind"] == "reset":
             self.pulses.clear()
             self.handle_target = None
+        return None
+
+    @property
+    def rejected_total(self) -> int:
+        return sum(self.rejected.values())
 
     @property
     def needs_task_state(self) -> bool:
         return self.handle_target is not None
 
     def force(self, k: int, t: float, x: F64 | None = None, xd: F64 | None = None) -> F64:
-        """F_h(t) in task space; ``x``, ``xd`` (end effector) are needed only while the handle is held."""
-        f = self.scripted(k)
-        if self.pulses:
-            self.pulses = [p for p in self.pulses if t < p[1]]
-            for t0, t1, a in self.pulses:
-                if t0 <= t < t1:
-                    f = f + a
+        """F_h(t) in task space, each coordinate saturated to ±force_limit_n; ``x``, ``xd`` (end
+        effector) are needed only while the handle is held."""
+        f = self.scripted(k) + self.pulses.total(t)
         if self.handle_target is not None:
             assert x is not None and xd is not None
-            f = f + self.cfg.handle_stiffness * (self.handle_target - x) - self.cfg.handle_damping * xd
+            with np.errstate(over="ignore", invalid="ignore"):  # a far target: ±inf, saturated below
+                f = f + self.cfg.handle_stiffness * (self.handle_target - x) - self.cfg.handle_damping * xd
+        lim = self.limit_n
+        if np.any(np.abs(f) > lim):
+            self.saturated_ticks += 1
+            f = np.clip(f, -lim, lim)
         return np.ascontiguousarray(f, dtype=np.float64)

@@ -27,8 +27,11 @@ __all__ = [
     "Scenario",
     "SiteCfg",
     "apply_overrides",
+    "default_bounds",
     "load_scenario",
+    "loads_scenario",
     "parse_scenario",
+    "scenario_toml",
 ]
 
 ROBOT_MODELS = ("mass", "planar2r")
@@ -125,6 +128,15 @@ class OperatorCfg:
     # The dashboard's hand: a spring–damper from the handle to the master's end effector.
     handle_stiffness: float = 20.0
     handle_damping: float = 2.0
+    # Limits on what reaches the master (the scenario's force, the operator topic), enforced by the
+    # master where a command is applied (master_site/operator.py): the applied F_h is saturated to
+    # ±force_limit_n per task coordinate every tick; a pulse command stronger than that, wider than
+    # pulse_max_width_s, beyond pulses_max pending, or any command faster than commands_max_hz
+    # (a token bucket of commands_max_hz / 5 commands, at least 1), is rejected.
+    force_limit_n: float = 50.0
+    pulse_max_width_s: float = 10.0
+    pulses_max: int = 32
+    commands_max_hz: float = 50.0
 
 
 @dataclass(frozen=True)
@@ -171,6 +183,16 @@ class LiveCfg:
     watchdog_ms: float = 50.0
     stats_hz: float = 100.0
     state_every: int = 1
+    # Physical bounds of each site's state (the joints' units: m or rad, and per s): beyond them a
+    # site reports ``diverged`` and ends. Default (see :func:`default_bounds`): q_max = 1000 × the
+    # scenario's length scale (1, or the largest |q0| or |environment.position| if larger); qd_max =
+    # 10 × q_max per s.
+    q_max: float = 1000.0
+    qd_max: float = 10000.0
+
+    def in_bounds(self, q: Any, qd: Any) -> bool:
+        """Whether every |q_i| ≤ q_max and |q̇_i| ≤ qd_max (False for NaN)."""
+        return all(abs(x) <= self.q_max for x in q) and all(abs(x) <= self.qd_max for x in qd)
 
 
 @dataclass(frozen=True)
@@ -377,7 +399,20 @@ def parse_scenario(raw: dict[str, Any], base_dir: str = ".") -> Scenario:
         file=_str(d, "file", "operator", ""),
         handle_stiffness=_num(d, "handle_stiffness", "operator", 20.0),
         handle_damping=_num(d, "handle_damping", "operator", 2.0),
+        force_limit_n=_num(d, "force_limit_n", "operator", 50.0),
+        pulse_max_width_s=_num(d, "pulse_max_width_s", "operator", 10.0),
+        pulses_max=_int(d, "pulses_max", "operator", 32),
+        commands_max_hz=_num(d, "commands_max_hz", "operator", 50.0),
     )
+    _range("operator.force_limit_n", operator.force_limit_n, 0.0, 1e6, lo_open=True)
+    _range("operator.pulse_max_width_s", operator.pulse_max_width_s, 0.0, 3600.0, lo_open=True)
+    _range("operator.pulses_max", operator.pulses_max, 0, 1000)
+    _range("operator.commands_max_hz", operator.commands_max_hz, 0.0, 1000.0, lo_open=True)
+    for i, a in enumerate(operator.amplitude):
+        if abs(a) > operator.force_limit_n:
+            raise ConfigError(
+                f"operator.amplitude[{i}]", f"|{a:g}| N is above operator.force_limit_n = {operator.force_limit_n:g} N"
+            )
     _range("operator.width_s", operator.width_s, 0.0, None)
     _range("operator.frequency_hz", operator.frequency_hz, 0.0, run.rate_hz / 2)  # (Nyquist)
     _range("operator.handle_stiffness", operator.handle_stiffness, 0.0, None)
@@ -386,8 +421,9 @@ def parse_scenario(raw: dict[str, Any], base_dir: str = ".") -> Scenario:
         if not operator.file:
             raise ConfigError("operator.file", "is required for kind 'trace'")
         p = Path(base_dir) / operator.file
-        if not p.is_file():
-            raise ConfigError("operator.file", f"no such file: {p}")
+        if not p.is_file():  # (its content is checked where it is read: shared.forces.load_trace)
+            what = "not a regular file" if p.exists() else "no such file"  # a FIFO or /dev/zero never ends
+            raise ConfigError("operator.file", f"{what}: {p}")
 
     d = _table(raw.get("environment", {}), "environment")
     _check_keys(d, {f.name for f in fields(EnvironmentCfg)}, "environment")
@@ -429,16 +465,26 @@ def parse_scenario(raw: dict[str, Any], base_dir: str = ".") -> Scenario:
 
     d = _table(raw.get("live", {}), "live")
     _check_keys(d, {f.name for f in fields(LiveCfg)}, "live")
+    q_max, qd_max = default_bounds(master, slave, environment)
     live = LiveCfg(
         grace_ticks=_int(d, "grace_ticks", "live", 3),
         watchdog_ms=_num(d, "watchdog_ms", "live", 50.0),
         stats_hz=_num(d, "stats_hz", "live", 100.0),
         state_every=_int(d, "state_every", "live", 1),
+        q_max=_num(d, "q_max", "live", q_max),
+        qd_max=_num(d, "qd_max", "live", qd_max),
     )
     _range("live.grace_ticks", live.grace_ticks, 0, 10000)
     _range("live.watchdog_ms", live.watchdog_ms, 0.0, 600_000.0, lo_open=True)
     _range("live.stats_hz", live.stats_hz, 0.0, 10000.0, lo_open=True)
     _range("live.state_every", live.state_every, 1, 10000)
+    _range("live.q_max", live.q_max, 0.0, 1e12, lo_open=True)
+    _range("live.qd_max", live.qd_max, 0.0, 1e15, lo_open=True)
+    for site_name, site in (("master", master), ("slave", slave)):
+        for key, v, most in (("q0", site.q0, live.q_max), ("qd0", site.qd0, live.qd_max)):
+            if any(abs(x) > most for x in v):
+                bound = "live.q_max" if key == "q0" else "live.qd_max"
+                raise ConfigError(f"{site_name}.{key}", f"is beyond {bound} = {most:g}")
 
     return Scenario(
         run=run,
@@ -453,6 +499,13 @@ def parse_scenario(raw: dict[str, Any], base_dir: str = ".") -> Scenario:
         description=description,
         base_dir=base_dir,
     )
+
+
+def default_bounds(master: SiteCfg, slave: SiteCfg, environment: EnvironmentCfg) -> tuple[float, float]:
+    """(q_max, qd_max) when ``[live]`` does not set them: q_max = 1000 × the scenario's length scale
+    (the largest of 1, |q0| of either site and |environment.position|), qd_max = 10 × q_max per s."""
+    scale = max(1.0, *(abs(x) for x in (*master.q0, *slave.q0, *environment.position)))
+    return 1000.0 * scale, 10000.0 * scale
 
 
 def parse_loss(d: dict[str, Any], path: str, base: LossCfg) -> LossCfg:
@@ -558,3 +611,100 @@ def load_raw(path: str | Path) -> dict[str, Any]:
 def with_loss(s: Scenario, loss: LossCfg, delay_s: float | None = None) -> Scenario:
     ch = replace(s.channel, loss=loss, delay_s=s.channel.delay_s if delay_s is None else delay_s)
     return replace(s, channel=ch)
+
+
+# ---------------------------------------------------------------- writing a resolved scenario back
+
+
+_TOML_ESCAPES = {"\n": "\\n", "\t": "\\t", "\r": "\\r"}
+
+
+def _toml_str(v: str) -> str:
+    """A TOML basic string: quotes, backslashes and control characters escaped (TOML allows no raw
+    control character or DEL in one); a lone surrogate, which no TOML file can hold, becomes U+FFFD."""
+    out = ['"']
+    for ch in v:
+        c = ord(ch)
+        if ch in ('"', "\\"):
+            out.append("\\" + ch)
+        elif ch in _TOML_ESCAPES:
+            out.append(_TOML_ESCAPES[ch])
+        elif c < 0x20 or c == 0x7F:
+            out.append(f"\\u{c:04x}")
+        elif 0xD800 <= c <= 0xDFFF:
+            out.append("\ufffd")
+        else:
+            out.append(ch)
+    out.append('"')
+    return "".join(out)
+
+
+def _toml_value(v: Any) -> str:
+    """A scalar or a tuple of the scenario tree in TOML syntax (floats as Python's shortest
+    round-trip repr, which TOML reads back to the same float)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        r = repr(v + 0.0)
+        return r if any(c in r for c in ".e") else r + ".0"  # (finite: the parser refuses inf and nan)
+    if isinstance(v, str):
+        return _toml_str(v)
+    if isinstance(v, tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"no TOML form for {type(v).__name__}")
+
+
+def _toml_table(name: str, obj: Any, skip: tuple[str, ...] = ()) -> list[str]:
+    """``[name]`` and one ``key = value`` line per field of a config dataclass (sub-tables after)."""
+    lines = [f"[{name}]"]
+    subs: list[tuple[str, Any]] = []
+    for f in fields(obj):
+        if f.name in skip:
+            continue
+        v = getattr(obj, f.name)
+        if hasattr(v, "__dataclass_fields__"):
+            subs.append((f.name, v))
+        else:
+            lines.append(f"{f.name} = {_toml_value(v)}")
+    for sub_name, sub in subs:
+        lines += ["", *_toml_table(f"{name}.{sub_name}", sub)]
+    return lines
+
+
+def scenario_toml(s: Scenario) -> str:
+    """The resolved scenario as a TOML document that :func:`loads_scenario` reads back to the same
+    tree: every field written out (defaults, values derived from others such as ``control.k_m`` and
+    ``live.q_max``, and ``--set`` overrides included), each site's robot in full, the operator's
+    trace file as an absolute path (so the document does not depend on where it is read)."""
+    op = s.operator
+    if op.file:
+        op = replace(op, file=str((Path(s.base_dir) / op.file).resolve()))
+    lines = [f"title = {_toml_value(s.title)}", f"description = {_toml_value(s.description)}", ""]
+    for name, obj in (
+        ("run", s.run),
+        ("master", s.master),
+        ("slave", s.slave),
+        ("control", s.control),
+        ("operator", op),
+        ("environment", s.environment),
+        ("channel", s.channel),
+        ("live", s.live),
+    ):
+        lines += [*_toml_table(name, obj), ""]
+    return "\n".join(lines)
+
+
+def loads_scenario(
+    text: str, overrides: list[str] | None = None, base_dir: str = ".", what: str = "scenario"
+) -> Scenario:
+    """:func:`load_scenario` for a TOML document held in memory (``what`` names it in errors), e.g.
+    the scenario a log carries (:func:`scenario_toml`)."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError("", f"{what}: not valid TOML: {e}") from None
+    except RecursionError:
+        raise ConfigError("", f"{what}: not valid TOML: nested too deeply") from None
+    return parse_scenario(apply_overrides(raw, overrides or []), base_dir=base_dir)

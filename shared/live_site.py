@@ -11,7 +11,8 @@ simulator's loop does for its site, with the same functions (:mod:`shared.sim` `
 4. publish the wave packet ``{seq: k, t, wave}`` first (it is on the critical path), then the state
    (DESIGN §5 plus ``late_us``, ``rx_age_us``, ``rx_seq``, ``peer``).
 
-Receiver rules (live only): a malformed, truncated, wrong-type or non-finite payload, or one whose
+Receiver rules (live only): a payload longer than :func:`shared.messages.max_payload_bytes` (dropped by
+its length, before it is copied or decoded), a malformed, truncated, wrong-type or non-finite one, or one whose
 ``t`` does not match its ``seq`` or lies far ahead of the rig clock, is counted and dropped; a packet not
 newer (by seq) than the newest seen is stale and dropped; so is a packet the relay put longer than
 ``live.watchdog_ms`` ago (its wall-clock stamp, ``late``): one that waited in a socket while this process
@@ -21,6 +22,12 @@ until the next tick (a packet made at tick k is usable from tick k + 1, as in th
 this tick started late). After ``live.watchdog_ms`` without a valid packet the peer is "gone": the
 received wave is zero (the robot is only damped locally) until packets return, which resumes the
 coupling by itself. Both transitions are events on ``teleop/<rig>/events``.
+
+Operator messages (``teleop/<rig>/operator``) are polled at 100 Hz and dropped by length past
+:func:`shared.messages.max_payload_bytes` of the task dimension; the master applies them within the
+scenario's ``[operator]`` limits (:mod:`master_site.operator`), the slave only ``reset``, through a
+bucket of the same rate. A site whose state leaves ``live.q_max`` / ``live.qd_max`` or stops being
+finite emits ``diverged`` and ends with one line, exit 2.
 """
 
 from __future__ import annotations
@@ -36,9 +43,9 @@ from numpy.typing import NDArray
 
 from shared import robots
 from shared.bus import Bus, StopFlag, say, send_time_ns
-from shared.config import Scenario
+from shared.config import LiveCfg, Scenario
 from shared.epoch import Epoch, EpochService, EpochWatch, check_not_past, resolve_master_epoch, wait_for_epoch
-from shared.messages import decode_wave, encode
+from shared.messages import decode_wave, encode, max_payload_bytes
 from shared.step import ENV_FREE, environment_params, receive, site_tick, slave_env_force, stored_energy
 from shared.ticker import Ticker, set_realtime, set_timer_slack
 
@@ -60,6 +67,7 @@ class Receiver:
         self.hold = hold
         self.watchdog_ns = int(watchdog_ms * NS_PER_MS)
         self.max_ahead = max_ahead_ticks
+        self.max_bytes = max_payload_bytes(n)
         self.counts = {"received": 0, "bad": 0, "stale": 0, "late": 0}
         self.last_late_ms = 0.0  # how long the latest late packet had been in transit
         self.last_bad = ""
@@ -82,6 +90,8 @@ class Receiver:
         """Take one received payload; False if it was dropped (bad, stale or late). ``sent_ns``: the
         relay's wall-clock stamp of the put, ``wall_ns``: this process's wall clock now (no age check
         without both)."""
+        if self.too_long(len(data)):
+            return False
         pkt = decode_wave(data, self.n)
         if pkt is None:
             return self._bad("malformed payload")
@@ -100,6 +110,14 @@ class Receiver:
         self.pending.append((pkt.seq, pkt.t, np.array(pkt.wave, dtype=np.float64)))
         self.last_rx_ns = now_ns
         self.counts["received"] += 1
+        return True
+
+    def too_long(self, size: int) -> bool:
+        """Whether a payload of ``size`` bytes is longer than any wave packet (then counted as bad);
+        call it with the sample's length before copying the payload out."""
+        if size <= self.max_bytes:
+            return False
+        self._bad(f"payload of {size} bytes is longer than {self.max_bytes}")
         return True
 
     def _bad(self, why: str) -> bool:
@@ -190,11 +208,24 @@ class SiteModel:
         self.q, self.qd = q, qd
 
 
-def _diverged(events: Any, role: str, t: float) -> None:
-    """The simulated robot's state stopped being finite (a numerically unstable setting): publishing
-    NaN states and garbage waves for ever helps no one. Said on the bus, then one line, exit 2."""
+def _diverged(events: Any, role: str, t: float, q: F64, qd: F64, live: LiveCfg) -> None:
+    """The simulated robot's state left its physical bounds (``live.q_max``, ``live.qd_max``) or
+    stopped being finite (a numerically unstable setting): publishing such states and waves for ever
+    helps no one. Said on the bus, then one line, exit 2."""
     from teleop.errors import UserError
 
+    if np.isfinite(q).all() and np.isfinite(qd).all():
+        q_abs, qd_abs = float(np.max(np.abs(q))), float(np.max(np.abs(qd)))
+        what = (
+            f"|q| = {q_abs:.4g} > live.q_max = {live.q_max:g}"
+            if q_abs > live.q_max
+            else f"|qd| = {qd_abs:.4g} > live.qd_max = {live.qd_max:g}"
+        )
+        events.emit(t, "diverged", {"reason": f"the state left its bounds: {what}", "q": q.tolist(), "qd": qd.tolist()})
+        raise UserError(
+            f"the {role}'s state is out of bounds from t = {t:.3f} s: {what} (a numerically unstable "
+            "setting, e.g. control.b·dt/M above ~2, or a workspace larger than live.q_max)"
+        )
     events.emit(t, "diverged", {"reason": "the state is not finite"})
     raise UserError(
         f"the {role}'s state is not finite from t = {t:.3f} s: a numerically unstable setting (e.g. "
@@ -247,7 +278,7 @@ class _Stats:
 
 def run_site(args: argparse.Namespace, role: str) -> int:
     """The process: load, warm up, join the rig's time axis, tick until stopped."""
-    from master_site.operator import BadCommand, OperatorInput, parse_command
+    from master_site.operator import BadCommand, CommandBucket, OperatorInput, parse_command
 
     s = load_live_scenario(args)
     stop = StopFlag()
@@ -260,6 +291,8 @@ def run_site(args: argparse.Namespace, role: str) -> int:
     opin = OperatorInput(s.operator, s.base_dir, model.m, dt) if is_master else None
     if opin is not None:
         opin.warm_up()
+    resets = CommandBucket(s.operator.commands_max_hz)  # the slave's: it applies only reset
+    op_max_bytes = max_payload_bytes(model.m)
     rx = Receiver(
         n,
         dt,
@@ -302,6 +335,7 @@ def run_site(args: argparse.Namespace, role: str) -> int:
         poll_every = max(1, round(s.run.rate_hz / 100.0))
         no_force = np.zeros(model.m)
         bad_seen = {"rx": 0, "late": 0, "operator": 0, "epoch": 0}
+        op_rejected = 0
         peer_was: bool | None = None
         while not stop and ticker.deadline_mono_ns(k) - time.monotonic_ns() > 1_000_000_000:
             service.poll()  # a long --start-delay: answer epoch queries and watch the links meanwhile
@@ -321,25 +355,37 @@ def run_site(args: argparse.Namespace, role: str) -> int:
             stats.add(late_us)
             wall = time.time_ns()
             for smp in rx_sub.drain():
-                rx.offer(smp.payload.to_bytes(), k, now, send_time_ns(smp.attachment), wall)
+                if not rx.too_long(len(smp.payload)):  # (len of a ZBytes copies nothing)
+                    rx.offer(smp.payload.to_bytes(), k, now, send_time_ns(smp.attachment), wall)
             used, used_t, w, peer_ok = rx.take(k, now)
             rare = k % poll_every == 0  # the seldom-used keys are polled at 100 Hz
             for smp in op_sub.drain() if rare else ():
+                size = len(smp.payload)
                 try:
+                    if size > op_max_bytes:
+                        raise BadCommand(f"payload of {size} bytes is longer than {op_max_bytes}")
                     cmd = parse_command(smp.payload.to_bytes(), model.m)
                 except BadCommand as e:
                     bad_seen["operator"] += 1
                     events.rate_limited(t, "bad operator message", {"count": bad_seen["operator"], "reason": str(e)})
                     continue
+                if opin is not None:
+                    why = opin.apply(cmd, t)
+                elif cmd["kind"] == "reset":
+                    why = None if resets.take(t) else "more than operator.commands_max_hz resets/s"
+                else:
+                    continue  # the slave's business is reset only
+                if why is not None:
+                    op_rejected += 1
+                    events.rate_limited(
+                        t, "operator rejected", {"count": op_rejected, "kind": cmd["kind"], "reason": why}, 0.2
+                    )
+                    continue
                 if cmd["kind"] == "reset":
                     model.reset()
-                if opin is not None:
-                    opin.apply(cmd, t)
-                    events.emit(
-                        t, "operator", {k_: (v.tolist() if isinstance(v, np.ndarray) else v) for k_, v in cmd.items()}
-                    )
-                elif cmd["kind"] == "reset":
-                    events.emit(t, "operator", {"kind": "reset"})
+                events.emit(
+                    t, "operator", {k_: (v.tolist() if isinstance(v, np.ndarray) else v) for k_, v in cmd.items()}
+                )
             if is_master:
                 assert opin is not None
                 if opin.needs_task_state:
@@ -380,8 +426,8 @@ def run_site(args: argparse.Namespace, role: str) -> int:
             if rare:
                 service.poll()
                 bus.check_links(t)
-                if not (np.isfinite(model.q).all() and np.isfinite(model.qd).all()):
-                    _diverged(events, role, t)
+                if not s.live.in_bounds(model.q, model.qd):
+                    _diverged(events, role, t, model.q, model.qd, s.live)
             if peer_ok != peer_was:
                 if peer_ok:
                     events.emit(t, "peer ok" if peer_was is None else "peer resumed", {"rx_seq": rx.newest_seen})
@@ -418,8 +464,15 @@ def run_site(args: argparse.Namespace, role: str) -> int:
         summary = stats.summary() | {
             "rx": dict(rx.counts),
             "bad_operator": bad_seen["operator"],
+            "operator_rejected": op_rejected,
             "bad_epoch": watch.bad if watch is not None else 0,
         }
+        if opin is not None:
+            summary["operator"] = {
+                "accepted": opin.accepted,
+                "rejected": dict(opin.rejected),
+                "saturated_ticks": opin.saturated_ticks,
+            }
         events.emit(k * dt, "stopped", summary)
         return 0
     finally:

@@ -16,9 +16,11 @@ import msgspec
 
 __all__ = [
     "SCHEMAS",
+    "SETTINGS_MAX_BYTES",
     "WavePacket",
     "decode_wave",
     "encode",
+    "max_payload_bytes",
     "schema_for_topic",
     "topics",
 ]
@@ -118,11 +120,22 @@ class WavePacket(msgspec.Struct):
 
 _wave_decoder = msgspec.json.Decoder(WavePacket)
 MAX_SEQ = 1 << 53  # a tick index: 285 000 years at 1 kHz, and exact as a float (seq·dt must not overflow)
+SETTINGS_MAX_BYTES = 4096  # a channel/set request: the [channel.loss] keys, delay_s, jitter_s, an id
+
+
+def max_payload_bytes(n: int) -> int:
+    """The longest payload a control-path subscriber (wave packets, operator commands) decodes for
+    ``n`` numbers: 512 bytes of keys and small values plus 64 a number (a float is at most 24
+    characters in JSON). A longer payload is dropped by its length, before any decoding."""
+    return 512 + 64 * n
 
 
 def decode_wave(data: bytes, n: int) -> WavePacket | None:
     """A validated wave packet with ``n`` finite components, or None for anything malformed
-    (not JSON, truncated, wrong types, wrong length, non-finite values, seq negative or ≥ 2⁵³)."""
+    (longer than :func:`max_payload_bytes`, not JSON, truncated, wrong types, wrong length,
+    non-finite values, seq negative or ≥ 2⁵³)."""
+    if len(data) > max_payload_bytes(n):
+        return None
     try:
         pkt = _wave_decoder.decode(data)
     except (msgspec.DecodeError, RecursionError):
@@ -132,6 +145,15 @@ def decode_wave(data: bytes, n: int) -> WavePacket | None:
     if not all(math.isfinite(x) for x in pkt.wave):
         return None
     return pkt
+
+
+def field_kinds(name: str) -> dict[str, str]:
+    """The fields of a contract message (short name, ``master/state``) and their kinds — ``number``,
+    ``integer``, ``vector`` (a list of numbers) or ``string`` — from its JSON Schema; {} for a name
+    that is not in the contract."""
+    props = SCHEMAS.get(name, {}).get("properties", {})
+    kinds = {"number": "number", "integer": "integer", "array": "vector", "string": "string"}
+    return {f: kinds[p["type"]] for f, p in props.items() if p.get("type") in kinds}
 
 
 def schema_bytes(topic: str) -> bytes:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -51,7 +51,7 @@ class Summary:
 
     def verdict(self) -> str:
         if self.diverged_t >= 0:
-            return f"DIVERGED: the state is not finite from t = {self.diverged_t:.4g} s"
+            return f"DIVERGED: the state is out of bounds or not finite from t = {self.diverged_t:.4g} s"
         if not np.isfinite(self.energy_min):
             return "channel energy unknown (no finite E_ch in the log)"
         if self.energy_min < -1e-12:
@@ -98,8 +98,9 @@ def summarize(
 
 
 def summarize_sim(res: SimResult) -> Summary:
-    """:func:`summarize` of a simulation's arrays (the counters at the last tick)."""
-    return summarize(
+    """:func:`summarize` of a simulation's arrays (the counters at the last tick); a run also diverged
+    where either site's state first left ``live.q_max`` / ``live.qd_max`` (the live sites' rule)."""
+    summ = summarize(
         res.t,
         res.q_m,
         res.q_s,
@@ -109,3 +110,13 @@ def summarize_sim(res: SimResult) -> Summary:
         int(res.dropped[-1]),
         int(res.lost[-1]),
     )
+    live = res.scenario.live
+    with np.errstate(invalid="ignore"):
+        out = np.zeros(len(res.t), dtype=bool)
+        for q, qd in ((res.q_m, res.qd_m), (res.q_s, res.qd_s)):
+            out |= ~(np.abs(q) <= live.q_max).all(axis=-1) | ~(np.abs(qd) <= live.qd_max).all(axis=-1)
+    if out.any():
+        t_out = float(res.t[int(np.argmax(out))])
+        if summ.diverged_t < 0 or t_out < summ.diverged_t:
+            summ = replace(summ, diverged_t=t_out)
+    return summ

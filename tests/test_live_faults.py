@@ -541,6 +541,7 @@ def test_a_diverging_setting_stops_the_sites_in_one_line(tmp_path: Path) -> None
         assert rcs == {"master": 2, "slave": 2}, r.stderr()
         for p in (master, slave):
             last = p.stderr().strip().splitlines()[-1]
-            assert last.startswith(f"teleop {p.name}: error: the {p.name}'s state is not finite from t = "), last
+            head = f"teleop {p.name}: error: the {p.name}'s state is "
+            assert last.startswith((head + "out of bounds from t = ", head + "not finite from t = ")), last
             assert "Traceback" not in p.stderr()
         assert chan.stop(signal.SIGTERM, 30) == 0 and router_p.stop(signal.SIGTERM, 30) == 0
