@@ -83,7 +83,7 @@ def probe(args: argparse.Namespace) -> int:
             def cb(sample: Any, out: list[tuple[int, int, int, int]] = out) -> None:
                 now = time.time_ns()
                 att = sample.attachment
-                relay_sent, origin_sent = STAMP2.unpack(att.to_bytes()) if att is not None else (0, 0)
+                relay_sent, origin_sent = STAMP2.unpack_from(att.to_bytes()) if att is not None else (0, 0)
                 b = sample.payload.to_bytes()
                 i = b.find(b'"seq":')
                 j = b.find(b",", i)

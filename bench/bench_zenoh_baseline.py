@@ -66,11 +66,16 @@ def _stop_flag() -> list[bool]:
 
 
 def _origin_ns(att: zenoh.ZBytes | None) -> int | None:
-    """The origin's send stamp: the only one (8 bytes), or the second of the rig relay's two (16)."""
+    """The origin's send stamp: the only one (a bare stamp here), or, from the rig's relay, the
+    origin stamp it forwards (shared.bus: the attachment's format)."""
     if att is None:
         return None
     b = att.to_bytes()
-    return int(struct.unpack_from("<q", b, 8 if len(b) == 16 else 0)[0]) if len(b) in (8, 16) else None
+    if len(b) == STAMP.size:
+        return int(STAMP.unpack(b)[0])
+    from shared.bus import origin_time_ns
+
+    return origin_time_ns(b) or None
 
 
 def relay(args: argparse.Namespace) -> int:

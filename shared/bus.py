@@ -7,15 +7,20 @@ peer|client|router`` and ``--zenoh-config FILE.json5``. The file is the base con
 authentication, access control, anything Zenoh accepts); the flags are merged on top of it, and
 multicast scouting is always off (it does not work in containers and makes loopback tests flaky).
 
-Timestamps: every put carries an 8-byte attachment, the sender's wall clock in ns at the put
-(little-endian int64); the relay adds a second one, the origin site's stamp of the packet it forwards.
-The recorder uses the first as MCAP ``publish_time``; latency is measured from them.
+Attachment of every put (little-endian): the sender's wall clock in ns at the put (int64); for a
+packet the relay forwards, the origin site's stamp of it (int64); then the publisher's counter:
+``b"TLc1"``, the publisher's id (uint64, random per :class:`Publisher`: a restarted process or a
+second publisher on one key is another one) and the number of puts before this one (uint64). 28
+bytes, or 36 with the origin stamp; 8 and 16 (no counter, older senders) are read as before. The
+recorder uses the first stamp as MCAP ``publish_time``, latency is measured from the stamps, and a
+gap between two consecutive counters of one publisher is messages it put that did not arrive.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import itertools
 import json
 import os
 import random
@@ -52,6 +57,7 @@ __all__ = [
     "open_session",
     "open_watched",
     "origin_time_ns",
+    "put_counter",
     "say",
     "send_time_ns",
 ]
@@ -59,10 +65,16 @@ __all__ = [
 ROLES = ("master", "slave", "channel", "recorder", "dashboard", "router", "up")
 UNIQUE_ROLES = ("master", "slave", "channel")  # one of each per rig (Bus.alive)
 DISCOVERY_S = 1.0  # how long after its session opened a process looks for another one in its role
+CLAIM_LOOK_S = 0.5  # and how long at least after its own claim (Bus.claim_role), whenever it claims
 LINK_WARN_S = 3.0  # a process that connects somewhere and has no link this long after its start says so
 _RIG_RE = re.compile(r"^[A-Za-z0-9_\-]+$")
 _STAMP = struct.Struct("<q")
 _STAMP2 = struct.Struct("<qq")
+COUNTER_MAGIC = b"TLc1"
+_COUNTER = struct.Struct("<4sQQ")  # magic, publisher id, puts before this one
+_ATT1 = struct.Struct("<q4sQQ")  # send stamp + counter
+_ATT2 = struct.Struct("<qq4sQQ")  # send stamp, origin stamp + counter
+_STAMP_SIZES = (_STAMP.size, _STAMP2.size, _ATT1.size, _ATT2.size)
 TX_QUEUE_BATCHES = 16
 # Express (one message per batch) would skip batching, but an idle link sends a batch at once anyway,
 # and on a busy machine express messages fill the queue's slots and get dropped: measured, a starved
@@ -226,29 +238,42 @@ def reserve_port(port: int) -> None:
     _HANDED_OUT.add(port)
 
 
-def send_time_ns(attachment: zenoh.ZBytes | None) -> int | None:
-    """The sender's wall-clock ns from a put's attachment, or None if it has none (or a bad one)."""
+def _att_bytes(attachment: zenoh.ZBytes | bytes | None) -> bytes:
     if attachment is None:
-        return None
-    b = attachment.to_bytes()
-    if len(b) not in (_STAMP.size, _STAMP2.size):
+        return b""
+    return attachment if isinstance(attachment, bytes) else attachment.to_bytes()
+
+
+def send_time_ns(attachment: zenoh.ZBytes | bytes | None) -> int | None:
+    """The sender's wall-clock ns from a put's attachment, or None if it has none (or a bad one)."""
+    b = _att_bytes(attachment)
+    if len(b) not in _STAMP_SIZES:
         return None
     ns = int(_STAMP.unpack_from(b)[0])
     return ns if ns > 0 else None  # a stamp before 1970 is garbage (and no MCAP time)
 
 
-def origin_time_ns(attachment: zenoh.ZBytes | None) -> int | None:
+def origin_time_ns(attachment: zenoh.ZBytes | bytes | None) -> int | None:
     """For a packet the relay forwarded: when its origin (the site) sent it (the attachment's second
     stamp), or None."""
-    if attachment is None:
-        return None
-    b = attachment.to_bytes()
-    ns = int(_STAMP2.unpack(b)[1]) if len(b) == _STAMP2.size else 0
+    b = _att_bytes(attachment)
+    ns = int(_STAMP2.unpack_from(b)[1]) if len(b) in (_STAMP2.size, _ATT2.size) else 0
     return ns if ns > 0 else None
 
 
+def put_counter(attachment: zenoh.ZBytes | bytes | None) -> tuple[int, int] | None:
+    """(publisher id, puts it made before this one) from a put's attachment, or None (an older
+    sender, or an attachment that is not one of ours)."""
+    b = _att_bytes(attachment)
+    if len(b) not in (_ATT1.size, _ATT2.size):
+        return None
+    magic, pub_id, n = _COUNTER.unpack_from(b, len(b) - _COUNTER.size)
+    return (int(pub_id), int(n)) if magic == COUNTER_MAGIC else None
+
+
 class Publisher:
-    """A declared publisher that stamps each put with the sender's wall-clock time."""
+    """A declared publisher that stamps each put with the sender's wall-clock time and its counter
+    (module docstring: the attachment)."""
 
     def __init__(self, session: zenoh.Session, key: str, realtime: bool = False) -> None:
         if realtime:  # the 1 kHz data path: highest priority, drop rather than block the tick
@@ -261,14 +286,18 @@ class Publisher:
         else:
             self._pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP)
         self.key = key
+        self.pub_id = int.from_bytes(os.urandom(8), "little")
+        self._count = itertools.count()  # next() is atomic: puts from two threads never share a number
 
     def put(self, payload: bytes, origin_ns: int | None = None) -> None:
-        """Put, stamped with now; a relay passes the origin's stamp too, so every hop of a packet can be
-        timed from any subscriber (attachment: now, or (now, origin), int64 ns)."""
+        """Put, stamped with now and counted; a relay passes the origin's stamp too, so every hop of a
+        packet can be timed from any subscriber."""
+        n = next(self._count)
         if origin_ns is None:
-            self._pub.put(payload, attachment=_STAMP.pack(time.time_ns()))
+            att = _ATT1.pack(time.time_ns(), COUNTER_MAGIC, self.pub_id, n)
         else:
-            self._pub.put(payload, attachment=_STAMP2.pack(time.time_ns(), origin_ns))
+            att = _ATT2.pack(time.time_ns(), origin_ns, COUNTER_MAGIC, self.pub_id, n)
+        self._pub.put(payload, attachment=att)
 
     def put_obj(self, obj: dict[str, Any]) -> None:
         self.put(encode(obj))
@@ -519,39 +548,51 @@ class Bus:
         before declaring anything others would use (a doomed relay's queryable would not answer).
 
         Two ways to lose: a live ``alive/<role>`` token (a process that is running), or an earlier
-        claim. Each claimant answers queries on ``claim/<role>`` with ``{"start_ns", "zid"}`` from the
-        moment it looks, and the earliest (start_ns, zid) keeps the role: two processes started
-        within the same second, neither of which has a token yet, see each other's claims and agree
-        on the one to stay (a total order, also across hosts whose clocks differ)."""
+        claim. Each claimant declares a queryable on ``claim/<role>``, then takes its start_ns, and
+        from then on answers with ``{"start_ns", "zid"}``; the earliest (start_ns, zid) keeps the role
+        (a total order, also across hosts whose clocks differ). It looks until ``DISCOVERY_S`` after
+        its session opened and, whenever it began, for at least ``CLAIM_LOOK_S`` after its start, the
+        last look beginning after both: of two claimants linked to each other, the later one's last
+        look comes after the earlier one's claim was declared and had time to reach it, so it finds
+        that claim, or (the claim goes only after the token is declared, ``alive``) the token. Each look
+        asks for the claims first and the token second, for the same reason: a claim that is gone
+        means a token that is there."""
         if self._claimed or self.role not in UNIQUE_ROLES:
             return
-        mine = (time.time_ns(), str(self.session.info.zid()))
-        claim = encode({"start_ns": mine[0], "zid": mine[1]})
+        zid = str(self.session.info.zid())
         key = self.key(f"claim/{self.role}")
+        claim: list[bytes] = []  # empty until the start is taken: a query before it is not answered
 
         def answer(query: zenoh.Query) -> None:
             try:
-                query.reply(key, claim)
+                if claim:
+                    query.reply(key, claim[0])
             finally:
                 query.drop()
 
         # Answered on Zenoh's thread (a query needs no tick), and only until the token is declared.
         self._claim = self.session.declare_queryable(key, answer)
         self._owned.append(self._claim)
+        # Taken after the queryable exists: a claimant held between the two (a loaded host) would
+        # otherwise answer, after another one had looked and kept the role, with an earlier start.
+        mine = (time.time_ns(), zid)
+        claim.append(encode({"start_ns": mine[0], "zid": zid}))
         # A peer's declarations reach a new session some time after it opened (≈ 0.5 s on loopback;
-        # at once for a client of a router): look until DISCOVERY_S after the open.
+        # at once for a client of a router), another claimant's claim a while after it was declared.
+        end = max(self.opened_at + DISCOVERY_S, time.monotonic() + CLAIM_LOOK_S)
         while True:
+            last = time.monotonic() >= end
+            if any(other < mine for other in _claims(self.session, key, zid)):
+                raise UserError(
+                    f"rig {self.rig!r} already has a {self.role}: another one started at the same time and "
+                    "keeps the role; stop one of them, or use another --rig"
+                )
             if self.running(self.role, 0.25):
                 raise UserError(
                     f"rig {self.rig!r} already has a {self.role} running; stop it, or use another --rig "
                     f"(the token of a {self.role} that was just killed goes within Zenoh's lease, 10 s)"
                 )
-            if any(other < mine for other in _claims(self.session, key, mine[1])):
-                raise UserError(
-                    f"rig {self.rig!r} already has a {self.role}: another one started at the same time and "
-                    "keeps the role; stop one of them, or use another --rig"
-                )
-            if time.monotonic() >= self.opened_at + DISCOVERY_S:
+            if last:
                 break
             time.sleep(0.05)
         self._claimed = True

@@ -6,6 +6,11 @@ Times are nanoseconds: wall-clock epoch ns in the live recorder, rig-time ns in 
 
 Two writers, one file format:
 
+A log being written is locked (``fcntl.flock``, exclusive, on the open file for as long as the
+writer has it): a second writer of the same file — another recorder, ``teleop up``, the simulator —
+is refused with :class:`LogBusy` before it changes a byte (the file is opened without truncation and
+truncated only once the lock is held). :func:`log_writer_of` says who holds it.
+
 - :class:`LogWriter` writes one message at a time through mcap's ``Writer`` (≈ 10 µs a message):
   what the live recorder needs.
 - :class:`BulkWriter` (and :func:`write_bulk`, its one-batch form) writes a log in large batches
@@ -18,6 +23,8 @@ Two writers, one file format:
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 import struct
@@ -34,6 +41,8 @@ from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
 from mcap.records import (
+    Attachment,
+    AttachmentIndex,
     Channel,
     ChunkIndex,
     DataEnd,
@@ -50,11 +59,136 @@ from numpy.typing import NDArray
 
 from shared.messages import schema_bytes
 
-__all__ = ["BulkWriter", "LogWriter", "iter_json", "read_topics", "write_bulk"]
+__all__ = [
+    "BulkWriter",
+    "LogAttachment",
+    "LogBusy",
+    "LogWriter",
+    "Provenance",
+    "iter_json",
+    "log_writer_of",
+    "read_provenance",
+    "read_topics",
+    "write_bulk",
+]
 
 PROFILE = "teleop"
 LIBRARY = "teleop"
 MAGIC = b"\x89MCAP0\r\n"
+
+
+class LogBusy(OSError):
+    """The log file is being written by another writer (it holds the file's lock)."""
+
+    def __init__(self, path: Path, holder: str) -> None:
+        super().__init__(f"{path}: is being written by {holder}; refusing to write it too")
+        self.path = path
+        self.holder = holder
+
+
+def open_locked(path: str | Path) -> IO[bytes]:
+    """``path`` opened for writing, empty, and exclusively locked (``flock``) for as long as it is
+    open; :class:`LogBusy` — with the file untouched — if another writer holds it."""
+    p = Path(path)
+    fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_CLOEXEC, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = _lock_holder(os.fstat(fd)) or "another process"
+        os.close(fd)
+        raise LogBusy(p, holder) from None
+    except BaseException:
+        os.close(fd)
+        raise
+    try:
+        os.ftruncate(fd, 0)
+        return os.fdopen(fd, "wb")
+    except BaseException:
+        os.close(fd)
+        raise
+
+
+def log_writer_of(path: str | Path) -> str | None:
+    """Who writes ``path`` now (a process holding its lock: ``pid N (its command line)``, or
+    ``another process``), or None if nobody does (or it does not exist)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
+    except OSError:
+        return None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return _lock_holder(os.fstat(fd)) or "another process"
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return None
+    finally:
+        os.close(fd)
+
+
+def _lock_holder(st: os.stat_result) -> str | None:
+    """The process holding a write flock on this file, from ``/proc/locks`` (Linux), as ``pid N
+    (command line)``; None if it cannot be told."""
+    dev = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/locks").read_text().splitlines():
+            f = line.split()
+            if len(f) >= 6 and f[1] == "FLOCK" and f[3] == "WRITE" and f[5] == dev:
+                pid = f[4]
+                try:
+                    cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+                except OSError:
+                    return f"pid {pid}"
+                return f"pid {pid} ({cmd.strip()})"
+    return None
+
+
+@dataclass(frozen=True)
+class LogAttachment:
+    """An MCAP attachment: a named file carried inside the log (e.g. ``scenario.toml``)."""
+
+    name: str
+    media_type: str
+    data: bytes
+    log_time_ns: int = 0
+    create_time_ns: int = 0
+
+    def record(self) -> Attachment:
+        return Attachment(
+            create_time=self.create_time_ns,
+            log_time=self.log_time_ns,
+            name=self.name,
+            media_type=self.media_type,
+            data=self.data,
+        )
+
+
+PROVENANCE = "provenance"  # the name of the metadata record that says how a log was made
+
+
+@dataclass(frozen=True)
+class Provenance:
+    """How a log was made: the ``provenance`` metadata record (strings, as MCAP wants) and the files
+    attached to it (the resolved scenario). Written right after the header's ``teleop`` metadata by
+    either writer, or later into a live recording (:meth:`LogWriter.add_provenance`)."""
+
+    metadata: dict[str, str]
+    attachments: tuple[LogAttachment, ...] = ()
+
+
+def read_provenance(path: str | Path) -> tuple[dict[str, str], dict[str, LogAttachment]]:
+    """The ``provenance`` metadata record of a log ({} if it has none) and its attachments by name,
+    read through the summary's indexes (no chunk is decompressed)."""
+    meta: dict[str, str] = {}
+    atts: dict[str, LogAttachment] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for m in reader.iter_metadata():
+            if m.name == PROVENANCE:
+                meta = dict(m.metadata)
+        for a in reader.iter_attachments():
+            atts[a.name] = LogAttachment(a.name, a.media_type, bytes(a.data), a.log_time, a.create_time)
+    return meta, atts
 
 
 def _schema_name(topic: str) -> str:
@@ -65,10 +199,16 @@ def _schema_name(topic: str) -> str:
 class LogWriter:
     """Writes JSON messages to MCAP, registering each topic's schema on first use."""
 
-    def __init__(self, path: str | Path, chunk_size: int = 1 << 20, metadata: dict[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        chunk_size: int = 1 << 20,
+        metadata: dict[str, str] | None = None,
+        provenance: Provenance | None = None,
+    ) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._f: IO[bytes] = open_locked(self.path)  # closed in close(), which lets go of the lock
         self._w = Writer(self._f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._w.start(profile=PROFILE, library=LIBRARY)
         self._channels: dict[str, int] = {}
@@ -77,6 +217,14 @@ class LogWriter:
         if metadata:
             self._w.add_metadata("teleop", metadata)
         self._closed = False
+        if provenance is not None:
+            self.add_provenance(provenance)
+
+    def add_provenance(self, provenance: Provenance) -> None:
+        """The ``provenance`` metadata record, then its attachments, at this point of the file."""
+        self._w.add_metadata(PROVENANCE, provenance.metadata)
+        for a in provenance.attachments:
+            self._w.add_attachment(a.create_time_ns, a.log_time_ns, a.name, a.media_type, a.data)
 
     def channel(self, topic: str) -> int:
         cid = self._channels.get(topic)
@@ -97,6 +245,14 @@ class LogWriter:
         self._seq[topic] = seq + 1
         self._w.add_message(channel_id=cid, log_time=log_time_ns, data=data, publish_time=publish_time_ns, sequence=seq)
         self.count += 1
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def add_metadata(self, name: str, metadata: dict[str, str]) -> None:
+        """A Metadata record (MCAP: name and string pairs), e.g. the recorder's account at its stop."""
+        self._w.add_metadata(name, metadata)
 
     def file_stat(self) -> os.stat_result:
         """The open file's own status (``os.fstat``: which file it is, whatever its path names now)."""
@@ -229,7 +385,12 @@ class BulkWriter:
     """
 
     def __init__(
-        self, path: str | Path, topics: Sequence[str], chunk_size: int = 1 << 20, metadata: dict[str, str] | None = None
+        self,
+        path: str | Path,
+        topics: Sequence[str],
+        chunk_size: int = 1 << 20,
+        metadata: dict[str, str] | None = None,
+        provenance: Provenance | None = None,
     ) -> None:
         self.topics = list(topics)
         self.chunk_size = chunk_size
@@ -246,6 +407,7 @@ class BulkWriter:
         self._first_records = _records(*(r for pair in zip(self._schemas, self._channels, strict=True) for r in pair))
         self._chunk_indexes: list[ChunkIndex] = []
         self._metadata_indexes: list[MetadataIndex] = []
+        self._attachment_indexes: list[AttachmentIndex] = []
         self._next_seq = np.zeros(len(self.topics), dtype=np.int64)
         self._counts: dict[int, int] = {}  # channel id → messages, in order of each channel's first message
         self._t_min = self._t_max = -1
@@ -257,7 +419,7 @@ class BulkWriter:
         self._pending: tuple[_Chunk, Future[tuple[bytes, int]]] | None = None
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
-        self._f: IO[bytes] = open(p, "wb")  # noqa: SIM115 - closed in close()
+        self._f: IO[bytes] = open_locked(p)  # closed in close()
         self._pool = ThreadPoolExecutor(max_workers=1)
         self._closed = False
         self._f.write(MAGIC)
@@ -265,6 +427,28 @@ class BulkWriter:
         if metadata:
             rec = _records(Metadata(name="teleop", metadata=metadata))
             self._metadata_indexes.append(MetadataIndex(offset=self._f.tell(), length=len(rec), name="teleop"))
+            self._f.write(rec)
+        if provenance is not None:
+            self._write_provenance(provenance)
+
+    def _write_provenance(self, provenance: Provenance) -> None:
+        """As :meth:`LogWriter.add_provenance` lays it out: the metadata record, then each attachment."""
+        rec = _records(Metadata(name=PROVENANCE, metadata=provenance.metadata))
+        self._metadata_indexes.append(MetadataIndex(offset=self._f.tell(), length=len(rec), name=PROVENANCE))
+        self._f.write(rec)
+        for a in provenance.attachments:
+            rec = _records(a.record())
+            self._attachment_indexes.append(
+                AttachmentIndex(
+                    offset=self._f.tell(),
+                    length=len(rec),
+                    log_time=a.log_time_ns,
+                    create_time=a.create_time_ns,
+                    data_size=len(a.data),
+                    name=a.name,
+                    media_type=a.media_type,
+                )
+            )
             self._f.write(rec)
 
     def add(
@@ -374,14 +558,22 @@ class BulkWriter:
                 message_count=self.count,
                 schema_count=len(self._schemas),
                 channel_count=len(self._channels),
-                attachment_count=0,
+                attachment_count=len(self._attachment_indexes),
                 metadata_count=len(self._metadata_indexes),
                 chunk_count=len(self._chunk_indexes),
                 message_start_time=max(self._t_min, 0),
                 message_end_time=max(self._t_max, 0),
                 channel_message_counts=dict(self._counts),
             )
-            _write_summary(self._f, self._schemas, self._channels, stats, self._chunk_indexes, self._metadata_indexes)
+            _write_summary(
+                self._f,
+                self._schemas,
+                self._channels,
+                stats,
+                self._chunk_indexes,
+                self._metadata_indexes,
+                self._attachment_indexes,
+            )
         finally:
             self._pool.shutdown()
             self._f.close()
@@ -408,6 +600,7 @@ def write_bulk(
     payloads: Sequence[bytes],
     chunk_size: int = 1 << 20,
     metadata: dict[str, str] | None = None,
+    provenance: Provenance | None = None,
 ) -> int:
     """Write a whole log in one go; returns the number of messages.
 
@@ -419,7 +612,7 @@ def write_bulk(
     channels, statistics, chunk, attachment and metadata indexes, summary offsets) and footer.
     """
     _check_batch(len(topics), channel, log_time_ns, publish_time_ns, payloads)  # before the file is opened
-    with BulkWriter(path, topics, chunk_size=chunk_size, metadata=metadata) as w:
+    with BulkWriter(path, topics, chunk_size=chunk_size, metadata=metadata, provenance=provenance) as w:
         w.add(channel, log_time_ns, publish_time_ns, payloads)
     return w.count
 
@@ -453,6 +646,7 @@ def _write_summary(
     stats: Statistics,
     chunk_indexes: list[ChunkIndex],
     metadata_indexes: list[MetadataIndex],
+    attachment_indexes: list[AttachmentIndex] | None = None,
 ) -> None:
     """Summary section (grouped by opcode, as mcap's Writer.finish orders it), summary offsets,
     footer with the summary CRC, trailing magic."""
@@ -462,7 +656,7 @@ def _write_summary(
         (Opcode.CHANNEL, list(channels)),
         (Opcode.STATISTICS, [stats]),
         (Opcode.CHUNK_INDEX, list(chunk_indexes)),
-        (Opcode.ATTACHMENT_INDEX, []),
+        (Opcode.ATTACHMENT_INDEX, list(attachment_indexes or [])),
         (Opcode.METADATA_INDEX, list(metadata_indexes)),
     ]
     body = b""

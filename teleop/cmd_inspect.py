@@ -3,7 +3,10 @@
 Per topic: message count and rate (from MCAP log time). Per rig (``teleop/<rig>/...``, detected from
 the topic names): the run summary that ``teleop sim`` prints, recomputed from the log alone
 (:func:`shared.summary.summarize` over the states and channel/stats), the seq gaps of every wave
-topic, and the sites' timing (``late_us`` and ``rx_age_us`` percentiles from the states).
+topic, the sites' timing (``late_us`` and ``rx_age_us`` percentiles from the states), and, for each
+per-tick topic, whether it holds every tick due (``incomplete: N of M``). It also says how many
+messages on a topic do not match the contract (left out of the analysis, :mod:`teleop.logdata`)
+and what the recorder lost (its account in the log's ``recorder`` metadata).
 """
 
 from __future__ import annotations
@@ -122,6 +125,89 @@ def _rate_hz(s: Stream) -> float | None:
     return (len(s) - 1) / span if span > 0 else None
 
 
+TICK_TOPICS = {"master/state": "master", "master/wave": "master", "slave/state": "slave", "slave/wave": "slave"}
+
+
+def _mode(v: np.ndarray[Any, Any]) -> float | None:
+    """The most common finite positive value (a forged epoch or two do not move it), or None."""
+    v = v[np.isfinite(v) & (v > 0)]
+    if not v.size:
+        return None
+    vals, counts = np.unique(v, return_counts=True)
+    return float(vals[int(np.argmax(counts))])
+
+
+def completeness(log: LogData, r: RigLog) -> dict[str, dict[str, Any]]:
+    """Per tick topic (one message per tick of its site, ``TICK_TOPICS``): the ticks due and how many
+    of them the log holds. Due: from tick 0 (the recorder started before the rig's epoch, or a
+    simulator's log) or the first tick in the log, to the tick the site stopped at (its ``stopped``
+    event), else the recorder's stop (its ``recorder`` metadata: an upper bound, ``bound``), else
+    the last tick in the log. {} without a rate (epoch messages or the log's metadata)."""
+    meta, rec = log.metadata.get("teleop", {}), log.metadata.get("recorder", {})
+    ep = r.get("epoch")
+    rate = _mode(ep.num("rate_hz")) if ep is not None and ep.has("rate_hz") else None
+    epoch_ns = _mode(ep.num("epoch_ns")) if ep is not None and ep.has("epoch_ns") else None
+    rate = rate or _float(meta.get("rate_hz"))
+    epoch_ns = epoch_ns or _float(rec.get("epoch_ns"))
+    if not rate:
+        return {}
+    started = _float(meta.get("started_ns"))
+    from_zero = meta.get("source") == "teleop sim" or (
+        started is not None and epoch_ns is not None and started <= epoch_ns
+    )
+    stops: dict[str, float] = {}
+    evs = r.get("events")
+    if evs is not None and evs.has("event") and evs.has("source"):
+        t = evs.num("t")
+        for i in np.flatnonzero(evs["event"] == "stopped"):
+            src = evs["source"][i]
+            if src in ("master", "slave") and math.isfinite(t[i]):
+                stops[src] = max(stops.get(src, 0.0), float(t[i]))
+    out: dict[str, dict[str, Any]] = {}
+    for name, site in TICK_TOPICS.items():
+        s = r.get(name)
+        if s is None or not s.has("seq") or s["seq"].dtype.kind not in "iu":
+            continue
+        seq = np.unique(s["seq"].astype(np.int64))
+        start = 0 if from_zero else int(seq[0])
+        bound = False
+        if site in stops:
+            end = round(stops[site] * rate)
+        elif epoch_ns is not None and _float(rec.get("stopped_ns")) is not None:
+            end = max(int(seq[-1]) + 1, math.floor((float(rec["stopped_ns"]) - epoch_ns) * 1e-9 * rate))
+            bound = True
+        else:
+            end = int(seq[-1]) + 1
+        held = int(((seq >= start) & (seq < end)).sum())
+        out[name] = {"messages": held, "due": max(end - start, held), "bound": bound}
+    return out
+
+
+def _float(v: Any) -> float | None:
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return None
+    return f if math.isfinite(f) else None
+
+
+def recorder_account(log: LogData) -> dict[str, Any] | None:
+    """The live recorder's account at its stop (the log's ``recorder`` metadata), or None."""
+    rec = log.metadata.get("recorder")
+    if rec is None:
+        return None
+    try:
+        by_topic = json.loads(rec.get("lost_by_topic", "{}"))
+    except ValueError:
+        by_topic = {}
+    return {
+        "received": int(_float(rec.get("received")) or 0),
+        "written": int(_float(rec.get("written")) or 0),
+        "lost": int(_float(rec.get("lost")) or 0),
+        "lost_by_topic": by_topic if isinstance(by_topic, dict) else {},
+    }
+
+
 def inspect_log(log: LogData, rig: str | None = None) -> dict[str, Any]:
     """Everything ``teleop inspect`` reports, as a JSON-ready dict."""
     from teleop.logdata import STATE_TOPICS, WAVE_TOPICS
@@ -129,7 +215,8 @@ def inspect_log(log: LogData, rig: str | None = None) -> dict[str, Any]:
     rigs = log.select_rigs(rig)
     span = log.span_ns
     topics = {
-        topic: {"messages": len(s), "rate_hz": _rate_hz(s), "bad": s.bad} for topic, s in sorted(log.streams.items())
+        topic: {"messages": len(s), "rate_hz": _rate_hz(s), "bad": s.bad, "invalid": s.invalid}
+        for topic, s in sorted(log.streams.items())
     }
     out_rigs: dict[str, Any] = {}
     for r in rigs:
@@ -141,6 +228,7 @@ def inspect_log(log: LogData, rig: str | None = None) -> dict[str, Any]:
             "has_stats": r.get("channel/stats") is not None,
             "seq": seq,
             "timing": timing,
+            "completeness": completeness(log, r),
         }
     return {
         "path": str(log.path),
@@ -149,6 +237,7 @@ def inspect_log(log: LogData, rig: str | None = None) -> dict[str, Any]:
         "messages": sum(len(s) for s in log.streams.values()),
         "duration_s": (span[1] - span[0]) * 1e-9 if span else 0.0,
         "topics": topics,
+        "recorder": recorder_account(log),
         "rigs": out_rigs,
     }
 
@@ -186,6 +275,13 @@ def format_report(rep: dict[str, Any]) -> list[str]:
     for topic, t in rep["topics"].items():
         bad = f"  ({t['bad']} not JSON objects)" if t["bad"] else ""
         lines.append(f"{topic:<40} {t['messages']:>9} {_g(t['rate_hz'], '.1f'):>9}{bad}")
+    for topic, t in rep["topics"].items():
+        if t.get("invalid"):
+            lines.append(f"{t['invalid']} messages on {topic} do not match the contract, ignored")
+    acc = rep.get("recorder")
+    if acc is not None and acc["lost"]:
+        detail = ", ".join(f"{k}: {v}" for k, v in acc["lost_by_topic"].items())
+        lines.append(f"recorder        LOST {acc['lost']} messages put on the bus ({detail}); wrote {acc['written']}")
     if not rep["rigs"]:
         lines += ["", "no rig: no topic of the data contract (teleop/<rig>/...) in this log"]
     for name, r in rep["rigs"].items():
@@ -211,6 +307,10 @@ def format_report(rep: dict[str, Any]) -> list[str]:
                     f"  {topic:<18} {q['first']:>8} {q['last']:>8} {q['gaps']:>6} {q['missing']:>8} "
                     f"{q['reordered']:>9} {q['duplicates']:>5}"
                 )
+        for topic, c in r.get("completeness", {}).items():
+            if c["messages"] < c["due"]:
+                upto = "up to " if c["bound"] else ""
+                lines.append(f"  {topic:<18} incomplete: {c['messages']} of {upto}{c['due']} ticks due")
         for topic, tm in r["timing"].items():
             parts = []
             if "late_us_p50" in tm:

@@ -1,4 +1,8 @@
-"""``teleop recover BROKEN.mcap -o FIXED.mcap``: rebuild a log whose writer was killed."""
+"""``teleop recover BROKEN.mcap -o FIXED.mcap``: rebuild a log whose writer was killed.
+
+It says "complete" only when the source's summary was read intact and lists exactly the messages it
+recovered; otherwise what it cannot know (a file without footer, a truncated or corrupt record, a
+file another writer is writing now)."""
 
 from __future__ import annotations
 
@@ -26,7 +30,10 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(f"{src}: not an MCAP file")
     check_writable(dst, "-o")
     rep = recover(src, dst)  # (an OSError writing it is a UserError already)
-    state = "complete (nothing was lost)" if rep.complete else f"truncated ({rep.stopped_at})"
+    if rep.complete:
+        state = "complete (its summary lists exactly the messages recovered)"
+    else:
+        state = "not complete" + (f" ({rep.stopped_at})" if rep.stopped_at else "") + f": {rep.unknown}"
     print(f"source          {src}: {state}")
     print(f"recovered       {rep.messages} messages on {rep.channels} channels from {rep.chunks} chunks")
     print(f"written         {dst}")

@@ -8,8 +8,10 @@ process directly, so the 1 kHz data path is peer to peer and the router stays ou
 The master is started last, once the others are alive on the bus (their liveliness tokens), so the
 rig's t = 0 (announced by the master, :mod:`shared.epoch`) finds everyone ticking. With
 ``--duration`` the sites and the relay stop themselves at rig time S; Ctrl-C (SIGINT) or SIGTERM
-stops everything: sites, relay and dashboard first, then the recorder (its file is finished), then
-the router. The exit status is 0 if every child exited 0, 1 if one failed (it is named).
+stops everything: sites, relay and dashboard first, then the recorder (it writes what is still
+arriving, for at most its ``--drain-s``, then finishes its file), then the router. The exit status is
+0 if every child exited 0, 1 if one failed (it is named), 3 if the recorder lost messages (its end
+line and up's say how many, per topic). A ``--log`` another writer is writing is refused at once.
 
 Without arguments: the paper's 2 % loss demo (``paper_loss2``) until Ctrl-C, logged under ``runs/``.
 """
@@ -33,6 +35,7 @@ from teleop.cli import PARENT_ENV
 from teleop.errors import check_not_input, check_writable
 
 STOP_ORDER = (("master", "slave", "channel", "dashboard"), ("recorder",), ("router",))
+EXIT_LOST = 3  # the recorder lost messages (teleop.cmd_record.EXIT_LOST): up exits with it too
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -201,13 +204,20 @@ def run(args: argparse.Namespace) -> int:
     scen = scenario_path(args.scenario)
     s = load_scenario(scen, list(args.set))  # validate once here: a bad file is one line, exit 2
     from channel.node import check_live
+    from shared.forces import OperatorForce
 
+    OperatorForce(s.operator, s.base_dir)  # the operator's trace file, if any, as the master will read it
     check_live(s)  # and what the live relay could not keep up with, before starting anyone
     log = Path(args.log) if args.log else Path("runs") / f"{rig}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
     check_writable(log, "--log")  # before any process starts
     check_not_input(log, "--log", [scen, *s.input_files])
     dashboard = not args.no_dashboard and "dashboard" in COMMANDS
     stop = StopFlag()
+    from shared.mcaplog import log_writer_of  # (after the stop flag: a Ctrl-C during its imports is a stop)
+
+    writer = log_writer_of(log)
+    if writer is not None:  # another recorder's live file: its recording must stay whole
+        raise UserError(f"--log {log}: is being written by {writer}; choose another file")
 
     py = [sys.executable, "-m", "teleop.cli"]
     common = ["--rig", rig] + (["--zenoh-config", args.zenoh_config] if args.zenoh_config else [])
@@ -318,14 +328,45 @@ def run(args: argparse.Namespace) -> int:
     # Stopped by the user while children were still starting: a child signalled before it had set up
     # its handlers (still in its interpreter's start-up) dies of the signal; that is a stop too.
     clean = {0, None} | ({128 + signal.SIGINT, 128 + signal.SIGTERM} if stop and not started else set())
+    lost = children["recorder"].rc == EXIT_LOST  # its file is whole, but not everything put is in it
     for c in children.values():
-        if c.rc not in clean and c.role not in failed:
+        if c.rc not in clean and c.role not in failed and not (c.role == "recorder" and lost):
             failed.append(c.role)
+    loss = f"; the recorder LOST {_recorder_loss(log)}" if lost else ""
     if failed:
-        say("up", "failed: " + ", ".join(f"{r} (status {children[r].rc})" for r in failed))
+        say("up", "failed: " + ", ".join(f"{r} (status {children[r].rc})" for r in failed) + loss)
         return 1
+    if lost:
+        say("up", f"done; log {log}{loss}")
+        return EXIT_LOST
     say("up", f"done; log {log}" if log.exists() else "done; no log written (stopped before the recorder was up)")
     return 0
+
+
+def _recorder_loss(log: Path) -> str:
+    """``M messages (master/state: k, …)`` from the recorder's account in the log (its ``recorder``
+    metadata record), or what can be said without it."""
+    import json
+
+    from mcap.reader import make_reader
+
+    try:
+        with open(log, "rb") as f:
+            for m in make_reader(f).iter_metadata():
+                if m.name == "recorder":
+                    by_topic = json.loads(m.metadata.get("lost_by_topic", "{}"))
+                    silent = json.loads(m.metadata.get("silent", "{}"))
+                    detail = ", ".join(f"{t}: {k}" for t, k in by_topic.items())
+                    out = f"{m.metadata.get('lost', '?')} messages" + (f" ({detail})" if detail else "")
+                    if silent:
+                        out += "; went silent with no stopped event: " + ", ".join(
+                            f"{t} after seq {v['last_seq']} (up to {v['due_up_to']} ticks due)"
+                            for t, v in silent.items()
+                        )
+                    return out
+    except Exception:  # an unreadable log: its own problem, said by whoever reads it
+        pass
+    return "messages (see its end line above)"
 
 
 class _Abort(Exception):

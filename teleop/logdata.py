@@ -7,6 +7,12 @@ message), anything else an object array. Topics ``teleop/<rig>/<name>`` are grou
 
 Every problem reading the file (missing, not MCAP, truncated, corrupt chunk) is one
 :class:`teleop.errors.UserError`.
+
+Messages on the contract's topics that do not match it (:func:`contract_mask`: a field of the
+topic's schema of the wrong kind, a non-finite number, a vector of another length than the topic's
+usual one, or missing where most messages of the topic have it — anyone can put on an open bus) are
+kept out of the columns and counted in :attr:`Stream.invalid`, so the analysis of the real data
+does not see them. The log itself keeps them: it is evidence.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
+from shared.messages import field_kinds
 from shared.numbers import finite_float
 from teleop.errors import UserError
 
@@ -37,6 +44,7 @@ __all__ = [
     "RigLog",
     "Stream",
     "aligned_positions",
+    "contract_mask",
     "load_log",
     "split_topic",
 ]
@@ -70,6 +78,7 @@ class Stream:
     publish_time_ns: I64
     columns: dict[str, NDArray[Any]]
     bad: int = 0  # messages that were not a JSON object
+    invalid: int = 0  # JSON objects that do not match the contract, kept out of the columns (as are bad ones)
 
     def __len__(self) -> int:
         return int(self.log_time_ns.shape[0])
@@ -388,13 +397,87 @@ class _TopicColumns:
             col = _join([(n, cols.pop(k, None)) for n, cols in self.parts])
             columns[k] = col if order is None else col[order]
         self.parts = []
+        lt = lt if order is None else lt[order]
+        pt = pt if order is None else pt[order]
+        sp = split_topic(self.topic)
+        kinds = field_kinds(sp[1]) if sp is not None else {}
+        invalid = 0
+        if kinds and lt.size:
+            ok = contract_mask(kinds, columns, int(lt.size))
+            removed = int(lt.size - ok.sum())
+            invalid = max(0, removed - self.bad)  # the non-JSON ones (no field at all) go too, counted as bad
+            if removed:
+                lt, pt = lt[ok], pt[ok]
+                columns = {k: _retyped(col[ok], kinds.get(k)) for k, col in columns.items()}
         return Stream(
-            topic=self.topic,
-            log_time_ns=lt if order is None else lt[order],
-            publish_time_ns=pt if order is None else pt[order],
-            columns=columns,
-            bad=self.bad,
+            topic=self.topic, log_time_ns=lt, publish_time_ns=pt, columns=columns, bad=self.bad, invalid=invalid
         )
+
+
+def contract_mask(kinds: dict[str, str], columns: dict[str, NDArray[Any]], n: int) -> NDArray[np.bool_]:
+    """Which of a topic's ``n`` messages (as columns) match the contract's ``kinds``
+    (:func:`shared.messages.field_kinds`): every field of the schema that more than half of them
+    carry must be there, and every field that is there must be of its kind — a finite number, an
+    int, a list of finite numbers of the length most of the topic's lists have, a string. Messages
+    that are not a JSON object (``Stream.bad``, all fields missing) fail where fields are required.
+    Vectorised: a clean column costs one ``isfinite``; only object columns are looked at row by row."""
+    ok = np.ones(n, dtype=bool)
+    for name, kind in kinds.items():
+        col = columns.get(name)
+        if col is None:
+            continue
+        present = _present(col)
+        good = _of_kind(col, kind) & present
+        ok &= good if 2 * int(present.sum()) > n else (good | ~present)
+    return ok
+
+
+def _present(col: NDArray[Any]) -> NDArray[np.bool_]:
+    if col.dtype == object:
+        return np.array([v is not None for v in col], dtype=bool)
+    if col.dtype.kind == "f" and col.ndim == 1:
+        return ~np.isnan(col)  # JSON has no NaN: a NaN here stands for a missing value
+    return np.ones(col.shape[0], dtype=bool)
+
+
+def _of_kind(col: NDArray[Any], kind: str) -> NDArray[np.bool_]:
+    """Per row: the value is of the contract's ``kind`` (vectors: and of the column's usual length)."""
+    n = col.shape[0]
+    if col.dtype != object:
+        if kind == "string":
+            return np.zeros(n, dtype=bool)
+        if kind == "vector":
+            return np.isfinite(col).all(axis=1) if col.ndim == 2 else np.zeros(n, dtype=bool)
+        if col.ndim != 1:
+            return np.zeros(n, dtype=bool)
+        if kind == "integer" and col.dtype.kind == "f":
+            return np.isfinite(col) & (col == np.floor(col)) & (np.abs(col) < 2.0**63)
+        return np.isfinite(col) if col.dtype.kind == "f" else np.ones(n, dtype=bool)
+    values = col.tolist()
+    if kind == "string":
+        return np.array([type(v) is str for v in values], dtype=bool)
+    if kind == "integer":
+        return np.array([type(v) is int and -(2**63) <= v < 2**63 for v in values], dtype=bool)
+    if kind == "number":
+        return np.array([_finite_number(v) for v in values], dtype=bool)
+    lists = [type(v) is list and all(_finite_number(x) for x in v) for v in values]
+    lengths = Counter(len(v) for v, good in zip(values, lists, strict=True) if good)
+    width = lengths.most_common(1)[0][0] if lengths else -1
+    return np.array([good and len(v) == width for v, good in zip(values, lists, strict=True)], dtype=bool)
+
+
+def _finite_number(v: Any) -> bool:
+    return type(v) in (int, float) and finite_float(v) is not None
+
+
+def _retyped(col: NDArray[Any], kind: str | None) -> NDArray[Any]:
+    """A column with rows taken out, typed again as :func:`_column` would type what is left (an
+    object or float column may have been so only because of the rows that went)."""
+    if col.dtype == object:
+        return _column(col.tolist())
+    if kind == "integer" and col.dtype.kind == "f" and col.ndim == 1 and np.all(np.isfinite(col)):
+        return col.astype(np.int64)
+    return col
 
 
 def _columns(topic: str, log_time: list[int], publish_time: list[int], data: list[bytes], batch: int = 0) -> Stream:

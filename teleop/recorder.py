@@ -3,19 +3,30 @@
 Recording: one subscriber on ``teleop/<rig>/**`` with a Rust-side ring (64k samples, ~10 s of a 1 kHz
 rig; no Python runs on Zenoh's threads, so nothing contends with the writer); the main thread takes
 what it holds every 5 ms and writes it to MCAP (:class:`shared.mcaplog.LogWriter`: zstd chunks, one
-JSON Schema per topic). ``log_time`` is when the recorder took the message (wall-clock ns, within a
-few ms of its arrival), ``publish_time`` the sender's wall clock from the put's attachment
-(:mod:`shared.bus`), or ``log_time`` if it has none. Payloads that are not a JSON object are counted
-and not written (the file's channels promise JSON). The writer flushes — closes its chunk and writes it out — every
-``flush_s`` (0.5 s): a killed recorder loses at most that much, and ``recover`` gets the rest back.
+JSON Schema per topic, the file locked against a second writer). ``log_time`` is when the recorder
+took the message (wall-clock ns, within a few ms of its arrival), ``publish_time`` the sender's wall
+clock from the put's attachment (:mod:`shared.bus`), or ``log_time`` if it has none. Payloads that are
+not a JSON object are counted and not written (the file's channels promise JSON). The writer flushes
+— closes its chunk and writes it out — every ``flush_s`` (0.5 s): a killed recorder loses at most
+that much, and ``recover`` gets the rest back.
+
+Loss: every put carries its publisher's id and counter (:func:`shared.bus.put_counter`), so what a
+publisher put and the recorder never got — a ring that overflowed (Zenoh then drops the oldest,
+silently), a sender's queue that dropped — is a gap between two consecutive counters of that
+publisher, on every topic (:class:`LossCount`). At its stop the recorder writes its account (what it
+received, wrote and lost, per topic) into the log as the ``recorder`` metadata record.
 
 Recovery: an MCAP file whose writer never called ``finish()`` has no summary or footer, but every
 chunk it completed is intact. :func:`recover` streams the records (schemas, channels, messages,
 metadata) chunk by chunk, stops at the first truncated or corrupt one, and writes a new, complete file.
+It calls the source complete only when its summary was read intact and lists exactly the messages
+that were recovered.
 """
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import time
 from collections import Counter
@@ -25,16 +36,74 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
-from mcap.records import Channel, Chunk, Message, Metadata, Schema
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
-from shared.bus import send_time_ns
+from shared.bus import put_counter, send_time_ns
 from shared.epoch import parse_epoch
-from shared.mcaplog import PROFILE, LogWriter
+from shared.mcaplog import PROFILE, LogWriter, log_writer_of
 from teleop.errors import UserError, write_replacing
 
-__all__ = ["Recorder", "RecoverReport", "recover"]
+__all__ = ["LossCount", "Recorder", "RecoverReport", "recover", "short_topic"]
+
+
+def short_topic(topic: str) -> str:
+    """``teleop/<rig>/master/state`` → ``master/state`` (other names as they are)."""
+    parts = topic.split("/", 2)
+    return parts[2] if len(parts) == 3 and parts[0] == "teleop" else topic
+
+
+class LossCount:
+    """Messages put that did not arrive, from the publishers' counters: per publisher, a jump from
+    counter a to b > a + 1 is b − a − 1 lost; a counter below the last one seen is a late arrival of
+    one already counted lost (Zenoh keeps one publisher's puts in order on a link, so it is rare)."""
+
+    def __init__(self) -> None:
+        self._last: dict[int, int] = {}  # publisher id → the highest counter seen
+        self.lost: Counter[str] = Counter()  # by topic
+        self.late: Counter[str] = Counter()
+
+    def see(self, topic: str, pub_id: int, n: int) -> None:
+        last = self._last.get(pub_id)
+        if last is None or n > last:
+            if last is not None and n > last + 1:
+                self.lost[topic] += n - last - 1
+            self._last[pub_id] = n
+        elif n < last and self.lost[topic] > 0:
+            self.lost[topic] -= 1
+            self.late[topic] += 1
+
+    @property
+    def total(self) -> int:
+        return sum(self.lost.values())
+
+    def by_topic(self) -> dict[str, int]:
+        """Lost messages per short topic name, largest first (only topics that lost any)."""
+        out: Counter[str] = Counter()
+        for topic, k in self.lost.items():
+            if k:
+                out[short_topic(topic)] += k
+        return dict(out.most_common())
+
+    def text(self) -> str:
+        """``master/state: 9471, master/wave: 3``."""
+        return ", ".join(f"{t}: {k}" for t, k in self.by_topic().items())
+
+
+TICK_TOPICS = ("master/state", "master/wave", "slave/state", "slave/wave")  # one message per tick, seq = tick
+SILENT_S = 1.0  # a tick topic that said nothing this long before the stop, with the rig's clock running
+
+
+class _Seq(msgspec.Struct):
+    seq: int
+
+
+class _Event(msgspec.Struct):
+    t: float
+    source: str
+    event: str
 
 
 class Recorder:
@@ -47,24 +116,43 @@ class Recorder:
         self._next_flush = time.monotonic() + flush_s
         self.counts: Counter[str] = Counter()
         self.bad: Counter[str] = Counter()
+        self.received = 0
+        self.loss = LossCount()
+        self.newest_ns = 0  # the latest send stamp of a message taken
         self._decoder = msgspec.json.Decoder()
+        self._seq_decoder = msgspec.json.Decoder(_Seq)
+        self._event_decoder = msgspec.json.Decoder(_Event)
         self.epoch_ns: int | None = None  # the rig's, once an announcement went by (for rig time)
+        self.rate_hz: float | None = None
+        self.last_tick: dict[str, tuple[int, int]] = {}  # tick topic → (last seq, its send stamp)
+        self.stopped_t: dict[str, float] = {}  # site → rig time of its `stopped` event
+        self.silent: dict[str, tuple[int, int]] = {}  # tick topic → (last seq, ticks due after it): see tail()
 
     def pump(self, samples: Iterable[Any]) -> int:
         """Write these Zenoh samples (log_time: now, as each is taken); flush if due. Returns the
-        number written."""
+        number taken."""
         n = 0
         for sample in samples:
-            if self.write(str(sample.key_expr), time.time_ns(), sample.payload.to_bytes(), sample.attachment):
-                n += 1
+            att = sample.attachment
+            data = sample.payload.to_bytes()
+            self.write(str(sample.key_expr), time.time_ns(), data, None if att is None else att.to_bytes())
+            n += 1
         now = time.monotonic()
         if now >= self._next_flush:
             self.writer.flush()
             self._next_flush = now + self.flush_s
         return n
 
-    def write(self, topic: str, log_ns: int, data: bytes, attachment: Any) -> bool:
-        """One message; False (and counted in ``bad``) if it is not a JSON object."""
+    def write(self, topic: str, log_ns: int, data: bytes, attachment: bytes | None) -> bool:
+        """One message; False (and counted in ``bad``) if it is not a JSON object. Its publisher's
+        counter, if it has one, goes to ``loss`` either way (it arrived)."""
+        self.received += 1
+        pub_ns = send_time_ns(attachment)
+        if pub_ns is not None and pub_ns > self.newest_ns:
+            self.newest_ns = pub_ns
+        c = put_counter(attachment)
+        if c is not None:
+            self.loss.see(topic, *c)
         try:
             ok = isinstance(self._decoder.decode(data), dict)
         except (msgspec.DecodeError, RecursionError):
@@ -72,14 +160,56 @@ class Recorder:
         if not ok:
             self.bad[topic] += 1
             return False
-        if topic.endswith("/epoch"):
+        short = short_topic(topic)
+        if short in TICK_TOPICS:
+            self._tick(topic, data, pub_ns or log_ns)
+        elif short == "events":
+            self._event(data)
+        elif short == "epoch":
             ep = parse_epoch(data)
             if ep is not None:
-                self.epoch_ns = ep.epoch_ns
-        pub_ns = send_time_ns(attachment)
+                self.epoch_ns, self.rate_hz = ep.epoch_ns, ep.rate_hz
         self.writer.write(topic, data, log_ns, pub_ns if pub_ns is not None else log_ns)
         self.counts[topic] += 1
         return True
+
+    def _tick(self, topic: str, data: bytes, sent_ns: int) -> None:
+        try:
+            seq = self._seq_decoder.decode(data).seq
+        except (msgspec.DecodeError, RecursionError):
+            return
+        last = self.last_tick.get(topic)
+        if last is None or seq > last[0]:
+            self.last_tick[topic] = (seq, sent_ns)
+
+    def _event(self, data: bytes) -> None:
+        try:
+            ev = self._event_decoder.decode(data)
+        except (msgspec.DecodeError, RecursionError):
+            return
+        if ev.event == "stopped" and ev.source in ("master", "slave") and math.isfinite(ev.t):
+            self.stopped_t[ev.source] = ev.t
+
+    def tail(self, now_ns: int, silent_s: float = SILENT_S) -> None:
+        """At the stop: the ticks a site put after the last one that arrived. A site's ``stopped``
+        event gives its last tick: the ticks after the last one seen are lost, exactly (no later
+        counter shows such a gap). Without it, a tick topic that was silent for ``silent_s`` before
+        the stop while the rig's clock ran on went silent with its end unknown (``silent``: the last
+        seq and the ticks due up to now, an upper bound)."""
+        for topic, (seq, sent_ns) in self.last_tick.items():
+            site = short_topic(topic).split("/", 1)[0]
+            if site in self.stopped_t and self.rate_hz:
+                k = round(self.stopped_t[site] * self.rate_hz) - (seq + 1)
+                if k > 0:
+                    self.loss.lost[topic] += k
+            elif self.epoch_ns is not None and self.rate_hz and now_ns - sent_ns > silent_s * 1e9:
+                due = math.floor((now_ns - self.epoch_ns) * 1e-9 * self.rate_hz) - (seq + 1)
+                if due > 0:
+                    self.silent[topic] = (seq, due)
+
+    def silent_text(self) -> str:
+        """``master/state after seq 239 (up to 2527 ticks due)``, comma-separated."""
+        return ", ".join(f"{short_topic(t)} after seq {q} (up to {d} ticks due)" for t, (q, d) in self.silent.items())
 
     def rig_time(self) -> float:
         """Rig time now (s), or 0 before the first epoch announcement."""
@@ -97,8 +227,31 @@ class Recorder:
             return "moved or replaced"
         return None if (cur.st_dev, cur.st_ino) == (st.st_dev, st.st_ino) else "moved or replaced"
 
+    def account(self) -> dict[str, str]:
+        """What it received, wrote and lost (the ``recorder`` metadata record; MCAP wants strings)."""
+        out = {
+            "stopped_ns": str(time.time_ns()),
+            "received": str(self.received),
+            "written": str(sum(self.counts.values())),
+            "bad": str(sum(self.bad.values())),
+            "lost": str(self.loss.total),
+            "lost_by_topic": json.dumps(self.loss.by_topic()),
+            "silent": json.dumps(
+                {short_topic(t): {"last_seq": q, "due_up_to": d} for t, (q, d) in self.silent.items()}
+            ),
+        }
+        if self.epoch_ns is not None:
+            out["epoch_ns"] = str(self.epoch_ns)
+        return out
+
     def close(self) -> None:
-        self.writer.close()
+        """Write the account and finish the file."""
+        if self.writer.closed:
+            return
+        try:
+            self.writer.add_metadata("recorder", self.account())
+        finally:
+            self.writer.close()
 
 
 @dataclass
@@ -106,8 +259,10 @@ class RecoverReport:
     messages: int = 0
     channels: int = 0
     chunks: int = 0
-    complete: bool = False  # the source had its footer (nothing was lost)
-    stopped_at: str = ""
+    complete: bool = False  # the source's summary was read intact and lists exactly what was recovered
+    stopped_at: str = ""  # why reading stopped early (a truncated or corrupt record)
+    unknown: str = ""  # what cannot be known about the source, when it is not complete
+    writer: str | None = None  # who is writing the source now (it holds the log's lock)
     per_topic: dict[str, int] = field(default_factory=dict)
     last_log_time_ns: int = 0
 
@@ -116,7 +271,10 @@ def recover(src: str | Path, dst: str | Path) -> RecoverReport:
     """Copy every readable record of ``src`` (possibly truncated) into a complete MCAP file ``dst``.
     It is written next to ``dst`` and renamed over it when complete: an existing ``dst`` (even one that
     is ``src`` under another name, a hard link) is untouched until then, and stays so if not a single
-    message could be read from a broken ``src`` (UserError)."""
+    message could be read from a broken ``src`` (UserError), or if another writer is writing ``dst``."""
+    busy = log_writer_of(dst)
+    if busy is not None:
+        raise UserError(f"{dst}: is being written by {busy}; choose another -o")
 
     def into(part: Path) -> RecoverReport:
         rep = _recover(src, part)
@@ -125,7 +283,28 @@ def recover(src: str | Path, dst: str | Path) -> RecoverReport:
             raise UserError(f"{src}: no message could be recovered ({why}); {dst} not written")
         return rep
 
-    return write_replacing(dst, "-o", into)
+    rep = write_replacing(dst, "-o", into)
+    rep.writer = log_writer_of(src)
+    if rep.writer is not None:
+        rep.complete = False
+        rep.unknown = f"it is being written now by {rep.writer}: this is what it held so far"
+    return rep
+
+
+def _summary_check(src: str | Path, rep: RecoverReport) -> str:
+    """'' if the source's summary is intact (CRC) and its statistics list the messages recovered,
+    per channel; otherwise what cannot be known."""
+    try:
+        with open(src, "rb") as f:
+            summary = make_reader(f, validate_crcs=True).get_summary()
+    except Exception as e:  # any reader error: the summary cannot be trusted
+        return f"its summary cannot be read ({type(e).__name__}); what it held beyond the messages read is unknown"
+    if summary is None or summary.statistics is None:
+        return "it has no summary: how many messages it held is unknown"
+    listed = summary.statistics.message_count
+    if listed != rep.messages:
+        return f"its summary lists {listed} messages, {rep.messages} could be read"
+    return ""
 
 
 def _recover(src: str | Path, dst: Path) -> RecoverReport:
@@ -167,18 +346,27 @@ def _recover(src: str | Path, dst: Path) -> RecoverReport:
             elif isinstance(rec, Metadata):
                 w.add_metadata(rec.name, rec.metadata)
 
+        footer_seen = False
         try:
             for rec in reader.records:
-                if isinstance(rec, Chunk):
+                if isinstance(rec, Footer):
+                    footer_seen = True
+                elif isinstance(rec, Chunk):
                     inner = breakup_chunk(rec, validate_crc=True)  # raises on a corrupt chunk
                     rep.chunks += 1
                     for r in inner:
                         handle(r)
                 else:
                     handle(rec)
-            rep.complete = True
+            rep.complete = footer_seen
+            if not footer_seen:
+                rep.unknown = "it ends without a footer: whatever its writer wrote after that is unknown"
         except Exception as e:  # a truncated tail: mcap's EndOfFile, zstd's and struct's own errors
             rep.stopped_at = f"{type(e).__name__}: {e}".rstrip(": ")
+            rep.unknown = "it is truncated or corrupt there: what came after is unknown"
         rep.channels = len(channel_ids)
         w.finish()
+    if rep.complete:
+        rep.unknown = _summary_check(src, rep)
+        rep.complete = not rep.unknown
     return rep

@@ -64,8 +64,9 @@ def test_null_relay_forwards_as_it_came(tmp_path: Path, null: bool) -> None:
         try:
             wait_until(lambda: "started" in chan.stderr(), 90, "the relay", 0.2, [chan])
             sent = {}
-            k0 = round((time.time_ns() - epoch.epoch_ns) / 1e9 * rate) + 2
-            for k in range(k0, k0 + 200):
+            k = -1
+            while len(sent) < 200:  # each packet made at the rig clock's tick (a loaded host sleeps long)
+                k = max(k + 1, round((time.time_ns() - epoch.epoch_ns) / 1e9 * rate))
                 sent[k] = encode({"seq": k, "t": k / rate, "wave": [0.5]})
                 z.put(f"teleop/{name}/master/wave", sent[k])
                 time.sleep(1 / rate)
