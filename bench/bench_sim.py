@@ -135,7 +135,8 @@ def _describe(samples: list[float]) -> dict[str, Any]:
 
 
 def _timed_loop(sim: Any) -> list[tuple[float, float]]:
-    """Wrap sim._loop (looked up by simulate() at call time) to time the compiled loop alone."""
+    """Wrap sim._loop (looked up by simulate() at call time) to time the compiled loop alone (one
+    record per call)."""
     record: list[tuple[float, float]] = []
     inner = getattr(sim._loop, "__wrapped_by_bench__", sim._loop)
 
@@ -166,8 +167,9 @@ def measure_once(duration_s: float, tmp: Path, stream: bool, cli: bool) -> dict[
         wall = time.perf_counter() - t0
         n = s.run.n_ticks
         out[f"{key}.steps_per_s"] = n / wall
-        out[f"{key}.loop_steps_per_s"] = n / record[0][0]
-        out[f"{key}.loop_us_per_tick"] = record[0][0] / n * 1e6
+        loop_s = sum(wall_s for wall_s, _cpu_s in record)  # simulate() calls it once per slice of ticks
+        out[f"{key}.loop_steps_per_s"] = n / loop_s
+        out[f"{key}.loop_us_per_tick"] = loop_s / n * 1e6
 
     s = load_scenario(SCENARIO, base)
     path = tmp / "bench.mcap"

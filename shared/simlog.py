@@ -18,7 +18,7 @@ from __future__ import annotations
 import gc
 import heapq
 import itertools
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,9 +27,9 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
-from shared.mcaplog import BulkWriter, LogWriter
+from shared.mcaplog import BulkWriter, LogWriter, Provenance
 from shared.messages import encode, topics
-from shared.sim import SimResult
+from shared.sim import Interrupted, SimResult
 
 __all__ = ["LogBatch", "encode_log", "write_log", "write_log_stream"]
 
@@ -282,19 +282,30 @@ def write_log(
     scenario_path: str = "",
     chunk_size: int = CHUNK_SIZE,
     slice_ticks: int = SLICE_TICKS,
+    stop: Callable[[], bool] | None = None,
+    provenance: Provenance | None = None,
+    progress: Callable[[int], None] | None = None,
 ) -> int:
     """Write the log (bulk path), encoding ``slice_ticks`` ticks at a time so that the encoded log is
-    never all in memory; returns the number of messages. The file does not depend on the slices."""
+    never all in memory; returns the number of messages. The file does not depend on the slices.
+    ``stop``: polled before each slice; True ends the writing with :class:`shared.sim.Interrupted`
+    (the file is then left without its summary: the caller discards it). ``provenance``: how the run
+    was made (:class:`shared.mcaplog.Provenance`), after the header. ``progress``: called after each
+    slice with the ticks written so far."""
     if slice_ticks < 1:
         raise ValueError("slice_ticks must be at least 1")
     released = _release_order(res)
     n = len(res.t)
     names = [topics(rig)[name] for name in CHANNEL_ORDER]
-    with BulkWriter(path, names, chunk_size, _metadata(res, rig, scenario_path)) as w:
+    with BulkWriter(path, names, chunk_size, _metadata(res, rig, scenario_path), provenance) as w:
         for lo in range(0, n, slice_ticks):
+            if stop is not None and stop():
+                raise Interrupted(float(res.t[lo]), res.scenario.run.duration_s, "log")
             batch = _encode_ticks(res, rig, lo, min(lo + slice_ticks, n), released)
             w.add(batch.channel, batch.log_time_ns, batch.publish_time_ns, batch.payloads)
             del batch
+            if progress is not None:
+                progress(min(lo + slice_ticks, n))
     return w.count
 
 
@@ -388,11 +399,18 @@ def _iter_messages(res: SimResult, rig: str) -> Iterator[tuple[int, str, bytes]]
 
 
 def write_log_stream(
-    res: SimResult, path: str | Path, rig: str = "sim", scenario_path: str = "", chunk_size: int = CHUNK_SIZE
+    res: SimResult,
+    path: str | Path,
+    rig: str = "sim",
+    scenario_path: str = "",
+    chunk_size: int = CHUNK_SIZE,
+    provenance: Provenance | None = None,
 ) -> int:
     """Write the same log one message at a time through :class:`LogWriter` (mcap's own Writer),
     from one dict per message: slow, but each payload reads like the contract. Returns the count."""
-    with LogWriter(path, chunk_size=chunk_size, metadata=_metadata(res, rig, scenario_path)) as w:
+    with LogWriter(
+        path, chunk_size=chunk_size, metadata=_metadata(res, rig, scenario_path), provenance=provenance
+    ) as w:
         for name in CHANNEL_ORDER:
             w.channel(topics(rig)[name])
         # Each family is already in time order; merge them so the file is in log-time order.

@@ -21,6 +21,7 @@ from teleop.errors import UserError
 COMMANDS: dict[str, tuple[str, str]] = {
     "scenarios": ("teleop.cmd_scenarios", "list the shipped scenarios, one line each"),
     "sim": ("teleop.cmd_sim", "simulate a scenario offline (lockstep) and write its MCAP log"),
+    "sweep": ("teleop.cmd_sweep", "run a scenario over a grid or sample of its fields: metrics table and figures"),
     "certs": ("teleop.cmd_certs", "make the secure bus: a CA, certificates, passwords, access control"),
     "inspect": ("teleop.cmd_inspect", "summarise an MCAP log: topics, rates, tracking, channel energy, seq gaps"),
     "plot": ("teleop.cmd_plot", "plot an MCAP log: positions, tracking error, waves, L(t), channel energy"),
@@ -139,7 +140,10 @@ def main(argv: list[str] | None = None) -> int:
         # Ctrl-C before the command had set up its own stop handling (still importing or warming
         # up: nothing was opened yet, or its ``finally`` blocks ran): a rig process stopped, as asked.
         command = args.command if args is not None else (sys.argv[1:2] or [""])[0]
-        return 0 if command in RUNNING_COMMANDS else 130
+        if command in RUNNING_COMMANDS:
+            return 0
+        print(f"teleop {command}: interrupted (SIGINT)", file=sys.stderr)
+        return 130
     return rc
 
 

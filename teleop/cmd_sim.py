@@ -1,25 +1,45 @@
-"""``teleop sim SCENARIO --log OUT.mcap``."""
+"""``teleop sim SCENARIO --log OUT.mcap`` (or ``teleop sim --from-log LOG``: the scenario a log
+records, re-run)."""
 
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import time
 from pathlib import Path
+from types import FrameType
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from shared.config import Scenario
+    from shared.mcaplog import Provenance
+    from shared.sim import Interrupted
+    from teleop.progress import Task
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from teleop.rig_args import add_scenario_arguments
-
-    add_scenario_arguments(p)
+    p.add_argument("scenario", nargs="?", help="scenario TOML file, or the name of a shipped one (e.g. paper_loss2)")
+    p.add_argument(
+        "--from-log",
+        metavar="LOG",
+        help="instead of SCENARIO: the resolved scenario a log carries (its scenario.toml, a sim or a live "
+        "log), re-run exactly (a sim log: also its receiver rules and rig name); --set still applies on top",
+    )
+    p.add_argument(
+        "--set",
+        metavar="KEY=VALUE",
+        action="append",
+        default=[],
+        help="override a scenario field, e.g. --set channel.loss.rate=0.05 (repeatable)",
+    )
     p.add_argument("--log", metavar="OUT.mcap", help="write every topic of every tick to this MCAP file")
     p.add_argument("--duration", type=float, metavar="S", help="override run.duration_s")
-    p.add_argument("--rig", default="sim", help="rig name used in the log's topics (default: sim)")
+    p.add_argument("--rig", help="rig name used in the log's topics (default: sim, or the --from-log log's)")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr (shown only on a terminal)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument(
         "--live-rules",
@@ -36,30 +56,98 @@ def overrides(args: argparse.Namespace) -> list[str]:
     return sets
 
 
+class StopRequest:
+    """SIGINT or SIGTERM during ``teleop sim``: the signal is noted and nothing is raised; the run
+    polls this between slices of the simulation and of the log (:func:`shared.sim.simulate`'s and
+    :func:`shared.simlog.write_log`'s ``stop``) and ends there. No KeyboardInterrupt: numba runs
+    Python code (it unpickles the array types) when a compiled function hands arrays back, and does
+    not check it for an error, so an exception that a signal handler raised there crashed the process
+    (SIGSEGV). A second signal changes nothing (the stop comes within one slice); a signal that was
+    ignored when the process started (``nohup``, a background job) stays ignored."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.signum = 0
+        self._old: dict[int, Any] = {}
+        for sig in self.SIGNALS:
+            if signal.getsignal(sig) is not signal.SIG_IGN:
+                self._old[sig] = signal.signal(sig, self._handler)
+
+    def _handler(self, signum: int, frame: FrameType | None) -> None:
+        if not self.signum:
+            self.signum = signum
+
+    def __call__(self) -> bool:
+        return self.signum != 0
+
+    def restore(self) -> None:
+        """Put back the handlers there were before."""
+        for sig, old in self._old.items():
+            signal.signal(sig, old if old is not None else signal.SIG_DFL)
+
+
 def run(args: argparse.Namespace) -> int:
+    stop = StopRequest()  # first: a Ctrl-C while the modules below load is seen by the first poll
+    try:
+        return _run(args, stop)
+    finally:
+        stop.restore()
+
+
+def _run(args: argparse.Namespace, stop: StopRequest) -> int:
     from shared.bus import check_rig
-    from shared.config import load_scenario
-    from shared.sim import simulate
+    from shared.mcaplog import log_writer_of
+    from shared.sim import Interrupted, simulate
     from shared.simlog import write_log
     from shared.summary import summarize_sim
-    from teleop.errors import check_not_input, check_writable, write_replacing
-    from teleop.scenarios import path as scenario_path
+    from teleop.errors import UserError, check_not_input, check_writable, write_replacing
+    from teleop.progress import Progress
 
-    src = scenario_path(args.scenario)
-    s = load_scenario(src, overrides(args))
+    s, src, prov = _scenario(args)
     check_rig(args.rig)
     check_memory(s, bool(args.log))
+    log_existed = False
     if args.log:
         check_writable(args.log, "--log")  # before the run, not after it
         check_not_input(args.log, "--log", [src, *s.input_files])
+        writer = log_writer_of(args.log)  # a live recording there would be replaced under its writer
+        if writer is not None:
+            raise UserError(f"--log {args.log}: is being written by {writer}; choose another file")
+        log_existed = Path(args.log).exists()
     t0 = time.perf_counter()
-    res = simulate(s, live_rules=args.live_rules)
-    t_sim = time.perf_counter() - t0
     n_msgs = 0
-    if args.log:
-        n_msgs = write_replacing(
-            args.log, "--log", lambda part: write_log(res, part, rig=args.rig, scenario_path=str(args.scenario))
-        )
+    try:
+        with Progress(args.quiet) as progress:
+            bar = progress.task(_first_run_label(), s.run.n_ticks)
+            res = simulate(s, live_rules=args.live_rules, stop=stop, progress=lambda k: _advanced(bar, k))
+            bar.done()
+            t_sim = time.perf_counter() - t0
+            if args.log:
+                pv = prov(res.live_rules)
+                bar = progress.task(f"writing {args.log}", s.run.n_ticks)
+                # Into a hidden file beside it, renamed at the end: an interrupted log is never created.
+                n_msgs = write_replacing(
+                    args.log,
+                    "--log",
+                    lambda part: write_log(
+                        res,
+                        part,
+                        rig=args.rig,
+                        scenario_path=args.scenario,
+                        stop=stop,
+                        provenance=pv,
+                        progress=bar.update,
+                    ),
+                )
+                bar.done()
+    except Interrupted as e:
+        print(f"teleop sim: {_interrupted(e, stop.signum, args.log, log_existed)}", file=sys.stderr)
+        return 128 + stop.signum
+    if stop():  # after the last poll: the run and its log are whole, but a stop was asked for
+        done = f"; the log {args.log} is complete" if args.log else ""
+        print(f"teleop sim: interrupted ({signal.Signals(stop.signum).name}) after the run{done}", file=sys.stderr)
+        return 128 + stop.signum
     wall = time.perf_counter() - t0
     summ = summarize_sim(res)
     if args.json:
@@ -83,6 +171,63 @@ def run(args: argparse.Namespace) -> int:
     if args.log:
         print(f"log             {args.log}  ({n_msgs} messages)")
     return _diverged(summ)
+
+
+def _scenario(args: argparse.Namespace) -> tuple[Scenario, Path, Callable[[bool], Provenance]]:
+    """The scenario to run (from SCENARIO or ``--from-log``, with ``--set``), the file it came from,
+    and its provenance for the log (given the receiver rules). Sets ``args.scenario`` (the name the
+    log records) and ``args.rig`` and, from a sim log, ``args.live_rules``."""
+    from shared.config import load_scenario, loads_scenario
+    from teleop import provenance
+    from teleop.errors import UserError
+    from teleop.scenarios import path as scenario_path
+
+    sets = overrides(args)
+    if args.from_log is not None:
+        if args.scenario is not None:
+            raise UserError(f"give SCENARIO or --from-log, not both ({args.scenario}, --from-log {args.from_log})")
+        ls = provenance.log_scenario(args.from_log)
+        s = loads_scenario(ls.toml, sets, base_dir=str(ls.path.resolve().parent), what=f"{ls.path}: scenario.toml")
+        from_sim = ls.fields.get("source") == "teleop sim"
+        if args.rig is None and from_sim and ls.fields.get("rig"):
+            args.rig = ls.fields["rig"]
+        if from_sim and ls.fields.get("receiver_rules") == "live":
+            args.live_rules = True
+        args.scenario = ls.fields.get("scenario") or str(ls.path)
+        src, name, extra = ls.path, args.scenario, {"from_log": str(ls.path)}
+    elif args.scenario is None:
+        raise UserError("give a SCENARIO (a file or a shipped name, see teleop scenarios) or --from-log LOG")
+    else:
+        src = scenario_path(args.scenario)
+        s = load_scenario(src, sets)
+        name, extra = args.scenario, {}
+    if args.rig is None:
+        args.rig = "sim"
+
+    def prov(live_rules: bool) -> Provenance:
+        rules = {"rig": args.rig, "receiver_rules": "live" if live_rules else "lockstep"}
+        return provenance.build(s, "teleop sim", name, sets, rules | extra)
+
+    return s, src, prov
+
+
+def _first_run_label() -> str:
+    """The simulation bar's label: numba compiles the loop on the first run (a cache under
+    ``__pycache__`` after that), which takes a while with the bar at 0."""
+    return "simulating (compiling on the first run)"
+
+
+def _advanced(bar: Task, ticks: int) -> None:
+    bar.update(ticks, description="simulating" if ticks else None)
+
+
+def _interrupted(e: Interrupted, signum: int, log: str | None, log_existed: bool) -> str:
+    """The one line of an interrupted run: where it was, and what became of the log."""
+    where = "while writing the log, at" if e.what == "log" else "at"
+    head = f"interrupted ({signal.Signals(signum).name}) {where} t = {e.t_s:.3f} s of {e.duration_s:g} s"
+    if not log:
+        return f"{head} (no --log)"
+    return f"{head}; no log written, {log} {'left as it was' if log_existed else 'not created'}"
 
 
 # Peak memory of ``teleop sim`` (measured: paper_loss2, 1 joint, 100 s vs 600 s): the arrays, ≈ 0.4 kB
