@@ -4,6 +4,9 @@ contract's two input topics (``channel/set``, ``operator``).
 One thread does all the work at ``scene_hz`` (30 Hz): drain the subscriptions (:class:`RigView`),
 move the scene, add one chart sample; every few frames it re-sends the charts and the status panel.
 GUI callbacks run on viser's thread pool and only publish. Nothing here runs inside a control loop.
+
+With ``--operator-hash`` the controls are per browser connection and locked until it gives the
+operator's password (dashboard/access.py); without it, one set of controls serves every page.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from dashboard.access import OperatorAccess
 from dashboard.bus_view import RigView, SiteView
 from dashboard.charts import Charts
 from dashboard.controls import Controls
@@ -42,6 +46,7 @@ class Dashboard:
         status_hz: float = 2.0,
         window_s: float = 15.0,
         link: LinkWatch | None = None,
+        operator_hash: str | None = None,
     ) -> None:
         self.server = server
         self.view = view
@@ -59,8 +64,18 @@ class Dashboard:
         gui.main_panel.dock_right()
         gui.main_panel.set_width(350)
         self.status_md = gui.add_markdown("**waiting for rig …**")
-        self.controls = Controls(server, view.publish, view.info.n_task)
-        self.scene = RigScene(server, self.controls.hand)
+        self.controls: Controls | OperatorAccess
+        if operator_hash is None:
+            self.controls = Controls(server, view.publish, view.info.n_task, view.info.limits)
+        else:
+            self.controls = OperatorAccess(
+                server,
+                view.publish,
+                operator_hash,
+                lambda owner, publish: Controls(owner, publish, view.info.n_task, view.info.limits),
+                view.info.n_task,
+            )
+        self.scene = RigScene(server, self._hand)
         server.on_client_disconnect(self._on_disconnect)
         self.charts_panel = gui.add_panel()
         self.charts_panel.dock_left()
@@ -69,10 +84,17 @@ class Dashboard:
         self.charts: Charts | None = None
         self._built_for: RigInfo | None = None
 
+    def _hand(self, phase: str, target: list[float], client: Any) -> bool | None:
+        if isinstance(self.controls, OperatorAccess):
+            return self.controls.hand(phase, target, client)
+        self.controls.hand(phase, target)
+        return None
+
     def _on_disconnect(self, _client: Any) -> None:
         if self.scene.hand_dragging:
             self.scene.hand_dragging = False
-            self.controls.release_hand()
+            if isinstance(self.controls, Controls):
+                self.controls.release_hand()  # OperatorAccess lets go of the one it closes itself
 
     def _rebuild(self) -> None:
         info = self.view.info
@@ -277,6 +299,35 @@ def check_host(host: str) -> None:
     raise UserError(f"--host {host}: not an address of this machine ({why})")
 
 
+def read_operator_hash(path: str) -> str:
+    """The operator password's hash from ``path`` (``operator.hash`` of ``teleop certs``); UserError
+    naming the file if it cannot be read or is not such a hash."""
+    from teleop.errors import UserError
+    from teleop.security import check_password_hash
+
+    try:
+        with open(path, encoding="utf-8") as f:
+            text = f.read(4096).strip()
+    except (OSError, UnicodeDecodeError) as e:
+        raise UserError(f"--operator-hash {path}: cannot read it ({getattr(e, 'strerror', None) or e})") from None
+    try:
+        check_password_hash(text)
+    except ValueError as e:
+        raise UserError(f"--operator-hash {path}: {e}") from None
+    return text
+
+
+def _loopback(host: str) -> bool:
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
 def run(args: argparse.Namespace) -> int:
     import viser
 
@@ -290,6 +341,7 @@ def run(args: argparse.Namespace) -> int:
         info = RigInfo.from_scenario(load_scenario(scenario_path(args.scenario), list(args.set)))
 
     check_host(args.host)  # viser retries a bad address for ever, deaf to --duration and SIGTERM
+    operator_hash = read_operator_hash(args.operator_hash) if getattr(args, "operator_hash", None) else None
     stop = StopFlag()
     session, link = open_watched(args, "dashboard")
     server = None
@@ -300,7 +352,18 @@ def run(args: argparse.Namespace) -> int:
         port = server.get_port()
         note = "" if port == args.port else f" (port {args.port} was taken)"
         print(f"teleop dashboard: rig {args.rig!r} at http://{args.host}:{port}{note}", flush=True)
-        dash = Dashboard(server, view, scene_hz=args.rate_hz, chart_hz=args.chart_hz, link=link)
+        if operator_hash is not None:
+            print("teleop dashboard: the page's controls need the operator password (viewing is open)", flush=True)
+        elif not _loopback(args.host):
+            print(
+                f"teleop dashboard: the page's controls are open to anyone who reaches {args.host}:{port} "
+                "(--operator-hash FILE locks them; docs/deploy.md)",
+                file=sys.stderr,
+                flush=True,
+            )
+        dash = Dashboard(
+            server, view, scene_hz=args.rate_hz, chart_hz=args.chart_hz, link=link, operator_hash=operator_hash
+        )
         period = 1.0 / args.rate_hz
         deadline = time.monotonic()
         t_end = None if args.duration is None else deadline + args.duration

@@ -106,9 +106,11 @@ def _seg(*pts: tuple[float, float, float]) -> NDArray[np.float32]:
 class RigScene:
     """Builds the scene for one :class:`RigInfo` and updates it once per frame."""
 
-    def __init__(self, server: Any, on_hand: Callable[[str, list[float]], None]) -> None:
+    def __init__(self, server: Any, on_hand: Callable[[str, list[float], Any], bool | None]) -> None:
         self.server = server
-        self.on_hand = on_hand  # (phase start|update|end, task target) from the gizmo
+        # (phase start|update|end, task target, the viser client that drags) from the gizmo;
+        # False: refused (a locked page, dashboard/access.py), and the gizmo goes back to the master
+        self.on_hand = on_hand
         self.info: RigInfo | None = None
         self.h: dict[str, Any] = {}
         self.root: Any = None
@@ -336,7 +338,9 @@ class RigScene:
         if phase == "start":
             self.hand_dragging = True
         target = self._hand_target(event.target.position)
-        self.on_hand(phase, target)
+        if self.on_hand(phase, target, event.client) is False:
+            self.hand_dragging = False
+            return
         if phase == "end":
             self.hand_dragging = False
 

@@ -4,7 +4,9 @@ Writes into DIR (default ``certs/``, git-ignored): a CA (``ca.pem``, ``ca.key``)
 certificate for ``--server-name`` (``router.pem``, ``router.key``), one client certificate, key and
 password per component (``<role>.pem``, ``<role>.key``), the router's password dictionary
 (``passwords.txt``), the router's config (``router.json5``: TLS listen endpoint, mutual TLS, user/password,
-access control) and one config per component (``<role>.json5``) for ``--zenoh-config``.
+access control), one config per component (``<role>.json5``) for ``--zenoh-config``, and the operator's
+password for the dashboard's controls (``operator-password.txt``) with its hash (``operator.hash``, for
+``teleop dashboard --operator-hash``).
 """
 
 from __future__ import annotations
@@ -84,8 +86,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"  router      teleop router --zenoh-config {seen(b.router_config)}   (or zenohd -c)")
     port = (args.listen or ("tls/0.0.0.0:7447",))[0].rpartition(":")[2]
     for role, path in b.client_configs.items():
+        page = f" --operator-hash {seen(b.operator_hash)}" if role == "dashboard" else ""
         print(
             f"  {role:<11} teleop {'record' if role == 'recorder' else role} --mode client "
-            f"--connect tls/<router>:{port} --zenoh-config {seen(path)}"
+            f"--connect tls/<router>:{port} --zenoh-config {seen(path)}{page}"
         )
+    print(f"  the dashboard's controls unlock with the password in {b.operator_password}")
     return 0

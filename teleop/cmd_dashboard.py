@@ -1,4 +1,5 @@
-"""``teleop dashboard [--rig NAME] [--port 8080] [--host 127.0.0.1]``: the live Viser dashboard."""
+"""``teleop dashboard [--rig NAME] [--port 8080] [--host 127.0.0.1] [--operator-hash FILE]``: the live
+Viser dashboard (its controls locked behind the operator password with ``--operator-hash``)."""
 
 from __future__ import annotations
 
@@ -35,6 +36,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=2.0,
         help="chart refresh rate (default: 2; each refresh re-sends the 15 s window, and browsers without a "
         "GPU spend most of their time on it)",
+    )
+    p.add_argument(
+        "--operator-hash",
+        metavar="FILE",
+        help="lock the page's controls behind the operator password whose hash FILE holds (operator.hash "
+        "of `teleop certs`; the password is in operator-password.txt); viewing stays open",
     )
     p.add_argument("--duration", type=POSITIVE, metavar="S", help="exit after this many seconds (for benchmarks)")
     add_zenoh_arguments(p)

@@ -2,28 +2,39 @@
 
 Who may do what on ``teleop/<rig>/...`` (deny by default; the router enforces it):
 
-| role | may publish (``channel`` is the relay) |
-|---|---|
-| ``master`` | ``master/wave``, ``master/state``, ``epoch`` (and answers ``epoch`` queries), ``events`` |
-| ``slave`` | ``slave/wave``, ``slave/state``, ``events`` (and answers ``epoch`` queries) |
-| `channel` | `channel/to_slave`, `channel/to_master`, `channel/stats`, `channel/settings`, `events` (+ epoch) |
-| ``dashboard`` | ``channel/set``, ``operator`` |
-| ``recorder`` | nothing |
+| role | may publish (``channel`` is the relay) | answers queries on | may query |
+|---|---|---|---|
+| ``master`` | ``master/wave``, ``master/state``, ``epoch``, ``events`` | ``epoch`` | |
+| ``slave`` | ``slave/wave``, ``slave/state``, ``events`` | ``epoch`` | |
+| ``channel`` | ``channel/to_slave``, ``channel/to_master``, ``channel/stats``, | ``epoch``, | |
+| | ``channel/settings``, ``events`` | ``channel/set`` | |
+| ``dashboard`` | ``channel/set``, ``operator`` | | ``channel/set`` |
+| ``recorder`` | ``recorder/status``, ``events`` | | |
 
 The slave and the relay answer ``epoch`` queries too (shared/epoch.py: followers serve the epoch, so
-a restarted master rejoins the running rig); only the master puts it. Every role may subscribe to
+a restarted master rejoins the running rig); only the master puts it. ``channel/set`` is a put or a
+query whose reply is the relay's resulting settings (docs/live.md). Every role may subscribe to
 ``teleop/<rig>/**``, query ``teleop/<rig>/epoch``, declare its own liveliness token
-``teleop/<rig>/alive/<role>`` and watch the others'. A component is identified by *both* its user name
-(zenoh ``usrpwd``) and the common name of its client certificate (mutual TLS): a stolen password
-without the key, or a key without the password, is refused.
+``teleop/<rig>/alive/<role>`` and watch the others'; the master, the slave and the relay also ask and
+answer on their own ``claim/<role>`` (shared/bus.py ``Bus.claim_role``: two started at once agree on
+one). A component is identified by *both* its user name (zenoh ``usrpwd``) and the common name of its
+client certificate (mutual TLS): a stolen password without the key, or a key without the password, is
+refused.
 
-Pure data in, pure data out: the functions here build dictionaries (zenoh JSON5 configs) and PEM bytes;
-``write_bundle`` is the only one that touches the file system.
+The dashboard's page is not on the bus: its controls need the operator's password, which the bundle
+holds in ``operator-password.txt`` (for the person) and, as a salted scrypt hash, in ``operator.hash``
+(for ``teleop dashboard --operator-hash``; dashboard/access.py checks it).
+
+Pure data in, pure data out: the functions here build dictionaries (zenoh JSON5 configs), PEM bytes and
+password hashes; ``write_bundle`` is the only one that touches the file system.
 """
 
 from __future__ import annotations
 
+import base64
 import datetime as dt
+import hashlib
+import hmac
 import ipaddress
 import json
 import secrets
@@ -37,7 +48,10 @@ __all__ = [
     "Bundle",
     "Rights",
     "access_control",
+    "check_password",
+    "check_password_hash",
     "client_config",
+    "hash_password",
     "rights",
     "router_config",
     "write_bundle",
@@ -54,19 +68,22 @@ class Rights:
     """What one role may do on the bus; key expressions are relative to ``teleop/<rig>/``."""
 
     publish: tuple[str, ...]
-    queryable: tuple[str, ...] = ()
+    queryable: tuple[str, ...] = ()  # keys it answers queries on
+    ask: tuple[str, ...] = ()  # keys it may query (besides ``epoch``, which every role may)
+    claim: bool = False  # one per rig: asks and answers on ``claim/<role>`` (shared/bus.py)
 
 
 def rights(role: str) -> Rights:
-    """The publishing rights of one role (the table in the module docstring)."""
+    """The rights of one role (the table in the module docstring)."""
     table = {
-        "master": Rights(("master/wave", "master/state", "epoch", "events"), queryable=("epoch",)),
-        "slave": Rights(("slave/wave", "slave/state", "events"), queryable=("epoch",)),
+        "master": Rights(("master/wave", "master/state", "epoch", "events"), queryable=("epoch",), claim=True),
+        "slave": Rights(("slave/wave", "slave/state", "events"), queryable=("epoch",), claim=True),
         "channel": Rights(
             ("channel/to_slave", "channel/to_master", "channel/stats", "channel/settings", "events"),
-            queryable=("epoch",),
+            queryable=("epoch", "channel/set"),
+            claim=True,
         ),
-        "dashboard": Rights(("channel/set", "operator")),
+        "dashboard": Rights(("channel/set", "operator"), ask=("channel/set",)),
         "recorder": Rights(("recorder/status", "events")),  # its 1 Hz status; "bad payloads" events
     }
     if role not in table:
@@ -92,8 +109,10 @@ def access_control(rigs: Sequence[str] = ("demo",), roles: Sequence[str] = ROLES
     and egress ``put``. A publisher must also hear of the subscribers (egress ``declare_subscriber``),
     or zenoh's writer-side filtering drops its puts before they leave; a subscription to
     ``teleop/<rig>/**`` (the recorder's) only matches a rule on that same key expression, not one on a
-    key inside it, so every role hears of every subscription in the rig. Everything not allowed here
-    (including the admin space ``@/**``) is dropped.
+    key inside it, so every role hears of every subscription in the rig. Queries mirror this: the
+    asker needs ingress ``query`` and egress ``reply`` (and egress ``declare_queryable``, to hear of the
+    queryable); the one that answers needs ingress ``declare_queryable`` and ``reply`` and egress
+    ``query``. Everything not allowed here (including the admin space ``@/**``) is dropped.
     """
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
@@ -120,11 +139,18 @@ def access_control(rigs: Sequence[str] = ("demo",), roles: Sequence[str] = ROLES
             keys = [f"teleop/{rig}/{k}" for rig in rigs for k in r.publish]
             rules.append(_rule(f"{role}-publish", "ingress", list(_PUT), keys))
             ids.append(f"{role}-publish")
-        if r.queryable:
-            keys = [f"teleop/{rig}/{k}" for rig in rigs for k in r.queryable]
+        serve = [*r.queryable, *([f"claim/{role}"] if r.claim else [])]
+        ask = [*r.ask, *([f"claim/{role}"] if r.claim else [])]
+        if serve:
+            keys = [f"teleop/{rig}/{k}" for rig in rigs for k in serve]
             rules.append(_rule(f"{role}-serve-in", "ingress", ["declare_queryable", "reply"], keys))
             rules.append(_rule(f"{role}-serve-out", "egress", ["query"], keys))
             ids += [f"{role}-serve-in", f"{role}-serve-out"]
+        if ask:
+            keys = [f"teleop/{rig}/{k}" for rig in rigs for k in ask]
+            rules.append(_rule(f"{role}-ask-in", "ingress", ["query"], keys))
+            rules.append(_rule(f"{role}-ask-out", "egress", ["reply", "declare_queryable"], keys))
+            ids += [f"{role}-ask-in", f"{role}-ask-out"]
         subjects.append({"id": role, "usernames": [role], "cert_common_names": [role]})
         policies.append({"id": role, "rules": ids, "subjects": [role]})
     return {
@@ -187,6 +213,62 @@ def client_config(role: str, password: str, secrets_dir: str) -> dict[str, Any]:
     }
 
 
+# --- the operator's password (the dashboard's controls) ----------------------------------------
+
+# scrypt (RFC 7914) at N = 2^14, r = 8: 16 MiB and ~50 ms per check here, so a stolen hash file is
+# slow to attack, and a check is cheap enough for a person who types the password once.
+SCRYPT_N, SCRYPT_R, SCRYPT_P = 2**14, 8, 1
+
+
+def _b64(data: bytes) -> str:
+    return base64.urlsafe_b64encode(data).decode().rstrip("=")
+
+
+def _unb64(text: str) -> bytes:
+    return base64.urlsafe_b64decode(text + "=" * (-len(text) % 4))
+
+
+def _scrypt(password: str, salt: bytes, n: int, r: int, p: int) -> bytes:
+    return hashlib.scrypt(password.encode(), salt=salt, n=n, r=r, p=p, maxmem=256 * n * r + (1 << 20), dklen=32)
+
+
+def hash_password(password: str, salt: bytes | None = None) -> str:
+    """``scrypt$N$r$p$salt$key`` (salt and key in unpadded URL-safe base64), the form ``check_password``
+    reads; a random 16-byte salt unless one is given."""
+    salt = secrets.token_bytes(16) if salt is None else salt
+    key = _scrypt(password, salt, SCRYPT_N, SCRYPT_R, SCRYPT_P)
+    return f"scrypt${SCRYPT_N}${SCRYPT_R}${SCRYPT_P}${_b64(salt)}${_b64(key)}"
+
+
+def _parse_hash(encoded: str) -> tuple[int, int, int, bytes, bytes]:
+    parts = encoded.strip().split("$")
+    if len(parts) != 6 or parts[0] != "scrypt":
+        raise ValueError("not a password hash of `teleop certs` (scrypt$N$r$p$salt$key)")
+    try:
+        n, r, p = (int(x) for x in parts[1:4])
+        salt, key = _unb64(parts[4]), _unb64(parts[5])
+    except ValueError as e:
+        raise ValueError(f"not a password hash of `teleop certs` ({e})") from None
+    # bounds that keep one check below ~1 GiB and a few seconds, whatever the file says
+    if not (n >= 2 and n & (n - 1) == 0 and n <= 2**20 and 1 <= r <= 32 and 1 <= p <= 16 and n * r <= 2**22):
+        raise ValueError(f"scrypt parameters N={n}, r={r}, p={p} are out of range")
+    if len(salt) < 8 or len(key) != 32:
+        raise ValueError("salt or key of the wrong length")
+    return n, r, p, salt, key
+
+
+def check_password_hash(encoded: str) -> None:
+    """ValueError, naming what is wrong, unless ``encoded`` is a hash ``check_password`` can use."""
+    _parse_hash(encoded)
+
+
+def check_password(password: str, encoded: str) -> bool:
+    """Whether ``password`` is the one ``encoded`` (from ``hash_password``) was made from. The keys are
+    compared in constant time (``hmac.compare_digest``). ValueError if ``encoded`` is malformed."""
+    n, r, p, salt, key = _parse_hash(encoded)
+    return hmac.compare_digest(_scrypt(password, salt, n, r, p), key)
+
+
 # --- certificates (the `cryptography` package) -------------------------------------------------
 
 
@@ -215,6 +297,11 @@ def _cert(
     server_names: Sequence[str] = (),
     client: bool = False,
 ) -> Any:
+    """A certificate for ``key`` signed by ``issuer_key``, with the extensions RFC 5280 asks for (what
+    ``openssl verify -x509_strict`` checks): a Subject Key Identifier on every certificate; on the CA
+    (self-signed) BasicConstraints CA:TRUE (critical) and KeyUsage keyCertSign, cRLSign; on a leaf
+    CA:FALSE, the issuer's Authority Key Identifier, KeyUsage digitalSignature (ECDSA keys: TLS signs
+    with them, the key exchange is ephemeral) and ExtendedKeyUsage serverAuth or clientAuth."""
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes
     from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
@@ -229,23 +316,26 @@ def _cert(
         .not_valid_before(now - dt.timedelta(minutes=5))
         .not_valid_after(now + dt.timedelta(days=days))
         .add_extension(x509.BasicConstraints(ca=ca, path_length=0 if ca else None), critical=True)
-    )
-    if ca:
-        b = b.add_extension(
+        .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
+        .add_extension(
             x509.KeyUsage(
                 digital_signature=True,
                 content_commitment=False,
                 key_encipherment=False,
                 data_encipherment=False,
                 key_agreement=False,
-                key_cert_sign=True,
-                crl_sign=True,
+                key_cert_sign=ca,
+                crl_sign=ca,
                 encipher_only=False,
                 decipher_only=False,
             ),
             critical=True,
         )
-    else:
+    )
+    if not ca:
+        b = b.add_extension(
+            x509.AuthorityKeyIdentifier.from_issuer_public_key(issuer_key.public_key()), critical=False
+        )
         usages = [ExtendedKeyUsageOID.CLIENT_AUTH] if client else [ExtendedKeyUsageOID.SERVER_AUTH]
         b = b.add_extension(x509.ExtendedKeyUsage(usages), critical=False)
     if server_names:
@@ -272,6 +362,8 @@ class Bundle:
     out_dir: Path
     router_config: Path
     client_configs: dict[str, Path]
+    operator_password: Path  # the page's password, for the person at the controls
+    operator_hash: Path  # its scrypt hash, for ``teleop dashboard --operator-hash``
 
 
 def _write(path: Path, data: bytes, mode: int = 0o600) -> None:
@@ -290,7 +382,8 @@ def write_bundle(
     roles: Sequence[str] = ROLES,
 ) -> Bundle:
     """Generate a CA, the router's server certificate (for ``server_names``), one client certificate
-    and password per role, the router's password dictionary, and the zenoh config files.
+    and password per role, the router's password dictionary, the zenoh config files, and the
+    operator's password for the dashboard's controls with its hash.
 
     ``mount`` is where the processes will see ``out_dir`` (``/run/secrets`` in the containers);
     by default the absolute path of ``out_dir``. Private keys and passwords are written 0600, and the
@@ -321,4 +414,7 @@ def write_bundle(
     _write(out / "passwords.txt", "".join(f"{u}:{p}\n" for u, p in passwords.items()).encode())
     rconf = out / "router.json5"
     _write(rconf, json.dumps(router_config(where, listen, rigs), indent=2).encode())
-    return Bundle(out, rconf, clients)
+    operator = secrets.token_urlsafe(12)  # typed by a person: 16 characters, 96 random bits
+    _write(out / "operator-password.txt", f"{operator}\n".encode())
+    _write(out / "operator.hash", f"{hash_password(operator)}\n".encode())
+    return Bundle(out, rconf, clients, out / "operator-password.txt", out / "operator.hash")

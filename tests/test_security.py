@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -328,3 +329,129 @@ def test_without_access_control_the_intruder_drives_the_slave(tmp_path: Path) ->
     assert len(_used_intruders(during, sent)) > 0.2 * len(during)
     assert summary["rx"]["stale"] > 0  # the relay's packets were superseded by the intruder's
     assert max(abs(m["q"][0]) for m in states) > 2.0  # thrown far off (it stays within ±0.5 otherwise)
+
+
+# --- channel/set as a query (docs/live.md) ----------------------------------------------------------
+
+
+def _ask(b: Bundle, role: str, endpoint: str, change: dict[str, Any]) -> list[dict[str, Any]]:
+    """``get teleop/<rig>/channel/set`` with ``change`` as the payload, authenticated as ``role``;
+    returns the replies that came (the relay's settings messages)."""
+    with _session(b, role, endpoint) as s:
+        time.sleep(0.3)  # the router's declarations reach a new client at once; leave it a moment
+        replies = s.get(f"teleop/{RIG}/channel/set", payload=json.dumps(change), timeout=2.0)
+        return [json.loads(r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
+
+
+def test_the_dashboard_may_ask_channel_set_and_nobody_else(secure: tuple[Bundle, Router], tmp_path: Path) -> None:
+    """The query form of ``channel/set``: the dashboard's get reaches the relay's queryable and its reply
+    comes back through the router; the same get from the recorder or the master (no right to change the
+    channel) is dropped by the router, and the relay's settings stay as the dashboard left them."""
+    b, r = secure
+    bus = ["--mode=client", f"--connect={r.endpoint}", "--rig", RIG]
+    common = ["paper_loss2", "--set=run.rate_hz=250", "--duration=60", *bus]
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    outs = {n: tmp_path / f"{n}.out" for n in ("channel", "master")}
+    try:
+        for role in ("channel", "master"):  # the relay answers once it has the master's epoch
+            procs[role] = subprocess.Popen(
+                [TELEOP, role, *common, f"--zenoh-config={b.client_configs[role]}"],
+                start_new_session=True,
+                stdout=outs[role].open("wb"),
+                stderr=subprocess.STDOUT,
+            )
+        deadline = time.monotonic() + 40
+        answered: list[dict[str, Any]] = []
+        while not answered and time.monotonic() < deadline:
+            assert all(p.poll() is None for p in procs.values()), {n: o.read_text()[-800:] for n, o in outs.items()}
+            answered = _ask(b, "dashboard", r.endpoint, {"rate": 0.05, "id": "acl-1"})
+        assert answered, {n: o.read_text()[-800:] for n, o in outs.items()}
+        assert answered[0]["ok"] is True and answered[0]["id"] == "acl-1", answered
+        assert answered[0]["loss"]["rate"] == 0.05
+        for role in ("recorder", "master", "slave"):
+            assert _ask(b, role, r.endpoint, {"rate": 0.3, "id": f"from-{role}"}) == [], role
+        after = _ask(b, "dashboard", r.endpoint, {"id": "acl-2"})  # nothing to change: a rejection, answered
+        assert len(after) == 1 and after[0]["id"] == "acl-2" and after[0]["ok"] is False, after
+        assert after[0]["loss"]["rate"] == 0.05  # none of the others' requests reached the relay
+        for role, p in procs.items():
+            p.send_signal(signal.SIGINT)
+            assert p.wait(timeout=30) == 0, outs[role].read_text()[-1500:]
+    finally:
+        for p in procs.values():
+            stop(p)
+
+
+@pytest.mark.parametrize("role", ["master", "channel"])
+def test_two_claims_at_once_over_the_secure_bus_leave_one(secure: tuple[Bundle, Router], role: str) -> None:
+    """Two processes of one role whose sessions open together through the secure router: neither has a
+    token while the other looks, so only their ``claim/<role>`` queries can tell them apart (shared/bus.py
+    ``Bus.claim_role``). With those queries dropped by the router, both kept the role."""
+    import threading
+
+    from shared.bus import Bus
+    from teleop.errors import UserError
+
+    b, r = secure
+
+    def args() -> argparse.Namespace:
+        conf = str(b.client_configs[role])
+        return argparse.Namespace(rig=RIG, mode="client", connect=[r.endpoint], listen=[], zenoh_config=conf)
+
+    buses = [Bus(args(), role), Bus(args(), role)]
+    outcome: dict[int, str] = {}
+    go = threading.Barrier(2)
+
+    def claim(i: int) -> None:
+        go.wait()
+        try:
+            buses[i].claim_role()
+            outcome[i] = "kept"
+        except UserError as e:
+            outcome[i] = str(e)
+
+    try:
+        threads = [threading.Thread(target=claim, args=(i,)) for i in (0, 1)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(30)
+        assert sorted(outcome) == [0, 1], outcome
+        assert sorted(o == "kept" for o in outcome.values()) == [False, True], outcome
+    finally:
+        for bus in buses:
+            bus.close()
+
+
+# --- the certificates themselves ------------------------------------------------------------------
+
+
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl command")
+def test_certs_pass_openssl_strict_verification(tmp_path: Path) -> None:
+    """Every certificate ``teleop certs`` writes verifies against its CA with ``openssl verify
+    -x509_strict`` (RFC 5280: Subject and Authority Key Identifiers, CA basic constraints and key usage),
+    the tools stricter than Zenoh's TLS stack apply, and each leaf is for what it is used for."""
+    from tests.cli_util import teleop
+
+    out = tmp_path / "certs"
+    r = teleop("certs", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    ca = out / "ca.pem"
+    leaves = sorted(p for p in out.glob("*.pem") if p.name != "ca.pem")
+    assert {p.stem for p in leaves} == {"router", *ROLES}, leaves
+    for cert in [ca, *leaves]:
+        v = subprocess.run(
+            ["openssl", "verify", "-x509_strict", "-CAfile", str(ca), str(cert)],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
+        assert v.returncode == 0 and v.stdout.strip() == f"{cert}: OK", f"{cert.name}: {v.stdout}{v.stderr}"
+    # the purpose is checked too: the router's certificate serves, the roles' certificates are clients
+    for cert, purpose in [(out / "router.pem", "sslserver"), *((out / f"{role}.pem", "sslclient") for role in ROLES)]:
+        v = subprocess.run(
+            ["openssl", "verify", "-x509_strict", "-purpose", purpose, "-CAfile", str(ca), str(cert)],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
+        assert v.returncode == 0, f"{cert.name} as {purpose}: {v.stdout}{v.stderr}"

@@ -10,7 +10,9 @@
 # so run `teleop certs` as that user.
 # Paths here are relative to docker/ (the first compose file's directory). The bundle's access control
 # covers the rigs given to `teleop certs --rig` (default demo): keep TELEOP_RIG among them.
-# The dashboard's page has no login of its own: here it is published on the host's loopback only.
+# The dashboard's page: viewing is open, its controls unlock with the operator password
+# (certs/compose/operator-password.txt; the container gets only its hash). It is published on the host's
+# loopback only, as plain HTTP: reach it from elsewhere through an SSH tunnel (docs/deploy.md).
 
 x-secure-healthcheck: &healthcheck
   interval: 10s
@@ -90,7 +92,8 @@ services:
       - --mode=client
       - --connect=tls/router:7447
       - --zenoh-config=/run/secrets/dashboard.json5
-    secrets: [ca.pem, dashboard.pem, dashboard.key, dashboard.json5]
+      - --operator-hash=/run/secrets/operator.hash
+    secrets: [ca.pem, dashboard.pem, dashboard.key, dashboard.json5, operator.hash]
     ports: !override ["127.0.0.1:8080:8080"]
 
 secrets:
@@ -134,3 +137,5 @@ secrets:
     file: ../certs/compose/dashboard.key
   dashboard.json5:
     file: ../certs/compose/dashboard.json5
+  operator.hash:
+    file: ../certs/compose/operator.hash

@@ -17,10 +17,11 @@ rig=${TELEOP_RIG:-demo}
 certs=${TELEOP_CERTS:-certs/local}
 endpoint="tls/127.0.0.1:$port"
 # The bundle's router config and access control are made for one rig and one endpoint: remake it
-# when they change (a bundle for rig demo would silently drop every message of rig other).
+# when they change (a bundle for rig demo would silently drop every message of rig other), and when it
+# has no operator.hash (a bundle older than the dashboard's lock, with older access rules too).
 made_for="$rig $endpoint"
-if [ ! -f "$certs/ca.pem" ] || [ "$(cat "$certs/made-for" 2>/dev/null)" != "$made_for" ]; then
-  [ -f "$certs/ca.pem" ] && echo "run-local: $certs was made for '$(cat "$certs/made-for" 2>/dev/null)'; remaking it for '$made_for'" >&2
+if [ ! -f "$certs/ca.pem" ] || [ ! -f "$certs/operator.hash" ] || [ "$(cat "$certs/made-for" 2>/dev/null)" != "$made_for" ]; then
+  [ -f "$certs/ca.pem" ] && echo "run-local: $certs was made for '$(cat "$certs/made-for" 2>/dev/null)'$( [ -f "$certs/operator.hash" ] || echo ' without operator.hash'); remaking it for '$made_for'" >&2
   "$teleop" certs --out "$certs" --listen "$endpoint" --rig "$rig" --server-name localhost --server-name 127.0.0.1 --force
   echo "$made_for" > "$certs/made-for"
 fi
@@ -41,7 +42,9 @@ sleep 1
 "$teleop" channel "$scenario" "$@" "${bus[@]}" --zenoh-config "$certs/channel.json5" & pids+=($!)
 "$teleop" slave "$scenario" "$@" "${bus[@]}" --zenoh-config "$certs/slave.json5" & pids+=($!)
 if [ "${TELEOP_DASHBOARD:-1}" != 0 ]; then
-  "$teleop" dashboard --scenario "$scenario" "${bus[@]}" --zenoh-config "$certs/dashboard.json5" & pids+=($!)
+  echo "run-local: the dashboard's controls unlock with the password in $certs/operator-password.txt" >&2
+  "$teleop" dashboard --scenario "$scenario" "${bus[@]}" --zenoh-config "$certs/dashboard.json5" \
+    --operator-hash "$certs/operator.hash" & pids+=($!)
 fi
 sleep 1
 "$teleop" master "$scenario" "$@" "${bus[@]}" --zenoh-config "$certs/master.json5" & pids+=($!)
