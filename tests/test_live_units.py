@@ -603,6 +603,11 @@ def test_two_claims_at_the_same_instant_leave_exactly_one(hostile: bool) -> None
                                        consolidation=zenoh.ConsolidationMode.NONE)  # fmt: skip
             return sum(1 for r in replies if r.ok is not None and zid.encode() in r.ok.payload.to_bytes())
 
+        # `late` may have been refused by the loser's claim (earlier than its own) before its session
+        # had a link to the winner or had its declarations: wait for the winner's claim to reach it.
+        deadline = time.monotonic() + 10
+        while winner_claims() != 1 and time.monotonic() < deadline:
+            time.sleep(0.1)
         assert winner_claims() == 1
         winner.alive()
         deadline = time.monotonic() + 5
@@ -614,6 +619,65 @@ def test_two_claims_at_the_same_instant_leave_exactly_one(hostile: bool) -> None
             b.close()
         if spoiler is not None:
             spoiler.close()
+
+
+def test_claims_made_after_the_discovery_second_still_leave_exactly_one() -> None:
+    """Three masters whose sessions are linked and past their first second (a process held between
+    opening its session and claiming: a loaded host) claim together. Each used to look only until
+    DISCOVERY_S after its open, so once, at once after declaring its claim, before the others' claims
+    had reached it: two or three of them kept the role (in about 3 rounds of 4). Now each looks for
+    CLAIM_LOOK_S after its claim too. Three rigs of three, each in its own mesh, one after the other."""
+    import argparse
+    import threading
+    import time
+
+    from shared.bus import DISCOVERY_S, Bus, free_port
+    from teleop.errors import UserError
+
+    groups: list[list[Bus]] = []
+
+    def claim_together(group: list[Bus]) -> list[str]:
+        """Each bus's claim_role at once: "kept", or its UserError's message."""
+        outcome: dict[int, str] = {}
+        go = threading.Barrier(len(group))
+
+        def claim(i: int) -> None:
+            go.wait()
+            try:
+                group[i].claim_role()
+                outcome[i] = "kept"
+            except UserError as e:
+                outcome[i] = str(e)
+
+        threads = [threading.Thread(target=claim, args=(i,)) for i in range(len(group))]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(30)
+        return [outcome.get(i, "no answer") for i in range(len(group))]
+
+    try:
+        for g in range(3):
+            eps = [f"tcp/127.0.0.1:{free_port()}" for _ in range(3)]
+            groups.append([])
+            for i in range(3):
+                ns = argparse.Namespace(rig=f"late{g}", mode="peer", zenoh_config=None, listen=[eps[i]],
+                                        connect=eps[:i])  # fmt: skip
+                groups[-1].append(Bus(ns, "master"))
+        buses = [b for group in groups for b in group]
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not all(len(list(b.session.info.peers_zid())) == 2 for b in buses):
+            time.sleep(0.05)
+        assert all(len(list(b.session.info.peers_zid())) == 2 for b in buses), "the meshes did not form"
+        time.sleep(max(0.0, max(b.opened_at for b in buses) + DISCOVERY_S + 0.1 - time.monotonic()))
+        for g, group in enumerate(groups):  # one rig after the other: three threads, not nine, at once
+            got = claim_together(group)
+            assert got.count("kept") == 1, (g, got)
+            assert all(f"rig 'late{g}' already has a master" in o for o in got if o != "kept"), (g, got)
+    finally:
+        for group in groups:
+            for b in group:
+                b.close()
 
 
 def test_the_endpoints_a_configuration_connects_to_are_its_modes() -> None:
