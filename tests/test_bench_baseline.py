@@ -63,7 +63,7 @@ def test_null_relay_forwards_as_it_came(tmp_path: Path, null: bool) -> None:
         chan = Proc("channel", [*argv, "--rig", name, "--connect", ep], tmp_path, env=env)
         try:
             wait_until(lambda: "started" in chan.stderr(), 90, "the relay", 0.2, [chan])
-            sent = {}
+            sent: dict[int, bytes] = {}
             k = -1
             while len(sent) < 200:  # each packet made at the rig clock's tick (a loaded host sleeps long)
                 k = max(k + 1, round((time.time_ns() - epoch.epoch_ns) / 1e9 * rate))
