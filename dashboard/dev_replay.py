@@ -36,13 +36,17 @@ def replay_once(session: Any, path: Path, rig: str, speed: float, stop_after_s: 
     t_wall0 = time.perf_counter()
     next_meta = 0.0
     last_stats: dict[str, Any] = {}
+    t0_ns: int | None = None  # the log's first log_time: a sim log's is its start, rig t = 0 (docs/foxglove.md)
     with open(path, "rb") as f:
         reader = make_reader(f)
         for _schema, channel, message in reader.iter_messages(log_time_order=True):
+            if channel.topic.startswith("/foxglove/"):  # derived for Foxglove, not on the bus
+                continue
             name = channel.topic.split("/", 2)[2]
             if name in SKIP:
                 continue
-            t_rig = message.log_time / 1e9
+            t0_ns = message.log_time if t0_ns is None else t0_ns
+            t_rig = (message.log_time - t0_ns) / 1e9
             if stop_after_s is not None and t_rig > stop_after_s:
                 return
             wait = t_rig / speed - (time.perf_counter() - t_wall0)

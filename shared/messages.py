@@ -8,8 +8,10 @@ States: ``t``, ``q``, ``qd``, ``r``, ``tau``, ``f_ext``, ``late_us``, ``rx_age_u
 
 from __future__ import annotations
 
+import functools
 import json
 import math
+from pathlib import Path
 from typing import Any
 
 import msgspec
@@ -91,6 +93,78 @@ SCHEMAS: dict[str, dict[str, Any]] = {
 }
 
 
+_str = {"type": "string"}
+_bool = {"type": "boolean"}
+_LOSS_PROPS: dict[str, Any] = {
+    "model": _str,
+    "apply": _str,
+    "period_s": _num,
+    "rate": _num,
+    "terms": _int,
+    "phase_s": _num,
+    "p": _num,
+    "p_gb": _num,
+    "p_bg": _num,
+    "loss_good": _num,
+    "loss_bad": _num,
+}
+# The runtime topics of the live rig (docs/contract.md, Runtime topics).
+RUNTIME_SCHEMAS: dict[str, dict[str, Any]] = {
+    "epoch": _obj(
+        "teleop.Epoch", {"epoch_ns": _int, "rate_hz": _num, "n_joints": _int}, ["epoch_ns", "rate_hz", "n_joints"]
+    ),
+    "channel/set": _obj(
+        "teleop.ChannelSet",
+        _LOSS_PROPS | {"delay_s": _num, "jitter_s": _num, "id": {"type": ["string", "number", "null"]}},
+        [],
+    ),
+    "channel/settings": _obj(
+        "teleop.ChannelSettings",
+        {
+            "t": _num,
+            "ok": _bool,
+            "error": _str,
+            "id": {"type": ["string", "number", "null"]},
+            "loss": _obj("teleop.LossSettings", _LOSS_PROPS, []),
+            "delay_s": _num,
+            "jitter_s": _num,
+        },
+        ["t", "ok", "error", "loss", "delay_s", "jitter_s"],
+    ),
+    "operator": _obj(
+        "teleop.OperatorCommand",
+        {"kind": _str, "amplitude": _vec, "width_s": _num, "target": _vec, "active": _bool},
+        ["kind"],
+    ),
+    "events": _obj(
+        "teleop.Event",
+        {"t": _num, "source": _str, "event": _str, "detail": {"description": "any JSON value, or null"}},
+        ["t", "source", "event"],
+    ),
+    "recorder/status": _obj(
+        "teleop.RecorderStatus",
+        {"t": _num, "path": _str, "writing": _bool, "messages": _int, "bad": _int, "lost": _int, "error": _str},
+        ["t", "path", "writing"],
+    ),
+}
+# Topics derived for Foxglove (shared/foxglove.py, docs/foxglove.md): the official schemas of the npm
+# package @foxglove/schemas (shared/foxglove_schemas/README.md), and the tracking error.
+FOXGLOVE_TOPICS = {
+    "/foxglove/scene": "SceneUpdate",
+    "/foxglove/tf": "FrameTransforms",
+    "/foxglove/log": "Log",
+}
+TRACKING_SCHEMA = _obj("teleop.Tracking", {"t": _num, "e": _vec}, ["t", "e"])
+_FOXGLOVE_DIR = Path(__file__).with_name("foxglove_schemas")
+
+
+@functools.cache
+def foxglove_schema(name: str) -> dict[str, Any]:
+    """The official JSON Schema of ``foxglove.<name>`` (SceneUpdate, FrameTransforms, Log)."""
+    schema: dict[str, Any] = json.loads((_FOXGLOVE_DIR / f"{name}.json").read_text())
+    return schema
+
+
 def topics(rig: str) -> dict[str, str]:
     """Short name → key expression for one rig (``teleop/<rig>/...``)."""
     names = [*SCHEMAS, "channel/set", "channel/settings", "operator", "epoch", "events"]
@@ -98,10 +172,15 @@ def topics(rig: str) -> dict[str, str]:
 
 
 def schema_for_topic(topic: str) -> dict[str, Any]:
-    """The JSON Schema of a key expression ``teleop/<rig>/<name>`` (generic object if unknown)."""
+    """The JSON Schema of a key expression ``teleop/<rig>/<name>``, or of a Foxglove topic
+    (``/foxglove/...``); a generic object if unknown."""
+    if topic in FOXGLOVE_TOPICS:
+        return foxglove_schema(FOXGLOVE_TOPICS[topic])
+    if topic == "/foxglove/tracking":
+        return TRACKING_SCHEMA
     parts = topic.split("/", 2)
     name = parts[2] if len(parts) == 3 else topic
-    return SCHEMAS.get(name, GENERIC_SCHEMA)
+    return SCHEMAS.get(name) or RUNTIME_SCHEMAS.get(name, GENERIC_SCHEMA)
 
 
 _encoder = msgspec.json.Encoder()

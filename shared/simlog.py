@@ -1,9 +1,10 @@
 """Write a simulation to MCAP with every topic of the data contract at every tick (DESIGN §5).
 
-Times are rig time: ``publish_time`` is when the sender made the message, ``log_time`` when the
-simulator "wrote" it (the same tick, or the relay's release tick for the channel's outputs). The file
-is in log-time order; messages of one tick keep a fixed topic order (channel outputs, waves, states,
-stats).
+Times are ``start_ns`` + rig time (``teleop sim``: its wall-clock start, so the log has a real date):
+``log_time`` = ``publish_time`` = the tick that made the message (the relay's release tick for the
+channel's outputs). The file is in log-time order; messages of one tick keep a fixed topic order
+(channel outputs, waves, states, stats, then the Foxglove topics of :mod:`shared.foxglove`: transforms,
+scene and tracking error at ``scene_hz``, and a ``started`` and a ``stopped`` log line).
 
 :func:`write_log` is the fast path: for a slice of ticks at a time it builds every payload of a topic
 with one msgspec call over rows made from whole columns, and :class:`shared.mcaplog.BulkWriter`
@@ -27,6 +28,7 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
+from shared import foxglove as fx
 from shared.mcaplog import BulkWriter, LogWriter, Provenance
 from shared.messages import encode, topics
 from shared.sim import Interrupted, SimResult
@@ -229,10 +231,12 @@ def _gc_paused() -> Iterator[None]:
             gc.enable()
 
 
-def encode_log(res: SimResult, rig: str = "sim") -> LogBatch:
+def encode_log(res: SimResult, rig: str = "sim", start_ns: int = 0, scene_hz: float = fx.SCENE_HZ) -> LogBatch:
     """All messages of the run's log, encoded, in file order (log time; within one log time, the
-    family order ``FAMILY_ORDER``; within a family, its own order)."""
-    return _encode_ticks(res, rig, 0, len(res.t), _release_order(res))
+    family order ``FAMILY_ORDER`` then ``FOXGLOVE_ORDER``; within a family, its own order). Times are
+    ``start_ns`` + rig time; ``scene_hz``: see :func:`write_log`."""
+    released = _release_order(res)
+    return _encode_ticks(res, rig, 0, len(res.t), released, _Foxglove(res, released, start_ns, scene_hz))
 
 
 def _encode_ticks(
@@ -241,23 +245,26 @@ def _encode_ticks(
     lo: int,
     hi: int,
     released: dict[str, tuple[NDArray[np.int64], NDArray[np.int64]]],
+    fox: _Foxglove | None = None,
 ) -> LogBatch:
     """The messages logged in ticks [lo, hi), in file order. The file order sorts by log time, then
     family, then position within the family, so the slices of consecutive tick ranges, laid end to
-    end, are the whole log's order."""
+    end, are the whole log's order. ``fox``: the Foxglove topics' state (kept across slices)."""
     with _gc_paused():
         fam = _families(res, lo, hi, released)
-    top = topics(rig)
-    log = np.concatenate([fam[name][0] for name in FAMILY_ORDER])
-    chan = np.concatenate(
-        [np.full(len(fam[name][1]), CHANNEL_ORDER.index(name), dtype=np.int64) for name in FAMILY_ORDER]
-    )
-    payloads = [p for name in FAMILY_ORDER for p in fam[name][1]]
+        fox_fam = fox.families(lo, hi) if fox is not None else {}
+    names = _channel_names(rig)
+    # (channel index, family) in family order: the contract's families, then the Foxglove ones
+    fams = [(CHANNEL_ORDER.index(name), fam[name]) for name in FAMILY_ORDER]
+    fams += [(len(CHANNEL_ORDER) + i, fox_fam[topic]) for i, topic in enumerate(FOXGLOVE_ORDER) if topic in fox_fam]
+    log = np.concatenate([f[0] for _c, f in fams])
+    chan = np.concatenate([np.full(len(f[1]), c, dtype=np.int64) for c, f in fams])
+    payloads = [p for _c, f in fams for p in f[1]]
     # A stable sort by log time of the families laid end to end merges them as heapq.merge would.
     order = np.argsort(log, kind="stable")
-    log = log[order]
+    log = log[order] + (fox.start_ns if fox is not None else 0)
     return LogBatch(
-        topics=[top[name] for name in CHANNEL_ORDER],
+        topics=names,
         channel=chan[order],
         log_time_ns=log,
         publish_time_ns=log,
@@ -285,23 +292,28 @@ def write_log(
     stop: Callable[[], bool] | None = None,
     provenance: Provenance | None = None,
     progress: Callable[[int], None] | None = None,
+    start_ns: int = 0,
+    scene_hz: float = fx.SCENE_HZ,
 ) -> int:
     """Write the log (bulk path), encoding ``slice_ticks`` ticks at a time so that the encoded log is
     never all in memory; returns the number of messages. The file does not depend on the slices.
     ``stop``: polled before each slice; True ends the writing with :class:`shared.sim.Interrupted`
     (the file is then left without its summary: the caller discards it). ``provenance``: how the run
     was made (:class:`shared.mcaplog.Provenance`), after the header. ``progress``: called after each
-    slice with the ticks written so far."""
+    slice with the ticks written so far. ``start_ns``: wall-clock ns of rig time 0 (``teleop sim``
+    passes when the run started): every log and publish time is ``start_ns`` + t. ``scene_hz``: the
+    Foxglove scene, transforms and tracking error per second of rig time (docs/foxglove.md)."""
     if slice_ticks < 1:
         raise ValueError("slice_ticks must be at least 1")
     released = _release_order(res)
     n = len(res.t)
-    names = [topics(rig)[name] for name in CHANNEL_ORDER]
+    names = _channel_names(rig)
+    fox = _Foxglove(res, released, start_ns, scene_hz)
     with BulkWriter(path, names, chunk_size, _metadata(res, rig, scenario_path), provenance) as w:
         for lo in range(0, n, slice_ticks):
             if stop is not None and stop():
                 raise Interrupted(float(res.t[lo]), res.scenario.run.duration_s, "log")
-            batch = _encode_ticks(res, rig, lo, min(lo + slice_ticks, n), released)
+            batch = _encode_ticks(res, rig, lo, min(lo + slice_ticks, n), released, fox)
             w.add(batch.channel, batch.log_time_ns, batch.publish_time_ns, batch.payloads)
             del batch
             if progress is not None:
@@ -312,14 +324,17 @@ def write_log(
 # ---------------------------------------------------------------- the straightforward path
 
 
-def _iter_messages(res: SimResult, rig: str) -> Iterator[tuple[int, str, bytes]]:
-    """(log_time_ns, topic, payload) for one topic family at a time, each in time order."""
+def _iter_messages(
+    res: SimResult, rig: str, start_ns: int = 0, scene_hz: float = fx.SCENE_HZ
+) -> Iterator[tuple[int, str, bytes]]:
+    """(log_time_ns, topic, payload) for one topic family at a time, each in time order; times are
+    ``start_ns`` + rig time."""
     s = res.scenario
     top = topics(rig)
     dt = s.run.dt_s
     n = len(res.t)
     t = res.t.tolist()
-    t_ns = [round(x * NS) for x in t]
+    t_ns = [round(x * NS) + start_ns for x in t]
     loss = s.channel.loss
     for name, sent, tr in (
         ("channel/to_slave", res.u_m, res.to_slave),
@@ -396,6 +411,9 @@ def _iter_messages(res: SimResult, rig: str) -> Iterator[tuple[int, str, bytes]]
         )
         for k in range(n)
     )
+    fox = _Foxglove(res, _release_order(res), start_ns, scene_hz)
+    for topic, (log_ns, data) in fox.families(0, n).items():
+        yield from ((int(x) + start_ns, topic, d) for x, d in zip(log_ns.tolist(), data, strict=True))
 
 
 def write_log_stream(
@@ -405,18 +423,93 @@ def write_log_stream(
     scenario_path: str = "",
     chunk_size: int = CHUNK_SIZE,
     provenance: Provenance | None = None,
+    start_ns: int = 0,
+    scene_hz: float = fx.SCENE_HZ,
 ) -> int:
     """Write the same log one message at a time through :class:`LogWriter` (mcap's own Writer),
     from one dict per message: slow, but each payload reads like the contract. Returns the count."""
     with LogWriter(
         path, chunk_size=chunk_size, metadata=_metadata(res, rig, scenario_path), provenance=provenance
     ) as w:
-        for name in CHANNEL_ORDER:
-            w.channel(topics(rig)[name])
+        for topic in _channel_names(rig):
+            w.channel(topic)
         # Each family is already in time order; merge them so the file is in log-time order.
         buckets: dict[str, list[tuple[int, str, bytes]]] = {}
-        for m in _iter_messages(res, rig):
+        for m in _iter_messages(res, rig, start_ns, scene_hz):
             buckets.setdefault(m[1], []).append(m)
         for log_ns, topic, data in heapq.merge(*buckets.values(), key=lambda m: m[0]):
             w.write(topic, data, log_ns, log_ns)
         return w.count
+
+
+# ---------------------------------------------------------------- Foxglove topics (shared/foxglove.py)
+
+FOXGLOVE_ORDER = (fx.TF_TOPIC, fx.SCENE_TOPIC, fx.TRACKING_TOPIC, fx.LOG_TOPIC)  # channels 8..11, in this order
+
+
+def _channel_names(rig: str) -> list[str]:
+    """The log's channels in registration order: the contract's (``CHANNEL_ORDER``), then Foxglove's."""
+    return [topics(rig)[name] for name in CHANNEL_ORDER] + list(FOXGLOVE_ORDER)
+
+
+class _Foxglove:
+    """The Foxglove topics of one run, made slice by slice (the ghost integrates across slices):
+    transforms, scene and tracking error at the ticks where ``floor(t · scene_hz)`` steps (none if
+    ``scene_hz`` ≤ 0), and a ``started`` and a ``stopped`` log line. Timestamps inside the messages
+    are ``start_ns`` + rig time; the log times it returns are rig time."""
+
+    def __init__(
+        self,
+        res: SimResult,
+        released: dict[str, tuple[NDArray[np.int64], NDArray[np.int64]]],
+        start_ns: int,
+        scene_hz: float,
+    ) -> None:
+        self.res = res
+        self.start_ns = start_ns
+        self.geo = fx.SceneGeometry.from_scenario(res.scenario)
+        self.view = fx.SlaveView(self.geo)
+        self.order, self.release_tick = released["channel/to_slave"]
+        self.fed = 0  # packets of ``order`` fed to the ghost so far
+        if scene_hz > 0:
+            step = np.floor(res.t * scene_hz + 1e-9)
+            self.frames = np.flatnonzero(np.diff(step, prepend=-1.0) > 0)
+        else:
+            self.frames = np.zeros(0, dtype=np.int64)
+
+    def families(self, lo: int, hi: int) -> dict[str, tuple[NDArray[np.int64], list[bytes]]]:
+        """Per Foxglove topic, its messages in ticks [lo, hi): (rig-time ns of each, payloads)."""
+        res, geo, view = self.res, self.geo, self.view
+        n = len(res.t)
+        a, b = np.searchsorted(self.frames, (lo, hi)).tolist()
+        ticks = self.frames[a:b]
+        rig_ns = np.rint(res.t[ticks] * NS).astype(np.int64)
+        tf, scene, track = [], [], []
+        for k, ns in zip(ticks.tolist(), rig_ns.tolist(), strict=True):
+            q_m, q_s = res.q_m[k].tolist(), res.q_s[k].tolist()
+            view.start(q_m)
+            while self.fed < len(self.order) and self.release_tick[self.fed] <= k:
+                j = int(self.order[self.fed])
+                view.feed(float(res.t[j]), (res.to_slave.factor[j] * res.u_m[j]).tolist())
+                self.fed += 1
+            wall = self.start_ns + ns
+            tf.append(encode(fx.frame_transforms(geo, q_m, q_s, view.q, wall)))
+            scene.append(encode(fx.scene_update(geo, q_m, q_s, float(res.to_slave.level[k]), wall)))
+            track.append(encode(fx.tracking(float(res.t[k]), q_m, q_s)))
+        log_ticks, logs = [], []
+        s = res.scenario
+        for k, event, detail in (
+            (0, "started", {"duration_s": s.run.duration_s, "rate_hz": s.run.rate_hz, "title": s.title}),
+            (n - 1, "stopped", {"ticks": n}),
+        ):
+            if lo <= k < hi:
+                ns = round(float(res.t[k]) * NS)
+                log_ticks.append(ns)
+                ev = {"t": float(res.t[k]), "source": "sim", "event": event, "detail": detail}
+                logs.append(encode(fx.log_message(ev, self.start_ns + ns)))
+        return {
+            fx.TF_TOPIC: (rig_ns, tf),
+            fx.SCENE_TOPIC: (rig_ns, scene),
+            fx.TRACKING_TOPIC: (rig_ns.copy(), track),
+            fx.LOG_TOPIC: (np.asarray(log_ticks, dtype=np.int64), logs),
+        }

@@ -3,9 +3,12 @@
 Recording: one subscriber on ``teleop/<rig>/**`` with a Rust-side ring (64k samples, ~10 s of a 1 kHz
 rig; no Python runs on Zenoh's threads, so nothing contends with the writer); the main thread takes
 what it holds every 5 ms and writes it to MCAP (:class:`shared.mcaplog.LogWriter`: zstd chunks, one
-JSON Schema per topic, the file locked against a second writer). ``log_time`` is when the recorder
-took the message (wall-clock ns, within a few ms of its arrival), ``publish_time`` the sender's wall
-clock from the put's attachment (:mod:`shared.bus`), or ``log_time`` if it has none. Payloads that are
+JSON Schema per topic, the file locked against a second writer). ``log_time`` is rig time on the
+wall clock, epoch + t, for a message that carries ``t`` once the rig's epoch is known, else when the
+recorder took the message; ``publish_time`` is the sender's wall-clock stamp of the put (its
+attachment, :mod:`shared.bus`), or the receipt time for a put without one (:meth:`Recorder.log_time_ns`,
+docs/foxglove.md). It also writes the Foxglove
+topics derived from what it records (``/foxglove/*``, :class:`shared.foxglove.LiveDeriver`). Payloads that are
 not a JSON object are counted and not written (the file's channels promise JSON). The writer flushes
 — closes its chunk and writes it out — every ``flush_s`` (0.5 s): a killed recorder loses at most
 that much, and ``recover`` gets the rest back.
@@ -16,9 +19,14 @@ silently), a sender's queue that dropped — is a gap between two consecutive co
 publisher, on every topic (:class:`LossCount`). At its stop the recorder writes its account (what it
 received, wrote and lost, per topic) into the log as the ``recorder`` metadata record.
 
+Provenance: the first scenario the master puts on ``teleop/<rig>/scenario`` (or answers a query
+with, :mod:`shared.scenario_topic`) goes into the log as its ``provenance`` metadata and its
+``scenario.toml`` attachment (:meth:`Recorder.take_scenario`), as ``teleop sim`` writes them.
+
 Recovery: an MCAP file whose writer never called ``finish()`` has no summary or footer, but every
 chunk it completed is intact. :func:`recover` streams the records (schemas, channels, messages,
-metadata) chunk by chunk, stops at the first truncated or corrupt one, and writes a new, complete file.
+metadata, attachments) chunk by chunk, stops at the first truncated or corrupt one, and writes a new,
+complete file.
 It calls the source complete only when its summary was read intact and lists exactly the messages
 that were recovered.
 """
@@ -29,6 +37,7 @@ import json
 import math
 import os
 import time
+import tomllib
 from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -37,13 +46,18 @@ from typing import Any
 
 import msgspec
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
+from mcap.records import Attachment, Channel, Chunk, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
+from shared import foxglove as fx
 from shared.bus import put_counter, send_time_ns
+from shared.config import parse_scenario
 from shared.epoch import parse_epoch
 from shared.mcaplog import PROFILE, LogWriter, log_writer_of
+from shared.messages import encode
+from shared.scenario_topic import KEY as SCENARIO_KEY
+from shared.scenario_topic import parse_scenario_message
 from teleop.errors import UserError, write_replacing
 
 __all__ = ["LossCount", "Recorder", "RecoverReport", "recover", "short_topic"]
@@ -96,6 +110,20 @@ TICK_TOPICS = ("master/state", "master/wave", "slave/state", "slave/wave")  # on
 SILENT_S = 1.0  # a tick topic that said nothing this long before the stop, with the rig's clock running
 
 
+RIG_STAMP_SKEW_S = 60.0  # a message's epoch + t this far from its receipt is not trusted as its log time
+
+
+def _scene_geometry(data: bytes) -> fx.SceneGeometry | None:
+    """The scene geometry of a ``teleop/<rig>/scenario`` payload, or None if it holds no valid scenario."""
+    got = parse_scenario_message(data)
+    if got is None:
+        return None
+    try:
+        return fx.SceneGeometry.from_scenario(parse_scenario(tomllib.loads(got[0])))
+    except Exception:  # any fault of a payload from the bus: the scene keeps its geometry
+        return None
+
+
 class _Seq(msgspec.Struct):
     seq: int
 
@@ -127,6 +155,8 @@ class Recorder:
         self.last_tick: dict[str, tuple[int, int]] = {}  # tick topic → (last seq, its send stamp)
         self.stopped_t: dict[str, float] = {}  # site → rig time of its `stopped` event
         self.silent: dict[str, tuple[int, int]] = {}  # tick topic → (last seq, ticks due after it): see tail()
+        self.foxglove = fx.LiveDeriver()  # the derived /foxglove/* topics (docs/foxglove.md)
+        self.scenario_fields: dict[str, str] | None = None  # the provenance taken (take_scenario)
 
     def pump(self, samples: Iterable[Any]) -> int:
         """Write these Zenoh samples (log_time: now, as each is taken); flush if due. Returns the
@@ -154,10 +184,10 @@ class Recorder:
         if c is not None:
             self.loss.see(topic, *c)
         try:
-            ok = isinstance(self._decoder.decode(data), dict)
+            obj = self._decoder.decode(data)
         except (msgspec.DecodeError, RecursionError):
-            ok = False
-        if not ok:
+            obj = None
+        if not isinstance(obj, dict):
             self.bad[topic] += 1
             return False
         short = short_topic(topic)
@@ -169,8 +199,58 @@ class Recorder:
             ep = parse_epoch(data)
             if ep is not None:
                 self.epoch_ns, self.rate_hz = ep.epoch_ns, ep.rate_hz
-        self.writer.write(topic, data, log_ns, pub_ns if pub_ns is not None else log_ns)
+        elif short == SCENARIO_KEY:
+            self.take_scenario(data, log_ns)
+        stamp_ns = self.log_time_ns(obj, log_ns)
+        self.writer.write(topic, data, stamp_ns, pub_ns if pub_ns is not None else log_ns)
         self.counts[topic] += 1
+        self._derive(short, obj, data, stamp_ns, log_ns)
+        return True
+
+    def log_time_ns(self, msg: dict[str, Any], received_ns: int) -> int:
+        """The MCAP ``log_time`` of a message taken at ``received_ns``: rig time on the wall clock,
+        epoch + t, for a message that carries a rig time ``t`` once the rig's epoch is known (so
+        Foxglove's timeline is the rig's, free of the recorder's lag and jitter); the receipt time
+        otherwise, or when epoch + t is more than ``RIG_STAMP_SKEW_S`` from it (a wrong ``t``).
+        ``publish_time`` is the sender's stamp of the put (its attachment), or the receipt time
+        without one (docs/foxglove.md)."""
+        t = msg.get("t")
+        if self.epoch_ns is None or isinstance(t, bool) or not isinstance(t, int | float):
+            return received_ns
+        if not -1e9 < t < 1e9:  # NaN, more than 30 years: not a rig time (and epoch + t could overflow)
+            return received_ns
+        ns = self.epoch_ns + round(t * 1e9)
+        return ns if abs(ns - received_ns) <= RIG_STAMP_SKEW_S * 1e9 else received_ns
+
+    def _derive(self, short: str, msg: dict[str, Any], data: bytes, stamp_ns: int, received_ns: int) -> None:
+        """The Foxglove topics this message adds (:class:`shared.foxglove.LiveDeriver`), written at
+        its log time; the rig's scenario, once seen, gives the geometry."""
+        if short == SCENARIO_KEY:
+            geo = _scene_geometry(data)
+            if geo is not None:
+                self.foxglove.set_geometry(geo)
+            return
+        for topic, out in self.foxglove.take(short, msg, stamp_ns):
+            self.writer.write(topic, encode(out), stamp_ns, received_ns)
+            self.counts[topic] += 1
+
+    def take_scenario(self, data: bytes, log_ns: int) -> bool:
+        """The scenario the rig runs (the master's ``teleop/<rig>/scenario``, :mod:`shared.scenario_topic`):
+        the first one seen goes into the log as its provenance — the ``provenance`` metadata (the
+        master's fields, plus the recorder's host and version) and the ``scenario.toml`` attachment.
+        Returns whether it was taken (False: not a scenario payload, or the log has one already)."""
+        from teleop.provenance import from_fields, provenance_fields
+
+        if self.scenario_fields is not None:
+            return False
+        got = parse_scenario_message(data)
+        if got is None or "started_ns" not in got[1] or not got[1]["started_ns"].isdigit():
+            return False
+        toml, fields = got
+        own = provenance_fields("teleop record", "", [])
+        fields = dict(fields) | {"recorder_host": own["host"], "recorder_teleop_version": own["teleop_version"]}
+        self.writer.add_provenance(from_fields(fields, toml, log_ns))
+        self.scenario_fields = fields
         return True
 
     def _tick(self, topic: str, data: bytes, sent_ns: int) -> None:
@@ -345,6 +425,8 @@ def _recover(src: str | Path, dst: Path) -> RecoverReport:
                 rep.per_topic[topic] = rep.per_topic.get(topic, 0) + 1
             elif isinstance(rec, Metadata):
                 w.add_metadata(rec.name, rec.metadata)
+            elif isinstance(rec, Attachment):  # the scenario.toml of its provenance
+                w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
 
         footer_seen = False
         try:

@@ -47,7 +47,9 @@ def test_quick_run_writes_results(tmp_path: Path) -> None:
                  "mass_log.simulate_s", "mass_log.encode_s", "mass_log.write_s", "mass_log.total_s",
                  "stream_log.write_s", "cli.wall_s"):  # fmt: skip
         assert metrics[name]["median"] > 0, name
-    assert metrics["mass_log.messages"]["median"] == 7 * 300  # 0.3 s at 1 kHz, every topic every tick
+    # 0.3 s at 1 kHz: the 7 contract topics every tick, the 3 Foxglove scene topics at 40 Hz (12 each),
+    # the started/stopped events as Foxglove log lines
+    assert metrics["mass_log.messages"]["median"] == 7 * 300 + 3 * 12 + 2
     assert "bulk_vs_stream_log" in result["comparisons"]
     assert result["config"]["quick"] is True
 
