@@ -100,11 +100,12 @@ class Dashboard:
         info = self.view.info
         self.scene.build(info)
         self.controls.n_task = info.n_task
-        if self.charts is None or self.charts.n != info.n_joints:
+        unit = "m" if info.model == "mass" else "rad"  # the cart moves, the arm's joints turn
+        if self.charts is None or self.charts.n != info.n_joints or self.charts.unit != unit:
             if self.charts is not None:
                 self.charts.remove()
             with self.charts_tab:
-                self.charts = Charts(self.server, info.n_joints, self.window_s)
+                self.charts = Charts(self.server, info.n_joints, self.window_s, unit=unit)
         else:
             self.charts.clear()
         self._built_for = info
@@ -192,9 +193,13 @@ class Dashboard:
                 "| | master | slave |",
                 "|---|---|---|",
                 row("loop rate", [_fmt(x.loop_rate_hz(), ".0f", " Hz") if x.fresh(now) else "–" for x in sites]),
-                row("late_us p99", [_fmt(x.late_us.p(99), ".0f", " µs") for x in sites]),
-                row("wave age p50", [_fmt(_ms(x.rx_age_us.p(50)), ".1f", " ms") for x in sites]),
+                row("late p99 ¹", [_duration(x.late_us.p(99)) for x in sites]),
+                row("wave age p50 ²", [_duration(x.rx_age_us.p(50)) for x in sites]),
                 row("watchdog", [_watchdog(x) if x.fresh(now) else "**silent**" for x in sites]),
+                "",
+                f"_¹ how late a tick started after its deadline, over the last {v.master.late_us.size:,} states "
+                f"(one tick is {_duration(1e6 / v.info.rate_hz)}) · ² how old the peer's wave was when a tick "
+                "used it: channel delay + transport, in whole ticks_",
                 "",
             ]
             if v.mismatched is not None and now - v.mismatched[1] < 2.0:
@@ -206,20 +211,14 @@ class Dashboard:
             st = v.stats
             if st is not None:
                 lines.append(
-                    f"**relay** delivered {st.delivered:,}, dropped {st.dropped:,}, lost {st.lost:,} · "
-                    f"L {st.L:.2f} → slave, {st.L_to_master:.2f} → master · in flight {st.in_flight}"
+                    f"**relay** (waves, both ways) delivered {st.delivered:,}, dropped {st.dropped:,}, "
+                    f"lost {st.lost:,} (dropped + passed at L = 0) · "
+                    f"L {st.L:.2f} → slave, {st.L_to_master:.2f} → master · held by the delay {st.in_flight}"
                 )
                 lines.append("")
             loss_txt = _settings_text(v.settings, st)
             if loss_txt:
                 lines += [f"**loss** {loss_txt}", ""]
-            lat = v.latency_us.p(50)
-            lines.append(
-                f"**one-way latency** relay → dashboard p50 {_fmt(lat, '.0f', ' µs')} "
-                f"(p99 {_fmt(v.latency_us.p(99), '.0f', ' µs')}); the wave age above includes the "
-                "channel delay and one tick"
-            )
-            lines.append("")
         lines.append(f"**recorder** {_recorder_text(v.recorder, 'recorder' in alive)}")
         lines.append("")
         roles = ("master", "slave", "channel", "recorder")
@@ -230,14 +229,23 @@ class Dashboard:
         if shown:
             lines += ["", "**events**"]
             lines += [
-                f"- t={float(e['t']):.1f} {e.get('source', '')}: {e.get('event', '')} {e.get('detail', '')}"
+                f"- t={float(e['t']):.1f} {e.get('source', '')}: {e.get('event', '')} {e.get('detail') or ''}"
                 for e in shown[-3:]
             ]  # t checked when the event came in
         return "\n".join(lines)
 
 
-def _ms(us: float | None) -> float | None:
-    return None if us is None else us / 1000.0
+def _duration(us: float | None) -> str:
+    """A time in µs as the page shows it: µs below 1 ms, ms with three significant digits above
+    (``0.3 µs``, ``42 µs``, ``1.25 ms``, ``27.0 ms``, ``512 ms``); ``–`` for none."""
+    if us is None:
+        return "–"
+    if abs(us) < 9.95:
+        return f"{us:.1f} µs"
+    if abs(us) < 999.5:
+        return f"{us:.0f} µs"
+    ms = us / 1000.0
+    return f"{ms:.2f} ms" if abs(ms) < 9.995 else f"{ms:.1f} ms" if abs(ms) < 99.95 else f"{ms:.0f} ms"
 
 
 def _watchdog(site: SiteView) -> str:

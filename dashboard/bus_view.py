@@ -3,9 +3,12 @@
 Every high-rate topic (states and the channel's outputs at the control rate) goes into a zenoh
 ``RingChannel``: zenoh's own thread pushes without taking the GIL and drops the oldest samples if the
 dashboard falls behind, so a slow browser or a busy dashboard can never push back on a publisher.
-:meth:`RigView.poll` drains them once per frame (30 Hz), turning 1 kHz in into one frame out. Only the
-liveliness tokens and channel/stats use Python callbacks (a handful per second; stats at ~100 Hz to
-time-stamp their arrival for the latency figure).
+:meth:`RigView.poll` drains them (and channel/stats, ~100 Hz) once per frame (30 Hz), turning 1 kHz in
+into one frame out. Only the liveliness tokens use a Python callback (a handful per run).
+
+Nothing here times the bus against the dashboard's own clock: a thread that wakes at 30 Hz measures its
+own scheduling, not the rig. The timing figures come from the sites: ``late_us`` and ``rx_age_us`` in
+their states, and the loop rate from their states' seq over their own put stamps.
 
 The dashboard only *writes* ``channel/set`` and ``operator`` (docs/contract.md), through
 :meth:`RigView.publish`; it never touches a control loop's state.
@@ -85,6 +88,7 @@ class SiteView:
     latest: State | None = None
     late_us: Percentile = field(default_factory=lambda: Percentile(3000))
     rx_age_us: Percentile = field(default_factory=lambda: Percentile(3000))
+    # (when the site put it, s, seq) of the newest state of each frame; the put's stamp, not the arrival
     ticks: deque[tuple[float, int]] = field(default_factory=lambda: deque(maxlen=64))
     count: int = 0
     last_rx: float = -1.0  # monotonic time of its newest state
@@ -101,7 +105,8 @@ class SiteView:
         return self.last_rx >= 0 and now - self.last_rx < STALE_S
 
     def loop_rate_hz(self) -> float | None:
-        """Ticks per wall-clock second over the last ~2 s (seq deltas over arrival times)."""
+        """Ticks per wall-clock second over the last ~2 s: seq deltas over the site's own put stamps
+        (arrival times would add the dashboard's 30 Hz frame jitter: 1119 Hz for a 1 kHz site)."""
         if len(self.ticks) < 2:
             return None
         t1, s1 = self.ticks[-1]
@@ -135,7 +140,6 @@ class RigView:
         self.epoch: dict[str, Any] | None = None
         self.recorder: dict[str, Any] | None = None
         self.events: deque[dict[str, Any]] = deque(maxlen=6)
-        self.latency_us = Percentile(500)
         self.bad = 0
         self.seen_any = False
         self.last_data = -1.0  # monotonic time of the newest state of either site
@@ -143,7 +147,6 @@ class RigView:
         self.run_changed = False  # set when a new epoch or model appears; the app rebuilds and clears
         self._lock = threading.Lock()
         self._alive: set[str] = set()
-        self._stats_q: deque[tuple[int, bytes]] = deque(maxlen=512)
 
         def ring(name: str, n: int) -> Any:
             return session.declare_subscriber(f"{self.prefix}/{name}", zenoh.handlers.RingChannel(n))
@@ -158,6 +161,7 @@ class RigView:
             "epoch": ring("epoch", 8),
             "events": ring("events", 64),
             "recorder/status": ring("recorder/status", 16),
+            "channel/stats": ring("channel/stats", 512),
         }
         if not self.ghost_from_states:
             self._subs["channel/to_slave"] = ring("channel/to_slave", 4096)
@@ -165,17 +169,11 @@ class RigView:
             z = [0.0] * self.info.n_joints
             slave_received_wave(self.info, z, z, z, z)
         self._cb_subs = [
-            session.declare_subscriber(f"{self.prefix}/channel/stats", self._on_stats),
             session.liveliness().declare_subscriber(f"{self.prefix}/alive/**", self._on_alive, history=True),
         ]
         self._token = session.liveliness().declare_token(f"{self.prefix}/alive/dashboard")
 
     # ------------------------------------------------------------ callbacks (zenoh threads)
-
-    def _on_stats(self, sample: Any) -> None:
-        sent_ns = send_time_ns(sample.attachment)
-        lat = -1 if sent_ns is None else time.time_ns() - sent_ns
-        self._stats_q.append((lat, sample.payload.to_bytes()))
 
     def _on_alive(self, sample: Any) -> None:
         import zenoh
@@ -200,20 +198,27 @@ class RigView:
         self.session.put(f"{self.prefix}/{name}", encode(payload))
 
     def _drain(self, name: str) -> list[bytes]:
+        return [data for data, _ in self._drain_stamped(name)]
+
+    def _drain_stamped(self, name: str) -> list[tuple[bytes, int | None]]:
+        """Everything queued on ``name``: (payload, the sender's put stamp in wall-clock ns or None)."""
         sub = self._subs[name]
-        out: list[bytes] = []
+        out: list[tuple[bytes, int | None]] = []
         while True:
             s = sub.try_recv()
             if s is None:
                 return out
-            out.append(s.payload.to_bytes())
+            out.append((s.payload.to_bytes(), send_time_ns(s.attachment)))
 
-    def _site(self, site: SiteView, raw: list[bytes], now: float, ghost: ImpliedMaster | None = None) -> int:
+    def _site(
+        self, site: SiteView, raw: list[tuple[bytes, int | None]], now: float, ghost: ImpliedMaster | None = None
+    ) -> int:
         """Take a site's states; returns the joint count of states of another robot than the one drawn
         (0 if none came)."""
         n = self.info.n_joints
         other = 0
-        for data in raw:
+        put_s = now  # a state put without our stamp (not through shared.bus): its arrival
+        for data, sent_ns in raw:
             try:
                 st = _state_dec.decode(data)
             except (msgspec.DecodeError, RecursionError):
@@ -229,20 +234,21 @@ class RigView:
             if ghost is not None and ghost.started and len(st.q) == len(st.qd) == len(st.r) == len(st.tau) == n:
                 ghost.feed(st.t, slave_received_wave(self.info, st.q, st.qd, st.r, st.tau))
             site.latest = st
+            put_s = now if sent_ns is None else sent_ns / 1e9
             site.last_rx = now
             site.count += 1
             site.late_us.add(st.late_us)
             if st.rx_age_us >= 0:
                 site.rx_age_us.add(st.rx_age_us)
         if site.latest is not None and raw:
-            site.ticks.append((now, site.latest.seq if site.latest.seq >= 0 else site.count))
+            site.ticks.append((put_s, site.latest.seq if site.latest.seq >= 0 else site.count))
         return other
 
     def _new_run(self) -> None:
         self.master.clear()
         self.slave.clear()
         self.stats = self.stats_prev = None
-        self.latency_us.clear()
+        self.events.clear()  # their t is the old run's time
         self.ghost = ImpliedMaster(self.info)
         self.run_changed = True
 
@@ -292,18 +298,16 @@ class RigView:
             if kind != "handle":  # the master logs every hand move; the panel lists the other events
                 self.events.append(ev)
 
-        m_raw = self._drain("master/state")
-        s_raw = self._drain("slave/state")
+        m_raw = self._drain_stamped("master/state")
+        s_raw = self._drain_stamped("slave/state")
         w_raw = [] if self.ghost_from_states else self._drain("channel/to_slave")
         if not self.ghost.started and self.master.latest is not None:
             self.ghost.reset(self.master.latest.q)
         other = self._site(self.master, m_raw, now)
         other = self._site(self.slave, s_raw, now, self.ghost if self.ghost_from_states else None) or other
 
-        stats_raw = []
-        while self._stats_q:
-            stats_raw.append(self._stats_q.popleft())
-        for lat_ns, data in stats_raw:
+        stats_raw = self._drain("channel/stats")
+        for data in stats_raw:
             try:
                 st = _stats_dec.decode(data)
             except (msgspec.DecodeError, RecursionError):
@@ -312,8 +316,6 @@ class RigView:
             if self.stats_prev is None:
                 self.stats_prev = st
             self.stats = st
-            if lat_ns >= 0:
-                self.latency_us.add(lat_ns / 1e3)
 
         if not self.ghost.started and self.master.latest is not None:
             self.ghost.reset(self.master.latest.q)

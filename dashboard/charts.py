@@ -3,6 +3,12 @@ the loss windows shaded, and the channel energy E_ch with the energy the loss st
 
 One sample per frame goes into a :class:`dashboard.model.Trace` (30 Hz out of 1 kHz in); the charts
 are re-sent at ``chart_hz`` (a few Hz is plenty for a 15 s window and keeps the websocket light).
+
+Axes: every axis is labelled with its quantity and unit. uPlot prints tick values with the browser's
+number format (at most three decimals), so a tick step below 0.001 prints as repeated "0": the steps
+are limited to :data:`Y_INCRS` (≥ 0.001) and each y scale spans at least :data:`Y_MIN_SPAN` (soft
+limits, a uPlot range config: the data widens it, it never clips the data), so a millimetre of error
+reads as a small wiggle on a ±1 cm axis with readable ticks. The y axes are wide enough for "−0.025".
 """
 
 from __future__ import annotations
@@ -15,15 +21,28 @@ from dashboard.model import Trace
 
 __all__ = ["Charts"]
 
+# tick steps uPlot may choose on the y axes: its own (1, 2, 2.5, 5 per decade), those that print in
+# three decimals (0.001 … 5·10⁶; not 0.0025)
+Y_INCRS = tuple(
+    v for v in (round(m * 10.0**e, 4) for e in range(-3, 7) for m in (1.0, 2.0, 2.5, 5.0)) if round(v, 3) == v
+)
+Y_MIN_SPAN = {"position": 0.01, "error": 0.01, "L": 1.0, "energy": 0.01}  # each y scale reaches ± this (L, E: 0 … this)
+Y_AXIS_PX = 54  # room for "−0.025" at uPlot's 12 px font
+
 M_COLORS = ("#eb8c28", "#c0581a")
 S_COLORS = ("#3278dc", "#1a4a9a")
 G_COLORS = ("#8fb8ff", "#6f98df")
 
 
 class Charts:
-    def __init__(self, server: Any, n_joints: int, window_s: float = 15.0, sample_hz: float = 30.0) -> None:
+    def __init__(
+        self, server: Any, n_joints: int, window_s: float = 15.0, sample_hz: float = 30.0, unit: str = "m"
+    ) -> None:
+        """Four charts in ``server``'s GUI (inside the caller's container); ``unit`` is the joints' (``m``
+        for the cart, ``rad`` for the arm)."""
         self.server = server
         self.n = n_joints
+        self.unit = unit
         self.window_s = window_s
         # columns: q_m (n), q_s (n), ghost (n), e (n), L, L_to_master, shade, E_ch, generated
         self.trace = Trace(4 * n_joints + 5, int(window_s * sample_hz * 1.5) + 16)
@@ -61,24 +80,44 @@ class Charts:
             },
         ]
         series_en: list[Any] = [{"label": "t (s)"}, s("E_ch", "#2a7ab0"), s("generated", "#d03030")]
+        u = self.unit
         specs = [
-            ("q_m, q_s, ghost q*", series_q),
-            ("tracking error q_m − q_s", series_e),
-            ("loss factor L(t)", series_l),
-            ("channel energy", series_en),
+            (f"position q_m, q_s, ghost q* ({u})", series_q, f"q ({u})", "position", True),
+            (f"tracking error q_m − q_s ({u})", series_e, f"error ({u})", "error", True),
+            ("loss factor L(t) (1 = no loss)", series_l, "L", "L", False),
+            ("channel energy (J)", series_en, "E (J)", "energy", False),
         ]
-        for title, series in specs:
+        no_ticks: up.Axis_Ticks = {"show": False}
+        x_axis: up.Axis = {"label": "rig time t (s)", "labelSize": 16, "size": 24, "ticks": no_ticks}
+        for title, series, y_label, kind, signed in specs:
             scales = dict(x_scale)
-            if title.startswith("loss"):
+            span = Y_MIN_SPAN[kind]
+            scales["y"] = {
+                "auto": True,
+                "range": {
+                    "min": {"pad": 0.1, "soft": -span if signed else 0.0, "mode": 1},
+                    "max": {"pad": 0.1, "soft": span, "mode": 1},
+                },
+            }
+            if kind == "L":
                 scales["shade"] = {"auto": False, "range": (0.0, 1.0)}
+            y_axis: up.Axis = {
+                "label": y_label,
+                "labelSize": 16,
+                "size": Y_AXIS_PX,
+                "incrs": Y_INCRS,
+                "ticks": no_ticks,
+            }
             h = gui.add_uplot(
                 data=tuple(empty for _ in series),
                 series=tuple(series),
                 title=title,
                 scales=scales,
+                axes=(x_axis, y_axis),
                 legend={"show": True, "live": False},
                 cursor={"show": False},
-                aspect=2.6,
+                aspect=2.4,
+                padding=(10, 24, 0, 0),  # room above the plot for the top tick's value
             )
             self.handles.append(h)
 

@@ -265,6 +265,11 @@ class Percentile:
     def clear(self) -> None:
         self._n = self._i = 0
 
+    @property
+    def size(self) -> int:
+        """How many of the newest values p() is over, at most."""
+        return int(self._buf.size)
+
     def p(self, q: float) -> float | None:
         if self._n == 0:
             return None

@@ -7,10 +7,16 @@ One rig, one dashboard and one page serve every test of the module (they share ~
 - the α/T slider, moved with the mouse on the page, changes what the relay does (drop counts);
 - dragging the hand gizmo with the mouse moves the master (and the slave follows);
 - a rig that stops is shown as stopped, then picked up again when it comes back; the recorder's log
-  holds the operator messages the page sent.
+  holds the operator messages the page sent;
+- at 1 kHz, during a hand drag through a lossy channel, the four charts are drawn with labelled axes
+  whose tick values say what they are (no "0, 0"), and the status figures carry their units.
 
-The screenshot of the hand test is written to ``$TELEOP_DASHBOARD_SCREENSHOT`` when that is set (that is
-how ``docs/img/dashboard.png`` is made) and always to the test's tmp directory.
+The last test's screenshot is the README picture: it is written to ``$TELEOP_DASHBOARD_SCREENSHOT`` (that
+is how ``docs/img/dashboard.png`` is made) only if the page reads healthy when it is taken — both sites
+at 1000 Hz, late p99 under 1 ms, watchdogs "peer ok", no "peer gone" event in this run. The machine is
+shared, so the test waits up to HEALTHY_WAIT_S for that; if it never comes the picture is not replaced,
+and the test fails only when a picture was asked for (a normal run does not judge the machine's speed).
+It always goes to the test's tmp directory.
 """
 
 from __future__ import annotations
@@ -91,6 +97,16 @@ SCENARIO = """\
     period_s = 1.0
     rate = 0.0
 """
+# The README picture: the same rig at 1 kHz, losing 20 % of the packets in 0.2 s windows every second.
+# In ``scale`` mode (a lost packet arrives as a zero wave): dropped packets would trip the sites' 50 ms
+# watchdog in every window, and a list of "peer gone" events is not what a healthy rig looks like.
+SCENARIO_1KHZ = (
+    SCENARIO.replace("rate_hz = 250", "rate_hz = 1000")
+    .replace('apply = "drop"', 'apply = "scale"')
+    .replace("rate = 0.0", "rate = 0.2")
+)
+assert SCENARIO_1KHZ.count("1000") == SCENARIO_1KHZ.count('"scale"') == SCENARIO_1KHZ.count("rate = 0.2") == 1
+HEALTHY_WAIT_S = 60.0
 
 
 class Observer:
@@ -165,11 +181,11 @@ class Bench:
     saw_waiting: bool = False
     notes: list[str] = field(default_factory=list)
 
-    def start_up(self, log: Path) -> Proc:
+    def start_up(self, log: Path, scenario: Path | None = None) -> Proc:
         self.up = self.procs.start(
             "up",
             "up",
-            str(self.scenario),
+            str(scenario or self.scenario),
             "--no-dashboard",
             "--rig",
             self.rig,
@@ -354,7 +370,10 @@ def test_alpha_slider_changes_the_relays_drops(bench: Bench) -> None:
     _wait_text(page, "relay: applied ✓", 30)  # the page repaints slowly on a loaded 2-core machine
 
 
-def test_dragging_the_hand_moves_the_master(bench: Bench) -> None:
+@contextlib.contextmanager
+def _dragging_hand(bench: Bench) -> Iterator[None]:
+    """Reset the rig, grab the hand gizmo with the mouse and pull it 0.8 m to +x; held until the block
+    ends, then let go."""
     from dashboard.scene import HAND_ABOVE_CART, HAND_SCALE, Z_M
 
     page, obs = bench.page, bench.obs
@@ -378,17 +397,16 @@ def test_dragging_the_hand_moves_the_master(bench: Bench) -> None:
             f = i / 15
             page.mouse.move(start[0] + f * (end[0] - start[0]), start[1] + f * (end[1] - start[1]))
             time.sleep(0.03)
-        wait_until(lambda: obs.q("master") > 0.25, 10, "the hand to pull the master")
-        wait_until(lambda: obs.q("slave") > 0.1, 10, "the slave to follow through the lossy channel")
-        time.sleep(1.0)  # let the charts scroll a little for the picture
-        shot = bench.tmp / "dashboard.png"
-        page.screenshot(path=str(shot))
-        dest = os.environ.get("TELEOP_DASHBOARD_SCREENSHOT")
-        if dest:
-            Path(dest).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(shot, dest)
+        yield
     finally:
         page.mouse.up()
+
+
+def test_dragging_the_hand_moves_the_master(bench: Bench) -> None:
+    obs = bench.obs
+    with _dragging_hand(bench):
+        wait_until(lambda: obs.q("master") > 0.25, 10, "the hand to pull the master")
+        wait_until(lambda: obs.q("slave") > 0.1, 10, "the slave to follow through the lossy channel")
     # The master applied the hand and logged it; letting go sends active = false.
     wait_until(
         lambda: any(e["detail"].get("active") is False for e in obs.operator_events("handle")),
@@ -414,3 +432,145 @@ def test_stopped_rig_is_shown_stopped_then_picked_up_again(bench: Bench) -> None
     bench.start_up(bench.tmp / "live2.mcap")
     _wait_text(page, "● live", 90)
     assert bench.dashboard.alive()
+
+
+# --- the figures the page shows --------------------------------------------------------------------
+
+_DURATION = r"(–|[0-9.]+ (?:µs|ms))"
+
+
+def _hz(cell: str) -> float | None:
+    return None if cell == "–" else float(cell.split()[0])
+
+
+def _to_us(cell: str) -> float | None:
+    """A duration cell of the status table (dashboard.app._duration) in µs; None for "–"."""
+    if cell == "–":
+        return None
+    value, unit = cell.split()
+    return float(value) * (1000.0 if unit == "ms" else 1.0)
+
+
+@dataclass
+class Figures:
+    """What the status panel says about the two sites (master, slave)."""
+
+    rate_hz: tuple[float | None, float | None]
+    late_p99_us: tuple[float | None, float | None]
+    wave_age_us: tuple[float | None, float | None]
+    watchdog: tuple[str, str]
+    peer_gone: bool
+
+    def unhealthy(self, rate_hz: float) -> list[str]:
+        """Why this does not read as a healthy rig at ``rate_hz`` (empty: it does)."""
+        why = []
+        for site, r, late, dog in zip(("master", "slave"), self.rate_hz, self.late_p99_us, self.watchdog, strict=True):
+            if r is None or abs(r - rate_hz) > 0.02 * rate_hz:
+                why.append(f"{site} loop rate {r} Hz")
+            if late is None or late >= 1000.0:
+                why.append(f"{site} late p99 {late} µs")
+            if dog != "peer ok":
+                why.append(f"{site} watchdog {dog!r}")
+        if self.peer_gone:
+            why.append("a 'peer gone' event")
+        return why
+
+
+def _figures(page: Any) -> Figures:
+    """Read the status table from the page's text; fails if a row is missing or a cell has no unit."""
+    import re
+
+    text = _page_text(page)
+
+    def row(label: str, cell: str) -> tuple[str, str]:
+        m = re.search(rf"{re.escape(label)}\s+{cell}\s+{cell}", text)
+        assert m is not None, f"no {label!r} row with units in:\n{text}"
+        return m.group(1), m.group(2)
+
+    rate = row("loop rate", r"(–|[0-9]+ Hz)")
+    late = row("late p99 ¹", _DURATION)
+    age = row("wave age p50 ²", _DURATION)
+    dog = row("watchdog", r"(peer ok|peer gone|silent|–)")
+    assert "how late a tick started after its deadline" in text and "how old the peer's wave was" in text, text
+    assert "relay → dashboard" not in text, text  # the dashboard's own scheduling, not the rig's
+    return Figures(
+        rate_hz=(_hz(rate[0]), _hz(rate[1])),
+        late_p99_us=(_to_us(late[0]), _to_us(late[1])),
+        wave_age_us=(_to_us(age[0]), _to_us(age[1])),
+        watchdog=dog,
+        peer_gone=re.search(r"t=[-0-9.]+ \S+: peer gone", text) is not None,  # the events list
+    )
+
+
+def _charts(page: Any) -> list[dict[str, Any]]:
+    """Each uPlot chart on the page (viser's test point): title, samples, and per axis its label, the
+    tick positions and the tick values uPlot drew."""
+    return list(
+        page.evaluate(
+            """() => Object.values(window.__viserTestpoints?.uplots ?? {}).map(({chart}) => ({
+                title: chart.root.querySelector('.u-title')?.textContent ?? '',
+                n: chart.data[0].length,
+                axes: chart.axes.map(a => ({label: a.label ?? null, splits: a._splits ?? [], values: a._values ?? []})),
+            }))"""
+        )
+    )
+
+
+def _charts_readable(charts: list[dict[str, Any]]) -> list[str]:
+    """What is wrong with the charts' axes (empty: nothing): each of the four has data, axes labelled
+    (with a unit where there is one) and at least two y ticks whose printed values are distinct and are
+    the tick positions (a value rounded to "0" is not)."""
+    bad = []
+    if len(charts) != 4:
+        return [f"{len(charts)} charts"]
+    for c in charts:
+        x_axis, y_axis = c["axes"][0], c["axes"][1]
+        if c["n"] < 30:
+            bad.append(f"{c['title']}: {c['n']} samples")
+        if x_axis["label"] != "rig time t (s)" or not y_axis["label"]:
+            bad.append(f"{c['title']}: axis labels {x_axis['label']!r}, {y_axis['label']!r}")
+        if not c["title"].startswith("loss") and "(" not in (y_axis["label"] or ""):
+            bad.append(f"{c['title']}: no unit on {y_axis['label']!r}")
+        vals = [v.replace("−", "-").replace(",", "") for v in y_axis["values"]]
+        if len(vals) < 2 or len(set(vals)) != len(vals):
+            bad.append(f"{c['title']}: y ticks {y_axis['values']}")
+        elif any(abs(float(v) - s) > 1e-9 for v, s in zip(vals, y_axis["splits"], strict=True)):
+            bad.append(f"{c['title']}: y ticks {y_axis['values']} at {y_axis['splits']}")
+    return bad
+
+
+def test_healthy_1khz_run_has_readable_charts_and_figures(bench: Bench) -> None:
+    """The rig again at 1 kHz with 20 % drop loss; a hand drag. The charts are drawn with readable
+    axes, the status figures have units; the picture is the README's when the page reads healthy
+    (module docstring)."""
+    page, obs = bench.page, bench.obs
+    if bench.up is not None and bench.up.alive():
+        assert bench.up.stop(signal.SIGINT, timeout_s=60) == 0, bench.procs.stderr()
+        _wait_text(page, "⏹ stopped", 15)
+    scenario = bench.tmp / "scenario_1khz.toml"
+    scenario.write_text(textwrap.dedent(SCENARIO_1KHZ))
+    bench.start_up(bench.tmp / "live_1khz.mcap", scenario)
+    _wait_text(page, "● live", 90)
+    wait_until(lambda: "one tick is 1.00 ms" in _page_text(page), 30, "the page to take the 1 kHz epoch", 0.5)
+    with _dragging_hand(bench):
+        wait_until(lambda: obs.q("master") > 0.25, 10, "the hand to pull the master")
+        wait_until(lambda: obs.q("slave") > 0.1, 10, "the slave to follow through the lossy channel")
+        deadline = time.monotonic() + HEALTHY_WAIT_S
+        while True:
+            time.sleep(1.0)  # the charts scroll on; the status panel repaints at 2 Hz
+            figures = _figures(page)
+            unhealthy = figures.unhealthy(1000.0)
+            charts_bad = _charts_readable(_charts(page))
+            if (not unhealthy and not charts_bad) or time.monotonic() > deadline:
+                break
+        shot = bench.tmp / "dashboard.png"
+        page.screenshot(path=str(shot))
+    assert not charts_bad, charts_bad
+    dest = os.environ.get("TELEOP_DASHBOARD_SCREENSHOT")
+    if unhealthy:
+        msg = f"the page did not read healthy within {HEALTHY_WAIT_S:.0f} s: {', '.join(unhealthy)}"
+        assert not dest, f"{msg}; {dest} was not replaced (a loaded machine? run again)"
+        print(f"note: {msg} (the machine is shared; not judged without TELEOP_DASHBOARD_SCREENSHOT)")
+    elif dest:
+        Path(dest).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(shot, dest)

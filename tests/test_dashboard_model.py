@@ -4,6 +4,7 @@ offline simulator, the loss level, the rolling buffers, the arm's kinematics aga
 from __future__ import annotations
 
 import math
+import struct
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -454,5 +455,102 @@ def test_the_page_says_when_the_dashboard_reaches_nobody() -> None:
                 wait_until(lambda: any(LinkWatch(a, "x", [endpoint]).links()), 30, "the link", 0.2)
                 text = dash.status_text(view.status(time.monotonic()), time.monotonic())
                 assert "waiting for rig" in text and "no Zenoh link" not in text, text
+    finally:
+        server.stop()
+
+
+def test_status_figures_name_what_they_measure_with_units() -> None:
+    """Real sessions, a real RigView and Dashboard (Viser server, no browser). The status table reads
+    each site's late p99 and wave age with a unit that fits the size (µs below 1 ms, ms above), a
+    footnote says what each figure measures and what one tick is at the epoch's rate, and there is no
+    relay → dashboard latency (the dashboard's own scheduling, not the rig's). A new epoch (a new run)
+    clears the old run's events."""
+    import viser
+
+    from dashboard.app import Dashboard, _duration
+    from dashboard.bus_view import RigView
+    from shared.bus import free_port
+    from shared.config import load_scenario
+    from shared.messages import encode
+    from teleop.scenarios import path as scenario_path
+    from tests.live_util import wait_until
+
+    assert [_duration(x) for x in (None, 0.25, 42.4, 999.4, 999.6, 1250.0, 26764.0, 512_000.0)] == [
+        "–",
+        "0.2 µs",
+        "42 µs",
+        "999 µs",
+        "1.00 ms",
+        "1.25 ms",
+        "26.8 ms",
+        "512 ms",
+    ]
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    p = "teleop/figrig"
+    try:
+        with _peer(listen=endpoint) as a, _peer(connect=endpoint) as b:
+            view = RigView(a, "figrig", RigInfo.from_scenario(load_scenario(scenario_path("paper_loss2"), [])))
+            dash = Dashboard(server, view, scene_hz=30.0)
+            time.sleep(0.5)
+            ep = {"epoch_ns": time.time_ns(), "rate_hz": 1000.0, "n_joints": 1}
+            b.put(f"{p}/epoch", encode(ep))
+
+            def stepped(cond: Callable[[], bool]) -> Callable[[], bool]:
+                def f() -> bool:
+                    dash.step(time.monotonic())  # a frame, as the app's loop makes them
+                    return cond()
+
+                return f
+
+            wait_until(stepped(lambda: view.epoch is not None), 5, "the epoch")
+            state: dict[str, Any] = {"q": [0.0], "qd": [0.0], "r": [0.0], "tau": [0.0], "f_ext": [0.0]}
+            t0_ns = time.time_ns()
+            for k in range(100):  # in bursts, with the master's put stamps 1 ms apart (shared.bus)
+                b.put(
+                    f"{p}/master/state",
+                    encode(state | {"seq": k, "t": k / 1000, "late_us": 40.0, "rx_age_us": 1000.0}),
+                    attachment=struct.pack("<q", t0_ns + k * 1_000_000),
+                )
+                b.put(
+                    f"{p}/slave/state",
+                    encode(state | {"seq": k, "t": k / 1000, "late_us": 2500.0, "rx_age_us": 3000.0}),
+                )
+                if k % 25 == 24:
+                    time.sleep(0.05)
+                    dash.step(time.monotonic())
+            b.put(f"{p}/events", encode({"t": 0.05, "source": "master", "event": "peer gone", "detail": {}}))
+            b.put(
+                f"{p}/channel/stats",
+                encode(
+                    {"t": 0.1, "L": 1.0, "delivered": 200, "dropped": 3, "energy": 0.0, "generated": 0.0, "lost": 3}
+                ),
+            )
+
+            def arrived() -> bool:
+                dash.step(time.monotonic())
+                return (
+                    view.master.count == 100
+                    and view.slave.count == 100
+                    and bool(view.events)
+                    and view.stats is not None
+                )
+
+            wait_until(arrived, 5, "the states, the event and the stats")
+            text = dash.status_text(view.status(time.monotonic()), time.monotonic())
+            # the rate from the master's stamps, not from when the bursts arrived
+            assert text.count("| loop rate | 1000 Hz |") == 1, text
+            assert "| late p99 ¹ | 40 µs | 2.50 ms |" in text, text
+            assert "| wave age p50 ² | 1.00 ms | 3.00 ms |" in text, text
+            assert (
+                "how late a tick started after its deadline, over the last 3,000 states (one tick is 1.00 ms)" in text
+            )
+            assert "how old the peer's wave was when a tick used it" in text, text
+            assert "delivered 200, dropped 3, lost 3 (dropped + passed at L = 0)" in text, text
+            assert "relay → dashboard" not in text and "latency" not in text, text
+            assert "peer gone" in text, text
+            b.put(f"{p}/epoch", encode(ep | {"epoch_ns": ep["epoch_ns"] + 1}))  # the rig restarted
+            wait_until(stepped(lambda: not view.events), 5, "the new run")
+            assert "peer gone" not in dash.status_text(view.status(time.monotonic()), time.monotonic())
     finally:
         server.stop()
