@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "certs": ("teleop.cmd_certs", "make the secure bus: a CA, certificates, passwords, access control"),
     "inspect": ("teleop.cmd_inspect", "summarise an MCAP log: topics, rates, tracking, channel energy, seq gaps"),
     "plot": ("teleop.cmd_plot", "plot an MCAP log: positions, tracking error, waves, L(t), channel energy"),
+    "replay": ("teleop.cmd_replay", "re-run a recorded run with its operator force, the same or a changed channel"),
     "figures": ("teleop.cmd_figures", "regenerate the paper's simulation figures (and the L(t) forms) as PNGs"),
     "dashboard": ("teleop.cmd_dashboard", "live Viser dashboard: watch and drive a rig from a browser"),
     "master": ("teleop.cmd_master", "live rig: the master site (operator side), one process at run.rate_hz"),

@@ -1,7 +1,9 @@
-"""``teleop figures --out DIR``: the paper's seven simulation figures, and one it lacks, as PNGs.
+"""``teleop figures --out DIR``: the paper's seven simulation figures, and three it lacks (the L(t)
+forms compared, and maps of tracking and channel energy over the loss parameters), as PNGs.
 
 Each figure is drawn from scenario files shipped in ``teleop/scenarios/`` and simulated in-process
-(:func:`shared.sim.simulate`); docs/figures.md explains what each shows and which of the paper's open
+(:func:`shared.sim.simulate`; the maps with the sweep's runner on the local cores,
+:mod:`teleop.figure_maps`); docs/figures.md explains what each shows and which of the paper's open
 parameters (λ, environment, operator force) the files choose.
 """
 
@@ -72,6 +74,13 @@ def _forms(run: Callable[[str], SimResult], name: str) -> Figure:
     return fig_forms({f: run(f"forms_{f}") for f in FORMS}, name)
 
 
+def _map(run: Callable[[str], SimResult], name: str) -> Figure:
+    """A map of teleop/figure_maps.py: its own grid of runs, with the sweep's runner."""
+    from teleop.figure_maps import draw_map
+
+    return draw_map(name, quick=getattr(run, "quick", False))
+
+
 FIGURES: tuple[FigureSpec, ...] = (
     FigureSpec("sim1", ("sim_pulse",), "apply a pulse to the master in a limited time", _sim1),
     FigureSpec(
@@ -106,6 +115,18 @@ FIGURES: tuple[FigureSpec, ...] = (
         "E_ch and generated for the four L(t) forms (not in the paper)",
         _forms,
     ),
+    FigureSpec(
+        "maps_forms",
+        ("forms_pulse",),
+        "tracking error, min E_ch and generated over (α/T, T) for pulse, fejer, fourier (not in the paper)",
+        _map,
+    ),
+    FigureSpec(
+        "maps_loss",
+        ("forms_pulse",),
+        "tracking error and min E_ch over (fraction lost, delay), Bernoulli and Gilbert–Elliott (not in the paper)",
+        _map,
+    ),
 )
 
 
@@ -119,11 +140,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--quick",
         action="store_true",
-        help="short runs (12 s at 250 Hz) for a smoke test; the figures are then not the paper's",
+        help="short runs (12 s at 250 Hz; maps on 2 × 2 grids) for a smoke test; the figures are then not the paper's",
     )
     from teleop.rig_args import number
 
     p.add_argument("--dpi", type=number(10, 1200, integer=True), default=110, help="PNG resolution (default 110)")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr (shown only on a terminal)")
 
 
 def _normal(s: Scenario) -> Scenario:
@@ -173,8 +195,10 @@ def make_figures(
     quick: bool = False,
     dpi: int = 110,
     echo: Callable[[str], None] | None = None,
+    progress: Callable[[int, int, str], None] | None = None,
 ) -> list[Path]:
-    """Simulate and draw the figures; returns the PNG paths in the order of :data:`FIGURES`."""
+    """Simulate and draw the figures; returns the PNG paths in the order of :data:`FIGURES`.
+    ``progress(done, total, name)``: called before each figure (and at the end, name '')."""
     from teleop.plotting import save
 
     names = [f.name for f in FIGURES]
@@ -190,15 +214,19 @@ def make_figures(
     for name in wanted:  # every output checked before the first (long) simulation
         check_writable(out_dir / f"{name}.png", "--out")
     run = _Runner(quick)
-    paths = []
+    paths: list[Path] = []
     for spec in FIGURES:
         if spec.name not in wanted:
             continue
+        if progress is not None:
+            progress(len(paths), len(wanted), spec.name)
         fig = spec.draw(run, spec.name)
         p = save(fig, out_dir / f"{spec.name}.png", dpi=dpi)
         paths.append(p)
         if echo:
             echo(f"{p}  ({', '.join(spec.scenarios)}: {spec.caption})")
+    if progress is not None:
+        progress(len(paths), len(wanted), "")
     return paths
 
 
@@ -207,6 +235,17 @@ def run(args: argparse.Namespace) -> int:
     only = [n.strip() for n in args.only.split(",") if n.strip()] if args.only is not None else None
     if only == []:
         raise UserError(f"--only {args.only!r}: names no figure")
-    paths = make_figures(args.out, only, quick=args.quick, dpi=args.dpi, echo=print)
+    from teleop.progress import Progress
+
+    with Progress(args.quiet) as prog:
+        bar = prog.task("figures", None)
+        paths = make_figures(
+            args.out,
+            only,
+            quick=args.quick,
+            dpi=args.dpi,
+            echo=print,
+            progress=lambda done, total, name: bar.update(done, f"figure {name}" if name else "figures", total),
+        )
     print(f"{len(paths)} figure{'' if len(paths) == 1 else 's'} in {args.out}  ({time.perf_counter() - t0:.1f} s)")
     return 0

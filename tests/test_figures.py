@@ -17,7 +17,7 @@ from teleop.cmd_figures import FIGURES
 from teleop.scenarios import DIR
 from tests.cli_util import teleop as run_teleop
 
-ALL = ["sim1", "sim2", "sim3", "sim4", "sim5", "sim6", "sim7", "forms"]
+ALL = ["sim1", "sim2", "sim3", "sim4", "sim5", "sim6", "sim7", "forms", "maps_forms", "maps_loss"]
 
 
 def teleop(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess[str]:
@@ -36,7 +36,7 @@ def assert_real_png(path: Path) -> None:
 
 
 def test_every_figure_quick(tmp_path: Path) -> None:
-    """The default set (no --only) is all eight; --quick only shortens the runs."""
+    """The default set (no --only) is all ten; --quick only shortens the runs (and the maps' grids)."""
     r = teleop("figures", "--out", str(tmp_path / "figs"), "--quick")
     assert r.returncode == 0, r.stderr
     assert sorted(p.name for p in (tmp_path / "figs").iterdir()) == sorted(f"{n}.png" for n in ALL)
@@ -167,3 +167,48 @@ def test_forms_energy(runs: dict[str, SimResult]) -> None:
     err = {f: float(np.sqrt(np.mean((r.q_m - r.q_s) ** 2))) for f, r in res.items()}
     assert err["paper"] > 1.3 * err["pulse"]  # the printed series destroys transparency
     assert res["paper"].energy[-1] > 10 * res["pulse"].energy[-1]  # ... by absorbing what it should pass
+
+
+# ---------------------------------------------------------------- the maps (teleop/figure_maps.py)
+
+
+def _cells(rows: list[dict[str, Any]]) -> dict[tuple[float, float], dict[str, Any]]:
+    return {(r["x"], r["y"]): r for r in rows}
+
+
+def test_forms_map_builder_on_a_tiny_grid() -> None:
+    """Two cells of maps_forms (10 s runs): the first window at T/2 meets a moving system; ``pulse`` and
+    ``fejer`` stay passive with nothing generated, ``fourier``'s overshoot generates energy before the
+    first window and E_ch goes negative (active); more loss, larger tracking error (every form)."""
+    from teleop.figure_maps import MAPS, map_rows
+
+    rows = map_rows(MAPS["maps_forms"], x=(0.05, 0.3), y=(2.0,), base=("run.duration_s=10.0",))
+    assert list(rows) == ["pulse", "fejer", "fourier"]
+    for form, rs in rows.items():
+        c = _cells(rs)
+        assert sorted(c) == [(0.05, 2.0), (0.3, 2.0)], form
+        assert "channel.loss.phase_s=1.0" in c[0.05, 2.0]["overrides"]
+        assert c[0.3, 2.0]["rms_error"] > c[0.05, 2.0]["rms_error"], form
+        for r in rs:
+            if form == "fourier":
+                assert r["generated"] > 1e-3 and r["energy_min"] < -1e-6 and r["verdict"] == "active", r
+            else:
+                assert r["generated"] == 0.0 and r["passive"] and r["energy_min"] >= -1e-12, (form, r)
+
+
+def test_loss_map_builder_on_a_tiny_grid() -> None:
+    """Two cells of maps_loss per model: the x axis is the fraction of packets lost (Gilbert–Elliott's
+    p_gb chosen for a bad-state share π), loss in {0, 1} keeps the channel passive, and losing 30 % of
+    the packets tracks worse than losing none."""
+    from teleop.figure_maps import MAPS, ge_p_gb, map_rows
+
+    assert ge_p_gb(0.3) / (ge_p_gb(0.3) + 0.2) == pytest.approx(0.3)
+    rows = map_rows(MAPS["maps_loss"], x=(0.0, 0.3), y=(0.05,), base=("run.duration_s=10.0",))
+    assert list(rows) == ["bernoulli", "gilbert-elliott"]
+    for model, rs in rows.items():
+        c = _cells(rs)
+        assert c[0.0, 0.05]["lost_fraction"] == 0.0
+        assert c[0.3, 0.05]["lost_fraction"] == pytest.approx(0.3, abs=0.05 if model == "bernoulli" else 0.1), model
+        assert c[0.3, 0.05]["rms_error"] > c[0.0, 0.05]["rms_error"], model
+        assert all(r["passive"] and r["generated"] == 0.0 for r in rs), model
+        assert "channel.delay_s=0.05" in c[0.3, 0.05]["overrides"]

@@ -382,7 +382,10 @@ def test_an_empty_path_is_an_error_not_the_default(args: list[str], says: str) -
             "teleop master: error: argument --start-delay: '60': must be",
         ),
         (["sim", "--duration", "x", "paper_loss2"], "teleop sim: error: argument --duration: invalid float value"),
-        (["sim"], "teleop sim: error: the following arguments are required: scenario (see teleop sim --help)"),
+        (
+            ["sim"],
+            "teleop sim: error: give a SCENARIO (a file or a shipped name, see teleop scenarios) or --from-log LOG",
+        ),
         (["bogus"], "teleop: error: argument COMMAND: invalid choice: 'bogus'"),
     ],
 )
