@@ -271,20 +271,30 @@ def put_counter(attachment: zenoh.ZBytes | bytes | None) -> tuple[int, int] | No
     return (int(pub_id), int(n)) if magic == COUNTER_MAGIC else None
 
 
+JSON = zenoh.Encoding.APPLICATION_JSON  # the encoding of every payload on the bus (one JSON object)
+
+
 class Publisher:
     """A declared publisher that stamps each put with the sender's wall-clock time and its counter
-    (module docstring: the attachment)."""
+    (module docstring: the attachment). Every put declares its payload's encoding (``encoding``,
+    declared once with the publisher): ``application/json`` — every payload of the contract is one
+    JSON object — so generic Zenoh tools (``zenoh-cli``) show the JSON instead of base64."""
 
-    def __init__(self, session: zenoh.Session, key: str, realtime: bool = False) -> None:
+    def __init__(
+        self, session: zenoh.Session, key: str, realtime: bool = False, encoding: zenoh.Encoding = JSON
+    ) -> None:
         if realtime:  # the 1 kHz data path: highest priority, drop rather than block the tick
             self._pub = session.declare_publisher(
                 key,
+                encoding=encoding,
                 congestion_control=zenoh.CongestionControl.DROP,
                 priority=zenoh.Priority.REAL_TIME,
                 express=EXPRESS,
             )
         else:
-            self._pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP)
+            self._pub = session.declare_publisher(
+                key, encoding=encoding, congestion_control=zenoh.CongestionControl.DROP
+            )
         self.key = key
         self.pub_id = int.from_bytes(os.urandom(8), "little")
         self._count = itertools.count()  # next() is atomic: puts from two threads never share a number
@@ -343,7 +353,7 @@ class RingQueryable:
             if q is None:
                 return n
             try:
-                q.reply(self.key, answer(q))
+                q.reply(self.key, answer(q), encoding=JSON)
             finally:
                 q.drop()
             n += 1

@@ -46,6 +46,7 @@ from shared.bus import Bus, StopFlag, say, send_time_ns
 from shared.config import LiveCfg, Scenario
 from shared.epoch import Epoch, EpochService, EpochWatch, check_not_past, resolve_master_epoch, wait_for_epoch
 from shared.messages import decode_wave, encode, max_payload_bytes
+from shared.scenario_topic import ScenarioService, scenario_message
 from shared.step import ENV_FREE, environment_params, receive, site_tick, slave_env_force, stored_energy
 from shared.ticker import Ticker, set_realtime, set_timer_slack
 
@@ -233,6 +234,16 @@ def _diverged(events: Any, role: str, t: float, q: F64, qd: F64, live: LiveCfg) 
     )
 
 
+def _scenario_service(bus: Bus, s: Scenario, args: argparse.Namespace) -> ScenarioService:
+    """The master's resolved scenario on ``teleop/<rig>/scenario`` (:mod:`shared.scenario_topic`):
+    what a live log records as the scenario the rig ran."""
+    from shared.config import scenario_toml
+    from teleop.provenance import provenance_fields
+
+    fields = provenance_fields("teleop master", str(args.scenario), list(args.set)) | {"rig": bus.rig}
+    return ScenarioService(bus, scenario_message(scenario_toml(s), fields))
+
+
 def load_live_scenario(args: argparse.Namespace) -> Scenario:
     from shared.config import load_scenario
     from teleop.scenarios import path as scenario_path
@@ -325,6 +336,7 @@ def run_site(args: argparse.Namespace, role: str) -> int:
             if epoch is None:
                 return 0
         service = EpochService(bus, epoch, announce=is_master)
+        scenario_service = _scenario_service(bus, s, args) if is_master else None
         watch = None if is_master else EpochWatch(bus, epoch)
         ticker = Ticker(epoch.epoch_ns, s.run.rate_hz, spin_us=args.spin_us)
         k = ticker.first_tick()
@@ -339,6 +351,8 @@ def run_site(args: argparse.Namespace, role: str) -> int:
         peer_was: bool | None = None
         while not stop and ticker.deadline_mono_ns(k) - time.monotonic_ns() > 1_000_000_000:
             service.poll()  # a long --start-delay: answer epoch queries and watch the links meanwhile
+            if scenario_service is not None:
+                scenario_service.poll()
             bus.check_links(k * dt)
             stop.wait(0.2)
         gc.collect()
@@ -425,6 +439,8 @@ def run_site(args: argparse.Namespace, role: str) -> int:
             # Housekeeping after the time-critical part.
             if rare:
                 service.poll()
+                if scenario_service is not None:
+                    scenario_service.poll()
                 bus.check_links(t)
                 if not s.live.in_bounds(model.q, model.qd):
                     _diverged(events, role, t, model.q, model.qd, s.live)

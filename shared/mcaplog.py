@@ -1,8 +1,8 @@
 """MCAP logs of the data contract: a thin writer (one JSON Schema and channel per topic), a bulk
 writer for whole logs, and readers.
 
-``log_time`` is when the recorder or simulator wrote the message; ``publish_time`` the sender's time.
-Times are nanoseconds: wall-clock epoch ns in the live recorder, rig-time ns in the simulator.
+Times are wall-clock ns since the Unix epoch; which time each of ``log_time`` and ``publish_time``
+is, the writers' callers decide (:mod:`shared.simlog`, :mod:`teleop.recorder`, docs/foxglove.md).
 
 Two writers, one file format:
 

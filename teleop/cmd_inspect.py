@@ -6,12 +6,15 @@ the topic names): the run summary that ``teleop sim`` prints, recomputed from th
 topic, the sites' timing (``late_us`` and ``rx_age_us`` percentiles from the states), and, for each
 per-tick topic, whether it holds every tick due (``incomplete: N of M``). It also says how many
 messages on a topic do not match the contract (left out of the analysis, :mod:`teleop.logdata`)
-and what the recorder lost (its account in the log's ``recorder`` metadata).
+and what the recorder lost (its account in the log's ``recorder`` metadata). Its provenance block
+(``origin``) says how the log was made (the ``provenance`` metadata and attachments, :mod:`teleop.provenance`):
+source, scenario and overrides, teleop version and commit, library versions, host, start time.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 from typing import TYPE_CHECKING, Any
@@ -29,12 +32,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("log", metavar="LOG.mcap", help="an MCAP log written by teleop sim or the live recorder")
     p.add_argument("--rig", help="only this rig (default: every rig found in the topic names)")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr (shown only on a terminal)")
 
 
 def run(args: argparse.Namespace) -> int:
     from teleop.logdata import load_log
+    from teleop.progress import Progress
 
-    log = load_log(args.log)
+    with Progress(args.quiet) as progress:
+        bar = progress.task(f"reading {args.log} (chunks)", None)
+        log = load_log(args.log, progress=lambda done, total: bar.update(done, total=total))
+        bar.done()
     report = inspect_log(log, args.rig)
     if args.json:
         print(json.dumps(_finite(report)))
@@ -238,8 +246,47 @@ def inspect_log(log: LogData, rig: str | None = None) -> dict[str, Any]:
         "duration_s": (span[1] - span[0]) * 1e-9 if span else 0.0,
         "topics": topics,
         "recorder": recorder_account(log),
+        "provenance": provenance_report(log),
         "rigs": out_rigs,
     }
+
+
+def provenance_report(log: LogData) -> dict[str, Any] | None:
+    """How the log was made: its ``provenance`` metadata (overrides decoded) and its attachments
+    (name → media type and size), or None for a log that carries neither."""
+    from shared.mcaplog import PROVENANCE
+
+    fields: dict[str, Any] = dict(log.metadata.get(PROVENANCE, {}))
+    if not fields and not log.attachments:
+        return None
+    if "overrides" in fields:
+        with contextlib.suppress(ValueError):
+            fields["overrides"] = json.loads(fields["overrides"])
+    fields["attachments"] = {n: {"media_type": m, "bytes": b} for n, (m, b) in log.attachments.items()}
+    return fields
+
+
+def _provenance_lines(prov: dict[str, Any] | None) -> list[str]:
+    """The provenance block of the text report (headed ``origin``)."""
+    if prov is None:
+        return ["origin          not recorded (a log written before teleop recorded how a log was made)"]
+    sets = prov.get("overrides")
+    libs = ", ".join(f"{k} {prov[k]}" for k in ("zenoh", "mcap", "numpy", "python") if k in prov)
+    version = prov.get("teleop_version", "?") + (
+        f" (commit {prov['teleop_commit']})" if "teleop_commit" in prov else ""
+    )
+    rows = [
+        ("made by", prov.get("source")),
+        ("scenario", prov.get("scenario")),
+        ("overrides", " ".join(f"--set {x}" for x in sets) if isinstance(sets, list) and sets else "none"),
+        ("from log", prov.get("from_log")),
+        ("teleop", version if "teleop_version" in prov else None),
+        ("libraries", libs or None),
+        ("host", prov.get("host")),
+        ("started", prov.get("started")),
+        ("attached", ", ".join(f"{n} ({a['bytes']} B)" for n, a in prov["attachments"].items()) or "nothing"),
+    ]
+    return ["origin"] + [f"  {k:<14}{v}" for k, v in rows if v]  # (not "provenance": it holds "nan")
 
 
 def _finite(x: Any) -> Any:
@@ -278,6 +325,7 @@ def format_report(rep: dict[str, Any]) -> list[str]:
     for topic, t in rep["topics"].items():
         if t.get("invalid"):
             lines.append(f"{t['invalid']} messages on {topic} do not match the contract, ignored")
+    lines += ["", *_provenance_lines(rep.get("provenance"))]
     acc = rep.get("recorder")
     if acc is not None and acc["lost"]:
         detail = ", ".join(f"{k}: {v}" for k, v in acc["lost_by_topic"].items())

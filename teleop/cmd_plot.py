@@ -23,6 +23,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--out", required=True, metavar="FIG.png", help="the PNG to write")
     p.add_argument("--rig", help="which rig to plot (needed only if the log holds several)")
     p.add_argument("--dpi", type=number(10, 1200, integer=True), default=110, help="PNG resolution (default 110)")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr (shown only on a terminal)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -30,11 +31,15 @@ def run(args: argparse.Namespace) -> int:
 
     from teleop.logdata import CONTRACT_TOPICS, load_log
     from teleop.plotting import log_overview, save
+    from teleop.progress import Progress
 
     if Path(args.out).suffix.lower() not in FORMATS:
         raise UserError(f"-o {args.out}: must end in {' | '.join(FORMATS)}")
     check_writable(args.out, "-o")
-    log = load_log(args.log)
+    with Progress(args.quiet) as progress:
+        bar = progress.task(f"reading {args.log} (chunks)", None)
+        log = load_log(args.log, progress=lambda done, total: bar.update(done, total=total))
+        bar.done()
     rigs = log.select_rigs(args.rig)
     if not rigs:
         raise UserError(f"{args.log}: no topic of the data contract (teleop/<rig>/...) in this log")

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from shared.bus import Bus, Events, Publisher, RingSubscriber, StopFlag
+    from shared.scenario_topic import ScenarioQuery
     from teleop.recorder import Recorder
 
 EXIT_LOST = 3  # the recording is finished and readable, but messages put on the bus are not in it
@@ -165,6 +166,32 @@ def _drain(rec: Recorder, sub: RingSubscriber, drain_s: float) -> None:
         time.sleep(0.005)
 
 
+class _ScenarioAsk:
+    """A recorder started after the master missed its scenario put: once the rig's epoch has gone by
+    and no scenario came, it asks the master for it (one ``get``, polled, :mod:`shared.scenario_topic`);
+    it asks again at most every ``retry_s`` while none has come (a master that starts later)."""
+
+    def __init__(self, bus: Bus, retry_s: float = 5.0) -> None:
+        self._bus = bus
+        self._retry_s = retry_s
+        self._query: ScenarioQuery | None = None
+        self._next = 0.0
+
+    def poll(self, rec: Recorder) -> None:
+        from shared.scenario_topic import ScenarioQuery
+
+        if rec.scenario_fields is not None or rec.epoch_ns is None:
+            return
+        if self._query is None or self._query.done:
+            if time.monotonic() < self._next:
+                return
+            self._next = time.monotonic() + self._retry_s
+            self._query = ScenarioQuery(self._bus)
+        data = self._query.poll()
+        if data is not None:
+            rec.take_scenario(data, time.time_ns())
+
+
 def _record(
     rec: Recorder, sub: RingSubscriber, stop: StopFlag, events: Events, status: Publisher, path: Path, bus: Bus
 ) -> str | None:
@@ -174,8 +201,10 @@ def _record(
     reported = reported_lost = 0
     next_status = 0.0
     problem: str | None = None
+    ask = _ScenarioAsk(bus)
     while not stop.wait(0.005):
         rec.pump(sub.drain())
+        ask.poll(rec)
         if time.monotonic() >= next_status:  # 1 Hz, for the dashboard: which file, how much
             next_status = time.monotonic() + 1.0
             bus.check_links(rec.rig_time())

@@ -47,6 +47,32 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="receivers follow the live sites' rules (live.grace_ticks, then on_missing; peer gone after "
         "live.watchdog_ms): predicts the rig where packets stay away for long (drop windows, hold)",
     )
+    p.add_argument(
+        "--start-time",
+        metavar="ISO8601",
+        help="wall-clock time of rig t = 0 in the log, e.g. 2026-12-18T09:00:00Z (no zone: UTC; default: "
+        "when the run starts); every log time is it + t (docs/foxglove.md)",
+    )
+
+
+def start_time_ns(text: str | None) -> int:
+    """ns since the Unix epoch of ``--start-time`` (ISO 8601; UTC without a zone), or now if None."""
+    from datetime import UTC, datetime
+
+    from teleop.errors import UserError
+
+    if text is None:
+        return time.time_ns()
+    try:
+        when = datetime.fromisoformat(text)
+    except ValueError:
+        raise UserError(f"--start-time {text!r}: not an ISO 8601 date and time (e.g. 2026-12-18T09:00:00Z)") from None
+    if when.tzinfo is None:
+        when = when.replace(tzinfo=UTC)
+    ns = round(when.timestamp() * 1e6) * 1000
+    if not 0 <= ns < 1 << 63:
+        raise UserError(f"--start-time {text!r}: before 1970 or too far ahead")
+    return ns
 
 
 def overrides(args: argparse.Namespace) -> list[str]:
@@ -105,6 +131,7 @@ def _run(args: argparse.Namespace, stop: StopRequest) -> int:
     from teleop.progress import Progress
 
     s, src, prov = _scenario(args)
+    start_ns = start_time_ns(args.start_time) if args.start_time or args.log_start_ns is None else args.log_start_ns
     check_rig(args.rig)
     check_memory(s, bool(args.log))
     log_existed = False
@@ -124,7 +151,7 @@ def _run(args: argparse.Namespace, stop: StopRequest) -> int:
             bar.done()
             t_sim = time.perf_counter() - t0
             if args.log:
-                pv = prov(res.live_rules)
+                pv = prov(res.live_rules, start_ns)
                 bar = progress.task(f"writing {args.log}", s.run.n_ticks)
                 # Into a hidden file beside it, renamed at the end: an interrupted log is never created.
                 n_msgs = write_replacing(
@@ -138,6 +165,7 @@ def _run(args: argparse.Namespace, stop: StopRequest) -> int:
                         stop=stop,
                         provenance=pv,
                         progress=bar.update,
+                        start_ns=start_ns,
                     ),
                 )
                 bar.done()
@@ -173,16 +201,19 @@ def _run(args: argparse.Namespace, stop: StopRequest) -> int:
     return _diverged(summ)
 
 
-def _scenario(args: argparse.Namespace) -> tuple[Scenario, Path, Callable[[bool], Provenance]]:
+def _scenario(args: argparse.Namespace) -> tuple[Scenario, Path, Callable[[bool, int], Provenance]]:
     """The scenario to run (from SCENARIO or ``--from-log``, with ``--set``), the file it came from,
-    and its provenance for the log (given the receiver rules). Sets ``args.scenario`` (the name the
-    log records) and ``args.rig`` and, from a sim log, ``args.live_rules``."""
+    and its provenance for the log (given the receiver rules and the log's start time). Sets
+    ``args.scenario`` (the name the log records), ``args.rig`` and ``args.log_start_ns`` (None, or
+    a sim log's start time, so that its re-run has the same log times) and, from a sim log,
+    ``args.live_rules``."""
     from shared.config import load_scenario, loads_scenario
     from teleop import provenance
     from teleop.errors import UserError
     from teleop.scenarios import path as scenario_path
 
     sets = overrides(args)
+    args.log_start_ns = None
     if args.from_log is not None:
         if args.scenario is not None:
             raise UserError(f"give SCENARIO or --from-log, not both ({args.scenario}, --from-log {args.from_log})")
@@ -193,20 +224,23 @@ def _scenario(args: argparse.Namespace) -> tuple[Scenario, Path, Callable[[bool]
             args.rig = ls.fields["rig"]
         if from_sim and ls.fields.get("receiver_rules") == "live":
             args.live_rules = True
+        if from_sim and ls.fields.get("log_start_ns", "").isdigit():
+            args.log_start_ns = int(ls.fields["log_start_ns"])
         args.scenario = ls.fields.get("scenario") or str(ls.path)
         src, name, extra = ls.path, args.scenario, {"from_log": str(ls.path)}
+        recorded = ls.overrides + sets  # (assignments: re-applied to the resolved TOML they change nothing)
     elif args.scenario is None:
         raise UserError("give a SCENARIO (a file or a shipped name, see teleop scenarios) or --from-log LOG")
     else:
         src = scenario_path(args.scenario)
         s = load_scenario(src, sets)
-        name, extra = args.scenario, {}
+        name, extra, recorded = args.scenario, {}, sets
     if args.rig is None:
         args.rig = "sim"
 
-    def prov(live_rules: bool) -> Provenance:
-        rules = {"rig": args.rig, "receiver_rules": "live" if live_rules else "lockstep"}
-        return provenance.build(s, "teleop sim", name, sets, rules | extra)
+    def prov(live_rules: bool, start_ns: int) -> Provenance:
+        rules = {"rig": args.rig, "receiver_rules": "live" if live_rules else "lockstep", "log_start_ns": str(start_ns)}
+        return provenance.build(s, "teleop sim", name, recorded, rules | extra)
 
     return s, src, prov
 

@@ -24,7 +24,7 @@ import sys
 import zlib
 from array import array
 from collections import Counter
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -137,6 +137,7 @@ class LogData:
     metadata: dict[str, dict[str, str]]
     streams: dict[str, Stream]  # every topic read, by full topic name
     message_counts: dict[str, int] = field(default_factory=dict)
+    attachments: dict[str, tuple[str, int]] = field(default_factory=dict)  # name → (media type, bytes)
 
     @property
     def rigs(self) -> list[str]:
@@ -192,8 +193,11 @@ def _mcap_errors() -> tuple[type[BaseException], ...]:
     return tuple(errs)
 
 
-def load_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:
-    """Read a log (all topics, or only ``topics``) into columns; UserError for any unreadable file."""
+def load_log(
+    path: str | Path, topics: Iterable[str] | None = None, progress: Callable[[int, int], None] | None = None
+) -> LogData:
+    """Read a log (all topics, or only ``topics``) into columns; UserError for any unreadable file.
+    ``progress(done, total)``: called after each chunk with the chunks read so far and their number."""
     from mcap.reader import make_reader
 
     p = Path(path)
@@ -205,10 +209,11 @@ def load_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:
     raw: dict[str, _TopicColumns] = {}
     meta: dict[str, dict[str, str]] = {}
     counts: dict[str, int] = {}
+    atts: dict[str, tuple[str, int]] = {}
     try:
         with open(p, "rb") as f:
             reader = make_reader(f, validate_crcs=True)
-            for topic, log_time, publish_time, data in _file_order(f, reader, wanted):
+            for topic, log_time, publish_time, data in _file_order(f, reader, wanted, progress):
                 cols = raw.get(topic)
                 if cols is None:
                     cols = raw[topic] = _TopicColumns(topic)
@@ -223,6 +228,8 @@ def load_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:
                     for cid, n in summary.statistics.channel_message_counts.items():
                         if cid in by_id:
                             counts[by_id[cid]] = n
+                for a in summary.attachment_indexes:
+                    atts[a.name] = (a.media_type, a.data_size)
             for m in reader.iter_metadata():
                 meta[m.name] = dict(m.metadata)
     except OSError as e:
@@ -241,10 +248,14 @@ def load_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:
     streams = {}
     for topic in list(raw):
         streams[topic] = raw.pop(topic).stream()  # each topic's builder freed once it is a Stream
-    return LogData(path=p, size_bytes=p.stat().st_size, metadata=meta, streams=streams, message_counts=counts)
+    return LogData(
+        path=p, size_bytes=p.stat().st_size, metadata=meta, streams=streams, message_counts=counts, attachments=atts
+    )
 
 
-def _file_order(f: BinaryIO, reader: Any, wanted: list[str] | None) -> Iterator[tuple[str, int, int, bytes]]:
+def _file_order(
+    f: BinaryIO, reader: Any, wanted: list[str] | None, progress: Callable[[int, int], None] | None = None
+) -> Iterator[tuple[str, int, int, bytes]]:
     """(topic, log_time, publish_time, data) of each message in file order, one chunk in memory at a
     time. File order, not a merged log-time order: twice as fast, and each topic is sorted afterwards.
     Not mcap's own ``iter_messages(log_time_order=False)``: in mcap 1.6 it decompresses every chunk of
@@ -258,7 +269,10 @@ def _file_order(f: BinaryIO, reader: Any, wanted: list[str] | None) -> Iterator[
             yield channel.topic, m.log_time, m.publish_time, m.data
         return
     topic_of = {cid: ch.topic for cid, ch in summary.channels.items() if wanted is None or ch.topic in wanted}
-    for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+    n_chunks = len(summary.chunk_indexes)
+    for i, index in enumerate(sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)):
+        if progress is not None:
+            progress(i, n_chunks)
         if wanted is not None and index.message_index_offsets and not topic_of.keys() & index.message_index_offsets:
             continue  # none of the wanted topics in this chunk (a file without message indexes: read it)
         f.seek(index.chunk_start_offset + 1 + 8)  # past the record's opcode and length

@@ -1,0 +1,109 @@
+"""Provenance of live logs and the encodings on the bus, with real processes on loopback: the log of
+``teleop up`` carries the scenario the rig ran (after its ``--set``), and ``teleop sim --from-log``
+runs that scenario; a recorder started after the master asks for it; every payload a running rig
+puts, and every reply it gives, declares ``application/json``."""
+
+from __future__ import annotations
+
+import json
+import signal
+import time
+from dataclasses import replace
+from importlib import metadata
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from shared.config import load_scenario, loads_scenario
+from shared.mcaplog import read_provenance
+from teleop.scenarios import path as scenario_path
+from tests.cli_util import teleop
+from tests.live_util import endpoint, rig, rig_name, wait_for_text
+
+pytestmark = pytest.mark.live
+
+SETS = ["channel.loss.rate=0.05", "run.seed=3"]
+
+
+def test_up_log_carries_the_scenario_the_rig_ran(tmp_path: Path) -> None:
+    name = rig_name("pv")
+    log = tmp_path / "live.mcap"
+    with rig(tmp_path) as r:
+        up = r.start("up", "up", "paper_loss2", "--log", str(log), "--no-dashboard", "--rig", name,
+                     "--duration", "2", *[f"--set={x}" for x in SETS])  # fmt: skip
+        assert up.wait(120) == 0, up.stderr()
+    fields, atts = read_provenance(log)
+    assert fields["source"] == "teleop master" and fields["rig"] == name
+    assert json.loads(fields["overrides"]) == SETS
+    assert fields["zenoh"] == metadata.version("eclipse-zenoh") and fields["teleop_version"] == metadata.version(
+        "teleop"
+    )
+    for key in ("mcap", "numpy", "host", "started", "recorder_host"):
+        assert fields[key], key
+    ran = loads_scenario(atts["scenario.toml"].data.decode())
+    expected = load_scenario(scenario_path("paper_loss2"), SETS)
+    assert replace(ran, base_dir=expected.base_dir) == expected
+    assert ran.channel.loss.rate == 0.05 != load_scenario(scenario_path("paper_loss2")).channel.loss.rate
+
+    out = teleop("inspect", str(log))
+    assert out.returncode == 0, out.stderr
+    assert "made by       teleop master" in out.stdout
+    assert "--set channel.loss.rate=0.05 --set run.seed=3" in out.stdout
+    assert "scenario.toml" in out.stdout
+
+    # The sim re-runs what the rig ran: the same scenario tree in its own log.
+    sim_log = tmp_path / "again.mcap"
+    res = teleop("sim", "--from-log", str(log), "--duration", "1", "--log", str(sim_log), "--json")
+    assert res.returncode == 0, res.stderr
+    f2, a2 = read_provenance(sim_log)
+    assert f2["source"] == "teleop sim" and f2["from_log"] == str(log)
+    again = loads_scenario(a2["scenario.toml"].data.decode())
+    assert replace(again, base_dir=expected.base_dir, run=expected.run) == expected
+    assert again.run.duration_s == 1.0
+
+
+def test_late_recorder_asks_and_payloads_are_json(tmp_path: Path) -> None:
+    name = rig_name("pq")
+    ep_master, ep_rec = endpoint(), endpoint()
+    log = tmp_path / "late.mcap"
+    with rig(tmp_path) as r:
+        master = r.start("master", "master", "paper_loss2", "--rig", name, "--listen", ep_master,
+                         "--set=channel.loss.rate=0.1", "--start-delay", "0.2")  # fmt: skip
+        wait_for_text(master, "epoch_ns", 90, "the master's epoch")
+        time.sleep(0.5)  # its put of the scenario has gone by: the recorder must ask
+        rec = r.start("recorder", "record", "--log", str(log), "--rig", name,
+                      "--listen", ep_rec, "--connect", ep_master)  # fmt: skip
+
+        # A plain Zenoh subscriber (what zenoh-cli does) sees JSON declared on every sample.
+        conf = zenoh.Config()
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("connect/endpoints", json.dumps([ep_master]))
+        samples: list[tuple[str, str, bytes]] = []
+        with zenoh.open(conf) as session:
+            sub = session.declare_subscriber(f"teleop/{name}/**", zenoh.handlers.FifoChannel(1 << 16))
+            time.sleep(3.0)
+            replies = {
+                key: [(str(x.ok.encoding), x.ok.payload.to_bytes()) for x in session.get(f"teleop/{name}/{key}")
+                      if x.ok is not None]
+                for key in ("epoch", "scenario")
+            }  # fmt: skip
+            while (s := sub.try_recv()) is not None:
+                samples.append((str(s.key_expr), str(s.encoding), s.payload.to_bytes()))
+        assert rec.stop(signal.SIGINT, 30) in (0, 3), rec.stderr()
+        assert master.stop(signal.SIGINT, 30) == 0, master.stderr()
+
+    keys = {k.split("/", 2)[2] for k, _, _ in samples}
+    assert {"master/state", "master/wave", "epoch"} <= keys, keys
+    for key, enc, data in samples:
+        assert enc == "application/json", (key, enc)
+        assert isinstance(json.loads(data), dict)
+    for key, got in replies.items():
+        assert got, key
+        for enc, data in got:
+            assert enc == "application/json", (key, enc)
+            assert isinstance(json.loads(data), dict)
+
+    fields, atts = read_provenance(log)
+    assert fields["source"] == "teleop master" and json.loads(fields["overrides"]) == ["channel.loss.rate=0.1"]
+    assert loads_scenario(atts["scenario.toml"].data.decode()).channel.loss.rate == 0.1
