@@ -195,7 +195,9 @@ class RigView:
     def publish(self, name: str, payload: dict[str, Any]) -> None:
         """Put one of the two topics the dashboard may write: ``channel/set`` or ``operator``."""
         assert name in ("channel/set", "operator"), name
-        self.session.put(f"{self.prefix}/{name}", encode(payload))
+        from shared.bus import JSON
+
+        self.session.put(f"{self.prefix}/{name}", encode(payload), encoding=JSON)
 
     def _drain(self, name: str) -> list[bytes]:
         return [data for data, _ in self._drain_stamped(name)]

@@ -141,6 +141,14 @@ RUNTIME_SCHEMAS: dict[str, dict[str, Any]] = {
         {"t": _num, "source": _str, "event": _str, "detail": {"description": "any JSON value, or null"}},
         ["t", "source", "event"],
     ),
+    "scenario": _obj(
+        "teleop.Scenario",
+        {
+            "toml": {"type": "string", "description": "the resolved scenario (shared.config.scenario_toml)"},
+            "provenance": {"type": "object", "additionalProperties": _str},
+        },
+        ["toml", "provenance"],
+    ),
     "recorder/status": _obj(
         "teleop.RecorderStatus",
         {"t": _num, "path": _str, "writing": _bool, "messages": _int, "bad": _int, "lost": _int, "error": _str},

@@ -554,3 +554,25 @@ def test_status_figures_name_what_they_measure_with_units() -> None:
             assert "peer gone" not in dash.status_text(view.status(time.monotonic()), time.monotonic())
     finally:
         server.stop()
+
+
+def test_the_dashboards_puts_declare_json() -> None:
+    """What the page sends (``operator``, ``channel/set``) says it is JSON, like every other put on the
+    bus, so generic Zenoh tools decode it."""
+    from dashboard.bus_view import RigView
+    from shared.bus import free_port
+    from tests.live_util import wait_until
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    got: list[tuple[str, str, bytes]] = []
+    with _peer(listen=endpoint) as a, _peer(connect=endpoint) as b:
+        view = RigView(a, "encrig")
+        b.declare_subscriber(
+            "teleop/encrig/**", lambda s: got.append((str(s.key_expr), str(s.encoding), s.payload.to_bytes()))
+        )
+        time.sleep(0.5)  # let the subscription reach the other peer
+        view.publish("operator", {"kind": "reset"})
+        view.publish("channel/set", {"rate": 0.1})
+        wait_until(lambda: len(got) >= 2, 5, "the dashboard's puts")
+    assert sorted(k for k, _e, _p in got) == ["teleop/encrig/channel/set", "teleop/encrig/operator"]
+    assert all(e == "application/json" for _k, e, _p in got), got

@@ -11,6 +11,7 @@ import numpy as np
 import psutil
 import pytest
 
+from shared import foxglove as fx
 from shared.config import load_scenario
 from shared.loss import TO_MASTER, TO_SLAVE
 from shared.sim import channel_trace
@@ -137,8 +138,10 @@ def test_two_rigs_and_drop_decisions(tmp_path: Path) -> None:
         assert up_b.stop(signal.SIGINT, 60) == 0, r.stderr()
         wait_until(lambda: _descendants_gone(kids), 10, "every child of rig B's up to exit")
     la, lb = read_log(log_a), read_log(log_b)
-    assert la and all(t.startswith(f"teleop/{a}/") for t in la), sorted(la)
-    assert lb and all(t.startswith(f"teleop/{b}/") for t in lb), sorted(lb)
+    # Each log holds its own rig's topics, and the Foxglove topics the recorder derives from them.
+    derived = {fx.SCENE_TOPIC, fx.TF_TOPIC, fx.TRACKING_TOPIC, fx.LOG_TOPIC}
+    assert la and all(t.startswith(f"teleop/{a}/") or t in derived for t in la), sorted(la)
+    assert lb and all(t.startswith(f"teleop/{b}/") or t in derived for t in lb), sorted(lb)
     frac = _drop_check(la, a, sets_a, duration)
     assert 0.07 < frac < 0.13, frac
     stats_b = payloads(lb, f"teleop/{b}/channel/stats")

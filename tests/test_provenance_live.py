@@ -6,7 +6,10 @@ puts, and every reply it gives, declares ``application/json``."""
 from __future__ import annotations
 
 import json
+import os
 import signal
+import subprocess
+import sys
 import time
 from dataclasses import replace
 from importlib import metadata
@@ -43,6 +46,14 @@ def test_up_log_carries_the_scenario_the_rig_ran(tmp_path: Path) -> None:
         assert fields[key], key
     ran = loads_scenario(atts["scenario.toml"].data.decode())
     expected = load_scenario(scenario_path("paper_loss2"), SETS)
+    # Every channel of the live log is described by its own schema (none by the generic object).
+    from mcap.reader import make_reader
+
+    with open(log, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    titles = {ch.topic: json.loads(summary.schemas[ch.schema_id].data).get("title") for ch in summary.channels.values()}
+    assert f"teleop/{name}/scenario" in titles and "teleop.Json" not in titles.values(), titles
     assert replace(ran, base_dir=expected.base_dir) == expected
     assert ran.channel.loss.rate == 0.05 != load_scenario(scenario_path("paper_loss2")).channel.loss.rate
 
@@ -90,8 +101,28 @@ def test_late_recorder_asks_and_payloads_are_json(tmp_path: Path) -> None:
             }  # fmt: skip
             while (s := sub.try_recv()) is not None:
                 samples.append((str(s.key_expr), str(s.encoding), s.payload.to_bytes()))
+            # zenoh-cli (PyPI) itself, as a user would run it on a rig: JSON lines.
+            cli = subprocess.Popen(
+                [str(Path(sys.executable).with_name("zenoh")), "--connect", ep_master,
+                 "--cfg", "scouting/multicast/enabled:false", "subscribe", "--decoder", "json",
+                 "-k", f"teleop/{name}/master/state"],
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+            )  # fmt: skip
+            try:
+                time.sleep(3.0)
+            finally:
+                os.killpg(cli.pid, signal.SIGINT)
+                try:
+                    cli_out, cli_err = cli.communicate(timeout=10)
+                except subprocess.TimeoutExpired:
+                    os.killpg(cli.pid, signal.SIGKILL)
+                    cli_out, cli_err = cli.communicate()
         assert rec.stop(signal.SIGINT, 30) in (0, 3), rec.stderr()
         assert master.stop(signal.SIGINT, 30) == 0, master.stderr()
+    # zenoh's own log lines go to stdout too (a start-up race of its key-expression table): not ours.
+    lines = [ln for ln in cli_out.splitlines() if ln.strip() and "zenoh::" not in ln]
+    states = [json.loads(line) for line in lines]
+    assert len(states) > 100 and all(set(st) >= {"seq", "t", "q", "qd"} for st in states), cli_err[-2000:]
 
     keys = {k.split("/", 2)[2] for k, _, _ in samples}
     assert {"master/state", "master/wave", "epoch"} <= keys, keys
