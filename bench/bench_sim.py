@@ -346,7 +346,7 @@ def _table(metrics: dict[str, Any], comparisons: dict[str, Any], baseline: dict[
 
 
 def markdown(result: dict[str, Any]) -> str:
-    """The results table of docs/performance.md (from a results file written with --baseline)."""
+    """The before/after results table, as markdown (from a results file written with --baseline)."""
     base = result.get("baseline", {}).get("metrics", {})
     rows = ["| what | unit | before | after | speed-up | p |", "|---|---|---:|---:|---:|---:|"]
     for name, m in result["metrics"].items():

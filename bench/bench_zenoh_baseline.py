@@ -9,7 +9,7 @@ rig's relay does, minus the loss stage); ``pong`` stamps the arrival (one way: p
 timestamps on one host clock) and echoes it back through the relay, and ``ping`` measures the round trip.
 The rig's one-way latency divided by this one is the stack's overhead.
 
-Options for taking the rig's latency apart (docs/live.md, "Where the time goes"): ``--work core`` runs
+Options for taking the rig's latency apart (docs/live.md, "Measured"): ``--work core`` runs
 the rig relay's own per-packet path in the relay; ``--rt-priority N`` runs all three SCHED_FIFO, as the
 rig's sites and relay; ``--transport unix`` uses Unix sockets instead of TCP, ``udp`` UDP; ``--align-epoch-ns E
 --align-offset-us O`` sends packet k at E + k/rate + O, i.e. in phase with a running rig's master

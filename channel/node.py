@@ -58,7 +58,7 @@ _SOURCES = {TO_SLAVE: "master/wave", TO_MASTER: "slave/wave"}
 
 
 # The Fourier forms cost one cos and one sin per term and packet (shared.loss.loss_form): 23 µs a
-# packet with 500 terms, 0.46 ms with 10 000 (measured, docs/live.md). The relay evaluates them for
+# packet with 500 terms, 0.46 ms with 10 000 (docs/live.md, The relay). The relay evaluates them for
 # both directions at the control rate, so the live limit is on terms × rate: 500 terms at 1 kHz is
 # ≈ 5 % of a core; 10 000 starved the relay (both sites flapping between gone and resumed).
 LIVE_TERMS_HZ = 500_000

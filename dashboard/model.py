@@ -7,7 +7,7 @@
 - :class:`Percentile`: a rolling window of one number (late_us, rx_age_us) for p50/p99.
 - :func:`loss_level`: how lossy the channel was over one frame, from channel/stats deltas and L.
 
-The ghost (DESIGN §1, K_m = b). The master sends u_m = √(b/2) r_m, so a slave that receives u_s
+The ghost (docs/design.md §1, K_m = b). The master sends u_m = √(b/2) r_m, so a slave that receives u_s
 would reconstruct the master's passive output as r_m* = √(2/b) u_s. Since r = q̇ + λq, integrating
 q̇* = r* − λ q* recovers the position that r_m* implies. Over an interval with r* held constant the
 exact step is q* ← r*/λ + (q* − r*/λ) e^{−λ Δt} (q* ← q* + r* Δt when λ = 0). Without loss or delay,
@@ -111,7 +111,7 @@ class RigInfo:
         return RigInfo(rate_hz=rate_hz, source="guessed from n_joints")
 
     def elbow_and_tip(self, q: Vec) -> tuple[tuple[float, float], tuple[float, float]]:
-        """planar2r forward kinematics (DESIGN §4): elbow and end effector in the arm's plane."""
+        """planar2r forward kinematics (docs/design.md §4): elbow and end effector in the arm's plane."""
         c1, s1 = math.cos(q[0]), math.sin(q[0])
         c12, s12 = math.cos(q[0] + q[1]), math.sin(q[0] + q[1])
         elbow = (self.l1 * c1, self.l1 * s1)
@@ -121,7 +121,7 @@ class RigInfo:
 def slave_received_wave(
     info: RigInfo, q: list[float], qd: list[float], r: list[float], tau: list[float]
 ) -> list[float]:
-    """The wave u_s the slave used at a tick, recovered from its published state (DESIGN §1).
+    """The wave u_s the slave used at a tick, recovered from its published state (docs/design.md §1).
 
     The slave's torque is τ = −λMq̇ − λCq + g + τ̄_s (``shared.robots.feedback_torque`` is the first
     part) with τ̄_s = F_sd = K_s (r_sd − r_s), and its coupling solves r_sd = (√(2b) u_s + K_s r_s)/(K_s + b).

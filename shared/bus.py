@@ -78,7 +78,7 @@ _STAMP_SIZES = (_STAMP.size, _STAMP2.size, _ATT1.size, _ATT2.size)
 TX_QUEUE_BATCHES = 16
 # Express (one message per batch) would skip batching, but an idle link sends a batch at once anyway,
 # and on a busy machine express messages fill the queue's slots and get dropped: measured, a starved
-# rig lost ~15 % of its waves with express, none without (docs/live.md). So: batched, unless
+# rig lost ~15 % of its waves with express, none without (CHANGELOG.md, Earlier). So: batched, unless
 # TELEOP_EXPRESS=1 (the benchmark's switch to compare the two).
 EXPRESS = os.environ.get("TELEOP_EXPRESS", "0") == "1"
 
@@ -318,7 +318,7 @@ class Publisher:
 
 class RingSubscriber:
     """Keeps the newest ``capacity`` samples in a Rust-side ring; ``drain()`` never blocks and runs no
-    Python on Zenoh's threads, so a control tick can poll it (STYLE: the tick never blocks)."""
+    Python on Zenoh's threads, so a control tick can poll it: the tick never blocks on the network."""
 
     def __init__(self, session: zenoh.Session, key: str, capacity: int = 16) -> None:
         self._sub = session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
@@ -485,7 +485,8 @@ class LinkWatch:
 
 class Bus:
     """One process's session plus everything it declared, undeclared and closed in ``close()``
-    (NOTES.md: a live callback subscriber keeps the interpreter from exiting unless the session closes)."""
+    (docs/library-notes.md: a live callback subscriber keeps the interpreter from exiting unless the
+    session closes)."""
 
     def __init__(self, args: argparse.Namespace, role: str) -> None:
         self.rig = check_rig(args.rig)

@@ -1,4 +1,4 @@
-"""The scenario tree: one validated, frozen configuration loaded from TOML (DESIGN §6).
+"""The scenario tree: one validated, frozen configuration loaded from TOML (docs/design.md §6).
 
 Every user error raises :class:`ConfigError` naming the field, e.g.
 ``channel.loss.rate: must be in [0, 1), got 1.5``. The CLI prints that one line and exits 2.

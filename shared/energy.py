@@ -1,4 +1,4 @@
-"""Energy accounting (DESIGN §2, §5).
+"""Energy accounting (docs/design.md §2, §5).
 
 Each packet stands for one tick of power, so a wave w carried for dt brings dt·|w|²/2. The channel's
 ledger is what entered minus what left,

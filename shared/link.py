@@ -1,6 +1,6 @@
 """Timing of the channel: when a packet reaches its receiver, and which packet a receiver sees as new.
 
-DESIGN §6: a packet made at tick k is used by its receiver from tick k + d,
+docs/design.md §6: a packet made at tick k is used by its receiver from tick k + d,
 d = max(1, round(delay · rate_hz)), where delay = delay_s + jitter_s · U (U ∈ [0, 1) drawn per packet
 from the seed). Without ``reorder`` the arrival ticks of one direction never decrease (a late packet
 holds back the ones behind it, as a FIFO link does). The live relay releases a packet at the start of

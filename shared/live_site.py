@@ -9,7 +9,7 @@ simulator's loop does for its site, with the same functions (:mod:`shared.sim` `
    the integration, and the state reports F_e from :func:`shared.step.slave_env_force`;
 3. :func:`shared.step.site_tick` → τ, the outgoing wave, r, and the state at t + dt;
 4. publish the wave packet ``{seq: k, t, wave}`` first (it is on the critical path), then the state
-   (DESIGN §5 plus ``late_us``, ``rx_age_us``, ``rx_seq``, ``peer``).
+   (docs/design.md §5 plus ``late_us``, ``rx_age_us``, ``rx_seq``, ``peer``).
 
 Receiver rules (live only): a payload longer than :func:`shared.messages.max_payload_bytes` (dropped by
 its length, before it is copied or decoded), a malformed, truncated, wrong-type or non-finite one, or one whose

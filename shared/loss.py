@@ -1,4 +1,4 @@
-"""The loss model (DESIGN §2): L(t) in its four periodic forms, stochastic loss, and the per-packet
+"""The loss model (docs/design.md §2): L(t) in its four periodic forms, stochastic loss, and the per-packet
 decision of the loss stage shared by the offline simulator and the live relay.
 
 Periodic forms, with τ = (t − phase) mod T, ω₀ = 2π/T, a = α/T (the loss rate) and N terms:

@@ -1,4 +1,4 @@
-"""The data contract (DESIGN §5): key expressions, JSON payloads and their JSON Schemas.
+"""The data contract (docs/design.md §5): key expressions, JSON payloads and their JSON Schemas.
 
 Every payload is one JSON object. Wave packets: ``seq``, ``t``, ``wave`` (+ ``L`` after the relay).
 States: ``t``, ``q``, ``qd``, ``r``, ``tau``, ``f_ext``, ``late_us``, ``rx_age_us``, ``rx_seq`` (+ ``seq``,

@@ -1,4 +1,4 @@
-"""Robot models (DESIGN §4): M(q), C(q, q̇), g(q), forward kinematics and Jacobian, and one RK4 step.
+"""Robot models (docs/design.md §4): M(q), C(q, q̇), g(q), forward kinematics and Jacobian, and one RK4 step.
 
 A model is a float64 parameter vector ``p`` so the compiled loop can dispatch on it:
 ``p = [model_id, mass, l1, l2, m1, m2, gravity]`` with model_id 0 = ``mass``, 1 = ``planar2r``.

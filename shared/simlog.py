@@ -1,4 +1,4 @@
-"""Write a simulation to MCAP with every topic of the data contract at every tick (DESIGN §5).
+"""Write a simulation to MCAP with every topic of the data contract at every tick (docs/design.md §5).
 
 Times are ``start_ns`` + rig time (``teleop sim``: its wall-clock start, so the log has a real date):
 ``log_time`` = ``publish_time`` = the tick that made the message (the relay's release tick for the

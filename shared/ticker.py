@@ -4,8 +4,8 @@ Tick k is due at ``epoch_ns + k·period`` (wall clock, shared by every process o
 :mod:`shared.epoch`). The epoch is mapped once onto the monotonic clock, so a wall-clock step during
 a run does not move the deadlines. Waiting sleeps until ``spin_us`` before the deadline and then
 spins: a plain sleep starts ~15–100 µs late here (timer slack shortened to 10 µs), sleep + 50 µs of
-spin ≈ 1 µs when the core is free. Spinning longer (NOTES.md's 200 µs) bought nothing in the whole rig:
-two spinning sites took the CPU the relay and recorder need, and misses went up (docs/live.md).
+spin ≈ 1 µs when the core is free. Spinning longer (200 µs) bought nothing in the whole rig:
+two spinning sites took the CPU the relay and recorder need, and misses went up.
 
 A tick is never skipped while the process is less than ``max_behind_s`` (1 s) behind: late ticks run
 back to back (so senders' ``seq`` has no gaps and the simulated robot stays on the simulator's grid);

@@ -1,4 +1,4 @@
-"""Wave (scattering) variables and the coupling of each site to the channel (DESIGN §1).
+"""Wave (scattering) variables and the coupling of each site to the channel (docs/design.md §1).
 
 Convention: the master sends u_m and receives v_m; the slave receives u_s and sends v_s.
 All functions are elementwise over the n joints; b, K_m, K_s are scalars (diagonal gains).
@@ -33,7 +33,7 @@ def force_flow_from_waves(u: Vec, v: Vec, b: float) -> tuple[Vec, Vec]:
 
 @njit
 def master_coupling(r_m: Vec, v_m: Vec, b: float, k_m: float) -> tuple[Vec, Vec, Vec]:
-    """Master side of the channel, solved for what it sends (DESIGN §1, erratum applied):
+    """Master side of the channel, solved for what it sends (docs/design.md §1, erratum applied):
 
         r_md = (K_m r_m − √(2b) v_m)/(K_m + b),  F_md = K_m (r_m − r_md),  u_m = √(2b) r_md + v_m.
 
@@ -52,7 +52,7 @@ def master_coupling(r_m: Vec, v_m: Vec, b: float, k_m: float) -> tuple[Vec, Vec,
 
 @njit
 def slave_coupling(r_s: Vec, u_s: Vec, b: float, k_s: float) -> tuple[Vec, Vec, Vec]:
-    """Slave side of the channel, solved for what it sends (DESIGN §1):
+    """Slave side of the channel, solved for what it sends (docs/design.md §1):
 
         r_sd = (√(2b) u_s + K_s r_s)/(K_s + b),  F_sd = K_s (r_sd − r_s),  v_s = u_s − √(2b) r_sd.
 

@@ -1,4 +1,4 @@
-"""The whole loop in the offline simulator against the behaviours of DESIGN §3.
+"""The whole loop in the offline simulator against the behaviours of docs/design.md §3.
 
 Scenarios are built here from the paper's settings (M = 1, b = K = 1.2, λ = 1, unequal initial
 positions, mass-spring-damper environment) with short runs; each test names the behaviour it checks.
@@ -422,7 +422,7 @@ json.dump(out, sys.stdout)
 
 
 def test_printed_master_sign_is_unstable() -> None:
-    """DESIGN §1 erratum: the paper prints F_md = K_m (r_md − r_m), i.e. τ̄_m = +K_m (r_m − r_md): positive
+    """docs/design.md §1 erratum: the paper prints F_md = K_m (r_md − r_m), i.e. τ̄_m = +K_m (r_m − r_md): positive
     feedback. To show it without re-implementing the tick, a child process runs the library's own
     simulator uncompiled (TELEOP_NO_JIT=1, so module globals can be swapped) twice: as shipped, and with
     ``shared.step.master_coupling`` wrapped to return −F_md (u_m and r_md unchanged: the printed sign

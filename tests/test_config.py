@@ -1,4 +1,4 @@
-"""Scenario files (DESIGN §6): every user error is one ConfigError naming the field; overrides; the CLI
+"""Scenario files (docs/design.md §6): every user error is one ConfigError naming the field; overrides; the CLI
 prints that one line and exits 2."""
 
 from __future__ import annotations

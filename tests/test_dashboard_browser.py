@@ -52,7 +52,7 @@ pytestmark = [
     ),
 ]
 
-# Known to work here as root, with no network (NOTES.md): software GL, and nothing that calls out.
+# Known to work here as root, with no network (docs/library-notes.md, Viser): software GL, and nothing that calls out.
 CHROMIUM_ARGS = [
     "--headless=new",
     "--no-sandbox",

@@ -1,5 +1,5 @@
 """``teleop figures``: the real command writes every figure as a non-trivial PNG, and the shipped
-figure scenarios are what docs/figures.md says they are and behave as it says (DESIGN §3)."""
+figure scenarios are what docs/figures.md says they are and behave as it says (docs/design.md §3)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The loss model L(t) and the loss stage against DESIGN §2 (and the paper's eq. [2]).
+"""The loss model L(t) and the loss stage against docs/design.md §2 (and the paper's eq. [2]).
 
 The paper's series is written out here from the paper (seed, eq. [2]) as the specification; the
 library is only called. Periodic forms are sampled on an even grid over whole periods, where the mean of
@@ -73,7 +73,7 @@ def test_fourier_and_fejer_mean_is_one_minus_rate(rate: float, terms: int, perio
 
 
 def test_fourier_range_and_overshoot() -> None:
-    """α/T = 0.02, N = 20: ≈ 0.25 … 1.13 (DESIGN §2 table): it overshoots 1."""
+    """α/T = 0.02, N = 20: ≈ 0.25 … 1.13 (docs/design.md §2 table): it overshoots 1."""
     level = loss_form("fourier", one_period(10.0), 10.0, 0.02, 20)
     assert 0.24 < level.min() < 0.26
     assert 1.12 < level.max() < 1.14
@@ -104,7 +104,7 @@ def test_paper_form_check_fails_against_the_true_series() -> None:
 
 def test_paper_form_mean_zero_and_range() -> None:
     """No constant term: mean 0 (it passes nothing on average); range ≈ −0.57 … 0.61 for α/T = 0.02,
-    N = 20 (DESIGN §2 table), so |L| < 1 everywhere."""
+    N = 20 (docs/design.md §2 table), so |L| < 1 everywhere."""
     level = loss_form("paper", one_period(10.0), 10.0, 0.02, 20)
     assert abs(level.mean()) < 1e-9
     assert -0.58 < level.min() < -0.56
@@ -159,7 +159,7 @@ def test_unknown_form_is_an_error() -> None:
 
 
 def test_generated_energy_only_where_the_factor_exceeds_one() -> None:
-    """Σ dt·max(0, L² − 1)·|w|²/2 (DESIGN §5): zero for every passive form, positive exactly at the
+    """Σ dt·max(0, L² − 1)·|w|²/2 (docs/design.md §5): zero for every passive form, positive exactly at the
     packets where the fourier form overshoots."""
     t = one_period(10.0, 5000)
     wave = np.ones((t.size, 2))

@@ -42,7 +42,7 @@ HEALTHCHECK = "/usr/local/lib/teleop/healthcheck.py"  # its path in the image; h
 DURATION_S = 6.0
 RIG = "demo"
 # Chosen the way a user chooses one: TELEOP_SCENARIO_DIR is mounted at /scenarios and TELEOP_SCENARIO
-# names the file in it. Free motion, so the slave visibly follows the master (DESIGN §3 item 1): from
+# names the file in it. Free motion, so the slave visibly follows the master (docs/design.md §3 item 1): from
 # 0.5 to about 1.2 after the operator's pulse (offline simulator); uncoupled it would decay towards 0.
 # 500 Hz rather than 1 kHz: this test is about the topology, and it must hold on a loaded 2-core host.
 SCENARIO = """\

@@ -1,4 +1,4 @@
-"""Counter-based draws and channel timing (DESIGN §6): a packet made at tick k is used by its receiver
+"""Counter-based draws and channel timing (docs/design.md §6): a packet made at tick k is used by its receiver
 from tick k + d, d = max(1, round(delay_s · rate_hz)); without ``reorder`` the link is FIFO; a receiver
 only ever uses a packet newer than all it has seen."""
 

@@ -1,4 +1,4 @@
-"""Robot models against DESIGN §4 and the paper's Properties 1–2.
+"""Robot models against docs/design.md §4 and the paper's Properties 1–2.
 
 Derivatives are taken by central finite differences of the library's own M(q), forward(q) and
 mechanical_energy, so each check ties two independently written pieces of the model together.
@@ -154,7 +154,7 @@ def closed_loop_residual(p: F64, q: F64, qd: F64, wave: F64, lam: float, is_mast
     """M ṙ + C r − τ̄ with ṙ = q̈ + λ q̇, q̈ from the dynamics [3] under the site's τ [4]."""
     b, k = 1.2, 2.0
     tau, _, r = site_control(p, q, qd, wave, lam, b, k, is_master)
-    # τ̄_m = −F_md, τ̄_s = +F_sd (DESIGN §1)
+    # τ̄_m = −F_md, τ̄_s = +F_sd (docs/design.md §1)
     tau_bar = -master_coupling(r, wave, b, k)[1] if is_master else slave_coupling(r, wave, b, k)[1]
     qdd = accel(p, q, qd, tau, 0.0)
     r_check = qd + lam_check * q

@@ -154,7 +154,7 @@ def test_bulk_log_is_byte_identical_to_mcaps_writer(
 
 
 def test_log_holds_the_simulation(results: dict[str, SimResult], tmp_path: Path) -> None:
-    """Spot checks against the SimResult: what each topic carries, at which times (DESIGN §5)."""
+    """Spot checks against the SimResult: what each topic carries, at which times (docs/design.md §5)."""
     res = results["delay_hold"]
     path = tmp_path / "x.mcap"
     write_log(res, path, rig="t")

@@ -1,6 +1,6 @@
-"""Wave (scattering) variables and the site couplings against DESIGN §1.
+"""Wave (scattering) variables and the site couplings against docs/design.md §1.
 
-The relations are written out here from DESIGN §1 (they are the specification); the library's
+The relations are written out here from docs/design.md §1 (they are the specification); the library's
 functions are only called, never re-derived. Each property is followed by a perturbation that breaks it,
 so the check is shown to be able to fail.
 """
@@ -41,7 +41,7 @@ def close(a: Vec, b: Vec, scale: float) -> bool:
 
 
 def scattering(f: Vec, r: Vec, b: float) -> tuple[Vec, Vec]:
-    """DESIGN §1 [8]: u = (F + b r)/√(2b), v = (F − b r)/√(2b)."""
+    """docs/design.md §1 [8]: u = (F + b r)/√(2b), v = (F − b r)/√(2b)."""
     return (f + b * r) / math.sqrt(2.0 * b), (f - b * r) / math.sqrt(2.0 * b)
 
 
@@ -149,7 +149,7 @@ def test_flipped_master_force_would_inject_energy() -> None:
 @given(vecs(), impedance, gain)
 def test_reflection_coefficient(rv: list[Vec], b: float, k: float) -> None:
     """The part of the outgoing wave that is the incoming one sent back is (K − b)/(K + b) of it, on
-    both sides; it vanishes only for K = b (DESIGN §3.5)."""
+    both sides; it vanishes only for K = b (docs/design.md §3.5)."""
     r, w = rv
     rho = (k - b) / (k + b)
     u_m, _, _ = master_coupling(r, w, b, k)
