@@ -43,6 +43,8 @@ from teleop.cli import PARENT_DEATH_SIGNAL
 from teleop.errors import UserError
 
 __all__ = [
+    "ATTACHMENT",
+    "ATTACHMENT_RELAYED",
     "ROLES",
     "Bus",
     "Events",
@@ -74,6 +76,11 @@ COUNTER_MAGIC = b"TLc1"
 _COUNTER = struct.Struct("<4sQQ")  # magic, publisher id, puts before this one
 _ATT1 = struct.Struct("<q4sQQ")  # send stamp + counter
 _ATT2 = struct.Struct("<qq4sQQ")  # send stamp, origin stamp + counter
+# The two formats of a put's attachment, for a reader that unpacks stamp and counter in one step
+# (the recorder's hot path): (send ns, magic, publisher id, counter), with the origin's ns second
+# in a relayed packet's.
+ATTACHMENT = _ATT1
+ATTACHMENT_RELAYED = _ATT2
 _STAMP_SIZES = (_STAMP.size, _STAMP2.size, _ATT1.size, _ATT2.size)
 TX_QUEUE_BATCHES = 16
 # Express (one message per batch) would skip batching, but an idle link sends a batch at once anyway,

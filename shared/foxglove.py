@@ -121,6 +121,7 @@ class SlaveView:
         self.q: list[float] | None = None
         self._r: list[float] = []
         self.t: float | None = None
+        self._exp_dt, self._exp = math.nan, math.nan  # the last dt advanced by, and its e^{−λ dt}
 
     def start(self, q_m: Sequence[float]) -> None:
         """Start from the master's position, if not started yet."""
@@ -133,8 +134,14 @@ class SlaveView:
         if dt <= 0.0:
             return
         if self.lam > 0.0:  # exact for r* constant over dt: q ← r/λ + (q − r/λ) e^{−λ dt}
-            e = math.exp(-self.lam * dt)
-            self.q = [r / self.lam + (q - r / self.lam) * e for q, r in zip(self.q, self._r, strict=True)]
+            if dt != self._exp_dt:  # one packet a tick: dt is nearly always the last one
+                self._exp_dt, self._exp = dt, math.exp(-self.lam * dt)
+            e, lam = self._exp, self.lam
+            if len(self.q) == 1:  # the same operations, without a comprehension's cost (one packet a tick)
+                r0 = self._r[0]
+                self.q = [r0 / lam + (self.q[0] - r0 / lam) * e]
+            else:
+                self.q = [r / lam + (q - r / lam) * e for q, r in zip(self.q, self._r, strict=True)]
         else:
             self.q = [q + r * dt for q, r in zip(self.q, self._r, strict=True)]
 
@@ -143,9 +150,10 @@ class SlaveView:
         or if its length is not the joint count)."""
         if self.q is None or len(u_s) != len(self.q) or not math.isfinite(t):
             return
-        if self.t is not None and t > self.t:
-            gap = t - self.t
-            first = min(gap, self.dt_s)
+        last_t = self.t
+        if last_t is not None and t > last_t:
+            gap, dt = t - last_t, self.dt_s
+            first = dt if dt < gap else gap  # min(gap, dt_s)
             self._advance(first)
             if gap > first + 1e-9:
                 if not self.hold:
@@ -153,7 +161,10 @@ class SlaveView:
                 self._advance(gap - first)
         if self.t is None or t > self.t:
             self.t = t
-        self._r = [self.scale * float(u) for u in u_s]
+        if len(u_s) == 1:
+            self._r = [self.scale * float(u_s[0])]
+        else:
+            self._r = [self.scale * float(u) for u in u_s]
 
 
 def timestamp(ns: int) -> dict[str, int]:
@@ -397,10 +408,17 @@ def log_message(ev: dict[str, Any], ns: int) -> dict[str, Any]:
 
 def _numbers(x: Any, n: int | None = None) -> list[float] | None:
     """``x`` as a list of finite floats (of length ``n`` if given), or None."""
+    if type(x) is list and len(x) == 1 and n in (None, 1):  # one joint: the usual case, as below
+        v = x[0]
+        if type(v) is float and -math.inf < v < math.inf:
+            return [v]
     if not isinstance(x, list) or not x or (n is not None and len(x) != n):
         return None
     out = []
     for v in x:
+        if type(v) is float and -math.inf < v < math.inf:  # the usual case, as _number takes it
+            out.append(v)
+            continue
         f = _number(v)
         if f is None:
             return None
@@ -421,8 +439,13 @@ def _number(x: Any) -> float | None:
 
 def _time(x: Any) -> float | None:
     """A rig time: finite and within 30 years of the epoch (a larger one is a forgery or a bug)."""
+    if type(x) is float:  # the usual case: finite and in range is all _number would add
+        return x if -1e9 < x < 1e9 else None
     t = _number(x)
     return t if t is not None and abs(t) < 1e9 else None
+
+
+_PENDING_MAX = 4096  # packets and states a LiveDeriver holds before it applies them
 
 
 class LiveDeriver:
@@ -440,15 +463,70 @@ class LiveDeriver:
         self.q_s: list[float] | None = None
         self.L = 1.0
         self._next_frame = -math.inf
+        # Taken and not yet applied (a frame needs them, 40 times a second; applied in order then, as
+        # if at once: nothing in between reads them): ``channel/to_slave`` (t, wave) for the ghost,
+        # the ``slave/state`` q candidates for q_s.
+        self._to_slave: list[tuple[Any, Any]] = []
+        self._slave_q: list[Any] = []
+
+    def _apply_pending(self) -> None:
+        """Feed the ghost the packets taken since, and make q_s the newest valid slave q taken since."""
+        if self._to_slave:
+            view, n = self.view, self._n()
+            assert view is not None
+            for t, wave in self._to_slave:
+                tt, u = _time(t), _numbers(wave, n)
+                if tt is not None and u is not None:
+                    view.feed(tt, u)
+            self._to_slave.clear()
+        if self._slave_q:
+            n = self._n()
+            for q in reversed(self._slave_q):
+                got = _numbers(q, n)
+                if got is not None:
+                    self.q_s = got
+                    break
+            self._slave_q.clear()
 
     def set_geometry(self, geo: SceneGeometry) -> None:
         """Draw with ``geo`` from now on (the rig's scenario, once known; the ghost starts again)."""
         if geo != self.geo:
+            if self.view is not None:
+                self._apply_pending()
             self.geo = geo
             self.view = SlaveView(geo)
 
     def _n(self) -> int | None:
         return None if self.geo is None else (2 if self.geo.model == "planar2r" else 1)
+
+    def frame_due(self, t: Any) -> bool:
+        """Whether a ``master/state`` message with rig time ``t`` can matter to :meth:`take`, whatever
+        else it holds: False when take would return nothing and change nothing (nothing drawn yet, a
+        bad ``t``, or the ghost started and the next frame not due), so a caller may skip decoding it."""
+        if self.geo is None or self.view is None:
+            return False
+        tt = _time(t)
+        if tt is None:
+            return False
+        if tt + 1.0 < self._next_frame or self.view.q is None:  # a new run, or the ghost to start
+            return True
+        if self.q_s is None and self._slave_q:
+            self._apply_pending()
+        return self.q_s is not None and self.scene_hz > 0 and tt >= self._next_frame
+
+    def take_slave_q(self, q: Any) -> None:
+        """:meth:`take` of a ``slave/state`` message whose ``q`` is this (it adds no message)."""
+        if self.view is not None and self.geo is not None:
+            self._slave_q.append(q)
+            if len(self._slave_q) >= _PENDING_MAX:
+                self._apply_pending()
+
+    def take_to_slave(self, t: Any, wave: Any) -> None:
+        """:meth:`take` of a ``channel/to_slave`` packet with this ``t`` and ``wave`` (it adds no message)."""
+        if self.view is not None and self.geo is not None:
+            self._to_slave.append((t, wave))
+            if len(self._to_slave) >= _PENDING_MAX:
+                self._apply_pending()
 
     def take(self, short: str, msg: dict[str, Any], ns: int) -> list[tuple[str, dict[str, Any]]]:
         """What one message of topic ``short`` (``master/state``, ``events``, …) logged at ``ns``
@@ -465,21 +543,17 @@ class LiveDeriver:
             return []
         if self.geo is None or self.view is None:
             return []
-        n = self._n()
         if short == "slave/state":
-            q = _numbers(msg.get("q"), n)
-            if q is not None:
-                self.q_s = q
+            self.take_slave_q(msg.get("q"))
         elif short == "channel/stats":
             L = _number(msg.get("L"))
             if L is not None:
                 self.L = L
         elif short == "channel/to_slave":
-            t, u = _time(msg.get("t")), _numbers(msg.get("wave"), n)
-            if t is not None and u is not None:
-                self.view.feed(t, u)
+            self.take_to_slave(msg.get("t"), msg.get("wave"))
         elif short == "master/state":
-            t, q = _time(msg.get("t")), _numbers(msg.get("q"), n)
+            self._apply_pending()
+            t, q = _time(msg.get("t")), _numbers(msg.get("q"), self._n())
             if t is None or q is None:
                 return []
             if t + 1.0 < self._next_frame:  # rig time went back: a new run (the epoch changed)

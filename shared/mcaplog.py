@@ -240,10 +240,12 @@ class LogWriter:
         fail halfway through the record and leave the open chunk corrupt)."""
         if not (0 <= log_time_ns < 1 << 64 and 0 <= publish_time_ns < 1 << 64):
             raise ValueError(f"{topic}: times must be in [0, 2^64) ns, got {log_time_ns}, {publish_time_ns}")
-        cid = self.channel(topic)
-        seq = self._seq[topic]
+        seq = self._seq.get(topic)
+        if seq is None:
+            self.channel(topic)
+            seq = 0
         self._seq[topic] = seq + 1
-        self._w.add_message(channel_id=cid, log_time=log_time_ns, data=data, publish_time=publish_time_ns, sequence=seq)
+        self._w.add_message(self._channels[topic], log_time_ns, data, publish_time_ns, seq)
         self.count += 1
 
     @property

@@ -51,7 +51,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from shared import foxglove as fx
-from shared.bus import put_counter, send_time_ns
+from shared.bus import ATTACHMENT, ATTACHMENT_RELAYED, COUNTER_MAGIC, put_counter, send_time_ns
 from shared.config import parse_scenario
 from shared.epoch import parse_epoch
 from shared.mcaplog import PROFILE, LogWriter, log_writer_of
@@ -111,6 +111,8 @@ SILENT_S = 1.0  # a tick topic that said nothing this long before the stop, with
 
 
 RIG_STAMP_SKEW_S = 60.0  # a message's epoch + t this far from its receipt is not trusted as its log time
+_SKEW_NS = round(RIG_STAMP_SKEW_S * 1e9)  # an integer: exact comparisons with ns
+_ATT1_SIZE, _ATT2_SIZE = ATTACHMENT.size, ATTACHMENT_RELAYED.size
 
 
 def _scene_geometry(data: bytes) -> fx.SceneGeometry | None:
@@ -124,8 +126,39 @@ def _scene_geometry(data: bytes) -> fx.SceneGeometry | None:
         return None
 
 
-class _Seq(msgspec.Struct):
-    seq: int
+class _Wave(msgspec.Struct, forbid_unknown_fields=True, gc=False):
+    """A wave packet's fields (shared.messages WAVE_SCHEMA), each decoded as the untyped decoder
+    would (``Any``). A payload with any other field fails and takes the full decode, so one that
+    decodes here is exactly one the untyped decoder takes as a JSON object (the skipped fields of a
+    lenient Struct would escape its UTF-8 and number-range checks)."""
+
+    seq: Any = None
+    t: Any = None
+    wave: Any = None
+    L: Any = None
+
+
+class _State(msgspec.Struct, forbid_unknown_fields=True, gc=False):
+    """A site state's fields (shared.messages STATE_SCHEMA), as :class:`_Wave`."""
+
+    seq: Any = None
+    t: Any = None
+    q: Any = None
+    qd: Any = None
+    r: Any = None
+    tau: Any = None
+    f_ext: Any = None
+    x: Any = None
+    stored: Any = None
+    late_us: Any = None
+    rx_age_us: Any = None
+    rx_seq: Any = None
+    peer: Any = None
+
+
+# How write() handles a topic (by its short name, found once per key): the decoder of its fields,
+# whether it is a tick topic, and what the Foxglove deriver takes of it.
+_FULL, _PLAIN, _MASTER_STATE, _SLAVE_STATE, _TO_SLAVE = range(5)
 
 
 class _Event(msgspec.Struct):
@@ -146,9 +179,12 @@ class Recorder:
         self.bad: Counter[str] = Counter()
         self.received = 0
         self.loss = LossCount()
+        self._loss_last = self.loss._last  # write() advances a publisher's counter by one itself
         self.newest_ns = 0  # the latest send stamp of a message taken
         self._decoder = msgspec.json.Decoder()
-        self._seq_decoder = msgspec.json.Decoder(_Seq)
+        self._wave_decoder = msgspec.json.Decoder(_Wave)
+        self._state_decoder = msgspec.json.Decoder(_State)
+        self._routes: dict[str, tuple[str, int, Any, bool]] = {}  # key → its route (_route)
         self._event_decoder = msgspec.json.Decoder(_Event)
         self.epoch_ns: int | None = None  # the rig's, once an announcement went by (for rig time)
         self.rate_hz: float | None = None
@@ -173,16 +209,94 @@ class Recorder:
             self._next_flush = now + self.flush_s
         return n
 
+    def _route(self, topic: str) -> tuple[str, int, Any, bool]:
+        """(short name, kind, fields decoder or None for the full decode, tick topic) of a key."""
+        short = short_topic(topic)
+        tick = short in TICK_TOPICS
+        route: tuple[str, int, Any, bool]
+        if short in ("master/wave", "slave/wave", "channel/to_master"):
+            route = (short, _PLAIN, self._wave_decoder, tick)
+        elif short == "channel/to_slave":
+            route = (short, _TO_SLAVE, self._wave_decoder, tick)
+        elif short == "master/state":
+            route = (short, _MASTER_STATE, self._state_decoder, tick)
+        elif short == "slave/state":
+            route = (short, _SLAVE_STATE, self._state_decoder, tick)
+        else:
+            route = (short, _FULL, None, tick)
+        if len(self._routes) < 4096:  # keys are the rig's few topics; a flood of others is not kept
+            self._routes[topic] = route
+        return route
+
     def write(self, topic: str, log_ns: int, data: bytes, attachment: bytes | None) -> bool:
         """One message; False (and counted in ``bad``) if it is not a JSON object. Its publisher's
-        counter, if it has one, goes to ``loss`` either way (it arrived)."""
+        counter, if it has one, goes to ``loss`` either way (it arrived).
+
+        The contract's 1 kHz topics take a cheap path with the same outcome: their fields decoded
+        into a Struct (:class:`_Wave`, :class:`_State`; any other payload takes the full decode), and
+        a master state decoded fully only when the Foxglove deriver draws a frame from it."""
         self.received += 1
-        pub_ns = send_time_ns(attachment)
+        route = self._routes.get(topic)
+        if route is None:
+            route = self._route(topic)
+        short, kind, fields_decoder, tick = route
+        pub_ns: int | None
+        if type(attachment) is bytes and (size := len(attachment)) in (_ATT1_SIZE, _ATT2_SIZE):
+            # shared.bus's stamp(s) and counter, unpacked at once (send_time_ns and put_counter)
+            if size == _ATT1_SIZE:
+                pub_ns, magic, pub_id, n = ATTACHMENT.unpack(attachment)
+            else:
+                pub_ns, _origin, magic, pub_id, n = ATTACHMENT_RELAYED.unpack(attachment)
+            if pub_ns <= 0:
+                pub_ns = None
+            if magic == COUNTER_MAGIC:
+                last = self._loss_last.get(pub_id)
+                if last is not None and n == last + 1:  # the usual: the next one (LossCount.see)
+                    self._loss_last[pub_id] = n
+                else:
+                    self.loss.see(topic, pub_id, n)
+        else:
+            pub_ns = send_time_ns(attachment)
+            c = put_counter(attachment)
+            if c is not None:
+                self.loss.see(topic, *c)
         if pub_ns is not None and pub_ns > self.newest_ns:
             self.newest_ns = pub_ns
-        c = put_counter(attachment)
-        if c is not None:
-            self.loss.see(topic, *c)
+        head: Any = None
+        if fields_decoder is not None:
+            try:
+                head = fields_decoder.decode(data)
+            except (msgspec.DecodeError, RecursionError):  # another shape: the full decode judges it
+                head = None
+        if head is not None:
+            if tick:
+                seq = head.seq
+                if type(seq) is int:  # an integer (not a bool, not a float): the tick's number
+                    last_tick = self.last_tick.get(topic)
+                    if last_tick is None or seq > last_tick[0]:
+                        self.last_tick[topic] = (seq, pub_ns or log_ns)
+            t = head.t
+            epoch_ns = self.epoch_ns
+            if epoch_ns is not None and type(t) is float and -1e9 < t < 1e9:  # _stamp_ns, inline
+                stamp_ns = epoch_ns + round(t * 1e9)
+                if not -_SKEW_NS <= stamp_ns - log_ns <= _SKEW_NS:
+                    stamp_ns = log_ns
+            else:
+                stamp_ns = self._stamp_ns(t, log_ns)
+            self.writer.write(topic, data, stamp_ns, log_ns if pub_ns is None else pub_ns)
+            self.counts[topic] += 1
+            if kind == _PLAIN:
+                return True
+            fox = self.foxglove
+            if fox.geo is None:
+                return True
+            if kind == _SLAVE_STATE:
+                fox.take_slave_q(head.q)
+            elif kind == _TO_SLAVE:
+                fox.take_to_slave(t, head.wave)
+            elif fox.frame_due(t):  # _MASTER_STATE: decoded fully only for a frame
+                self._derive(short, self._decoder.decode(data), data, stamp_ns, log_ns)
+            return True
         try:
             obj = self._decoder.decode(data)
         except (msgspec.DecodeError, RecursionError):
@@ -190,9 +304,8 @@ class Recorder:
         if not isinstance(obj, dict):
             self.bad[topic] += 1
             return False
-        short = short_topic(topic)
-        if short in TICK_TOPICS:
-            self._tick(topic, data, pub_ns or log_ns)
+        if tick:
+            self._tick(topic, obj, pub_ns or log_ns)
         elif short == "events":
             self._event(data)
         elif short == "epoch":
@@ -214,13 +327,19 @@ class Recorder:
         otherwise, or when epoch + t is more than ``RIG_STAMP_SKEW_S`` from it (a wrong ``t``).
         ``publish_time`` is the sender's stamp of the put (its attachment), or the receipt time
         without one (docs/foxglove.md)."""
-        t = msg.get("t")
-        if self.epoch_ns is None or isinstance(t, bool) or not isinstance(t, int | float):
+        return self._stamp_ns(msg.get("t"), received_ns)
+
+    def _stamp_ns(self, t: Any, received_ns: int) -> int:
+        """:meth:`log_time_ns` of a message whose ``t`` is this (None if it has none)."""
+        epoch_ns = self.epoch_ns
+        if epoch_ns is None:
+            return received_ns
+        if type(t) is not float and (isinstance(t, bool) or not isinstance(t, (int, float))):
             return received_ns
         if not -1e9 < t < 1e9:  # NaN, more than 30 years: not a rig time (and epoch + t could overflow)
             return received_ns
-        ns = self.epoch_ns + round(t * 1e9)
-        return ns if abs(ns - received_ns) <= RIG_STAMP_SKEW_S * 1e9 else received_ns
+        ns = epoch_ns + round(t * 1e9)
+        return ns if -_SKEW_NS <= ns - received_ns <= _SKEW_NS else received_ns
 
     def _derive(self, short: str, msg: dict[str, Any], data: bytes, stamp_ns: int, received_ns: int) -> None:
         """The Foxglove topics this message adds (:class:`shared.foxglove.LiveDeriver`), written at
@@ -253,10 +372,9 @@ class Recorder:
         self.scenario_fields = fields
         return True
 
-    def _tick(self, topic: str, data: bytes, sent_ns: int) -> None:
-        try:
-            seq = self._seq_decoder.decode(data).seq
-        except (msgspec.DecodeError, RecursionError):
+    def _tick(self, topic: str, msg: dict[str, Any], sent_ns: int) -> None:
+        seq = msg.get("seq")
+        if type(seq) is not int:  # not an integer (a bool, a float, missing): no tick number
             return
         last = self.last_tick.get(topic)
         if last is None or seq > last[0]:

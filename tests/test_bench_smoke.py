@@ -63,3 +63,38 @@ def test_mann_whitney_p() -> None:
     assert mw([1, 3, 5, 7, 9], [2, 4, 6, 8, 10]) > 0.5
     # Ties use the normal approximation; still separated enough to be small.
     assert mw([1, 1, 2, 2, 3, 3] * 3, [7, 7, 8, 8, 9, 9] * 3) < 1e-3
+
+
+RECORDER_BENCH = REPO / "bench" / "bench_recorder.py"
+
+
+def test_recorder_quick_run_writes_results(tmp_path: Path) -> None:
+    """bench/bench_recorder.py --quick runs Recorder.write (with and without its Foxglove topics) and
+    the bare LogWriter.write on the rig's message mix and writes every field of its results file (no
+    speed is asserted)."""
+    out = tmp_path / "recorder.json"
+    proc = subprocess.Popen(
+        [sys.executable, str(RECORDER_BENCH), "--quick", "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True, start_new_session=True,
+    )  # fmt: skip
+    try:
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 0, stderr
+    assert "recorder / floor" in stdout
+    result = json.loads(out.read_text())
+    metrics = result["metrics"]
+    for side in ("recorder", "nofox", "floor"):
+        for name in ("msgs_per_s", "us_per_msg", "median_us", "p99_us"):
+            assert metrics[f"{side}.{name}"]["median"] > 0, (side, name)
+    # 0.3 s at 1 kHz: 6 contract topics a tick less the relay's 2 % (6 per direction), stats at
+    # 100 Hz, the first epoch, the scenario, the two sites' started events and one event at 0.25 s
+    assert metrics["recorder.messages_in"]["median"] == 6 * 300 - 2 * 6 + 30 + 1 + 1 + 3
+    # and the Foxglove topics the recorder derives: scene, transforms, tracking at 40 Hz, the 3 events
+    assert metrics["recorder.messages_written"]["median"] == metrics["recorder.messages_in"]["median"] + 3 * 12 + 3
+    assert result["comparisons"]["recorder_vs_floor"]["ratio"] > 0
+    assert result["config"]["quick"] is True
+    assert len(result["load_average"]["before"]) == 3
