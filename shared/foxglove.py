@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from shared.config import Scenario
+from shared.numbers import finite_float
 
 __all__ = [
     "LOG_TOPIC",
@@ -419,29 +420,18 @@ def _numbers(x: Any, n: int | None = None) -> list[float] | None:
         if type(v) is float and -math.inf < v < math.inf:  # the usual case, as _number takes it
             out.append(v)
             continue
-        f = _number(v)
+        f = finite_float(v)
         if f is None:
             return None
         out.append(f)
     return out
 
 
-def _number(x: Any) -> float | None:
-    """``x`` as a finite float, or None (not a number, a bool, NaN, ±inf, an int too large for a float)."""
-    if isinstance(x, bool) or not isinstance(x, int | float):
-        return None
-    try:
-        f = float(x)
-    except OverflowError:
-        return None
-    return f if math.isfinite(f) else None
-
-
 def _time(x: Any) -> float | None:
     """A rig time: finite and within 30 years of the epoch (a larger one is a forgery or a bug)."""
     if type(x) is float:  # the usual case: finite and in range is all _number would add
         return x if -1e9 < x < 1e9 else None
-    t = _number(x)
+    t = finite_float(x)
     return t if t is not None and abs(t) < 1e9 else None
 
 
@@ -536,7 +526,7 @@ class LiveDeriver:
                 return [(LOG_TOPIC, log_message(msg, ns))]
             return []
         if short == "epoch":
-            n, rate = msg.get("n_joints"), _number(msg.get("rate_hz"))
+            n, rate = msg.get("n_joints"), finite_float(msg.get("rate_hz"))
             if self.geo is None and n in (1, 2) and not isinstance(n, bool) and rate is not None and rate > 0:
                 self.geo = SceneGeometry.guess(n, rate)
                 self.view = SlaveView(self.geo)
@@ -546,7 +536,7 @@ class LiveDeriver:
         if short == "slave/state":
             self.take_slave_q(msg.get("q"))
         elif short == "channel/stats":
-            L = _number(msg.get("L"))
+            L = finite_float(msg.get("L"))
             if L is not None:
                 self.L = L
         elif short == "channel/to_slave":
