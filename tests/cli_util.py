@@ -3,6 +3,8 @@ outlives the timeout."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import signal
 import subprocess
@@ -35,3 +37,15 @@ def run(argv: list[str], timeout: float = 120.0, env: dict[str, str] | None = No
             os.killpg(p.pid, signal.SIGKILL)
             p.wait()
     return subprocess.CompletedProcess(p.args, p.returncode, out, err)
+
+
+def teleop_main(*args: str) -> subprocess.CompletedProcess[str]:
+    """``teleop ARGS...`` through :func:`teleop.cli.main` in this process, its stdout and stderr taken
+    as text: the command's code without a process start, for tests of what a command computes (exit
+    codes, signals and the stderr of a real process are :func:`teleop`'s)."""
+    from teleop.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main(list(args))
+    return subprocess.CompletedProcess(["teleop", *args], rc, out.getvalue(), err.getvalue())

@@ -10,12 +10,16 @@ import textwrap
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import psutil
 import pytest
 from hypothesis import settings
 
 from shared.config import Scenario, load_scenario
+
+if TYPE_CHECKING:
+    from tests.live_util import UpRun
 
 # No per-example deadline: the first call of a numba-compiled function loads (or compiles) it, which
 # takes far longer than any later example and would be reported as a flaky deadline.
@@ -87,3 +91,13 @@ def load_toml(scenario_file: Callable[..., Path]) -> Callable[..., Scenario]:
         return load_scenario(scenario_file(text), overrides)
 
     return load
+
+
+@pytest.fixture(scope="session")
+def delayed_up_run(tmp_path_factory: pytest.TempPathFactory) -> UpRun:
+    """One real ``teleop up`` run (tests/live_util.py's ``DELAYED_UP_SETS``, ``DELAYED_UP_DURATION_S``),
+    made once per session for the tests that only read its log (the live rig, provenance and Foxglove
+    tests); its processes have all ended when it is handed out."""
+    from tests.live_util import DELAYED_UP_DURATION_S, DELAYED_UP_SETS, run_up
+
+    return run_up(tmp_path_factory.mktemp("delayed_up"), "dl", DELAYED_UP_SETS, DELAYED_UP_DURATION_S)

@@ -11,6 +11,7 @@ import time
 import uuid
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager, suppress
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -263,3 +264,32 @@ def assert_agrees(agreement: dict[str, dict[str, float]]) -> None:
             print(f"note: {site} used a packet in time at only {a['on_time']:.0%} of its ticks (machine busy)")
             tol = 0.5
         assert a["rms"] < tol * a["signal_rms"], (site, a)
+
+
+@dataclass(frozen=True)
+class UpRun:
+    """One finished ``teleop up`` run: its rig name, its log, its exit code and its stderr."""
+
+    name: str
+    log: Path
+    rc: int
+    stderr: str
+
+
+# One `teleop up` run that several test modules only read (tests/conftest.py's `delayed_up_run`): the
+# 2 ms delay of tests/test_live_rig.py::test_delayed_packets_go_out_on_their_tick plus a seed, so that
+# tests/test_provenance_live.py sees two `--set` overrides and tests/test_foxglove.py a real live log.
+DELAYED_UP_SETS = ["channel.delay_s=0.002", "run.seed=3"]
+DELAYED_UP_DURATION_S = 5.0
+
+
+def run_up(log_dir: Path, prefix: str, sets: Sequence[str], duration_s: float) -> UpRun:
+    """``teleop up paper_loss2 --no-dashboard --duration DURATION_S`` with ``--set`` overrides, its log in
+    ``log_dir``; waits for it to end (up to 120 s) and returns what it left."""
+    name = rig_name(prefix)
+    log = log_dir / "live.mcap"
+    with rig(log_dir) as r:
+        up = r.start("up", "up", "paper_loss2", "--log", str(log), "--no-dashboard", "--rig", name,
+                     "--duration", f"{duration_s:g}", *[f"--set={x}" for x in sets])  # fmt: skip
+        rc = up.wait(120)
+        return UpRun(name=name, log=log, rc=rc, stderr=r.stderr())

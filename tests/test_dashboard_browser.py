@@ -178,10 +178,19 @@ class Bench:
     page: Any
     obs: Observer
     up: Proc | None = None
+    up_scenario: Path | None = None
     saw_waiting: bool = False
     notes: list[str] = field(default_factory=list)
 
+    def scenario_1khz(self) -> Path:
+        """The README picture's scenario (``SCENARIO_1KHZ``), written next to the bench's scenario."""
+        path = self.tmp / "scenario_1khz.toml"
+        if not path.exists():
+            path.write_text(textwrap.dedent(SCENARIO_1KHZ))
+        return path
+
     def start_up(self, log: Path, scenario: Path | None = None) -> Proc:
+        self.up_scenario = scenario or self.scenario
         self.up = self.procs.start(
             "up",
             "up",
@@ -429,7 +438,8 @@ def test_stopped_rig_is_shown_stopped_then_picked_up_again(bench: Bench) -> None
     assert {"pulse", "handle", "reset"} <= kinds, kinds
     sets = payloads(log, f"teleop/{bench.rig}/channel/set")
     assert any("rate" in m for m in sets), sets
-    bench.start_up(bench.tmp / "live2.mcap")
+    # Picked up again: the rig of the next test (the 1 kHz one), so that it need not be started twice.
+    bench.start_up(bench.tmp / "live_1khz.mcap", bench.scenario_1khz())
     _wait_text(page, "● live", 90)
     assert bench.dashboard.alive()
 
@@ -544,12 +554,13 @@ def test_healthy_1khz_run_has_readable_charts_and_figures(bench: Bench) -> None:
     axes, the status figures have units; the picture is the README's when the page reads healthy
     (module docstring)."""
     page, obs = bench.page, bench.obs
-    if bench.up is not None and bench.up.alive():
-        assert bench.up.stop(signal.SIGINT, timeout_s=60) == 0, bench.procs.stderr()
-        _wait_text(page, "⏹ stopped", 15)
-    scenario = bench.tmp / "scenario_1khz.toml"
-    scenario.write_text(textwrap.dedent(SCENARIO_1KHZ))
-    bench.start_up(bench.tmp / "live_1khz.mcap", scenario)
+    scenario = bench.scenario_1khz()
+    running = bench.up is not None and bench.up.alive()
+    if not running or bench.up_scenario != scenario:  # (the previous test leaves this rig running)
+        if bench.up is not None and running:
+            assert bench.up.stop(signal.SIGINT, timeout_s=60) == 0, bench.procs.stderr()
+            _wait_text(page, "⏹ stopped", 15)
+        bench.start_up(bench.tmp / "live_1khz.mcap", scenario)
     _wait_text(page, "● live", 90)
     wait_until(lambda: "one tick is 1.00 ms" in _page_text(page), 30, "the page to take the 1 kHz epoch", 0.5)
     with _dragging_hand(bench):

@@ -21,8 +21,8 @@ from mcap.reader import make_reader
 
 from shared import foxglove as fx
 from teleop.recorder import RIG_STAMP_SKEW_S, Recorder
-from tests.cli_util import teleop
-from tests.live_util import REPO, rig, rig_name
+from tests.cli_util import teleop, teleop_main
+from tests.live_util import DELAYED_UP_DURATION_S, REPO, UpRun
 
 SCHEMA_DIR = Path(__file__).with_name("foxglove_schemas")
 LAYOUT = REPO / "docs" / "foxglove" / "teleop-layout.json"
@@ -174,7 +174,7 @@ def test_sim_log_opens_in_foxglove(tmp_path: Path) -> None:
     scene decimated, the layout's topics all there; ``--start-time`` sets rig t = 0."""
     log = tmp_path / "sim.mcap"
     before = time.time_ns()
-    out = teleop("sim", "paper_loss2", "--duration", "2", "--rig", "demo", "--log", str(log), "--quiet")
+    out = teleop_main("sim", "paper_loss2", "--duration", "2", "--rig", "demo", "--log", str(log), "--quiet")
     assert out.returncode == 0, out.stderr
     msgs, schemas = _read(log)
     _check_foxglove(msgs, schemas)
@@ -188,7 +188,9 @@ def test_sim_log_opens_in_foxglove(tmp_path: Path) -> None:
     assert _layout_topics("demo") <= set(msgs), _layout_topics("demo") - set(msgs)
 
     fixed = tmp_path / "fixed.mcap"
-    out = teleop("sim", "sim_offset", "--duration", "0.2", "--start-time", "2026-12-18T09:00:00Z", "--log", str(fixed))
+    out = teleop_main(
+        "sim", "sim_offset", "--duration", "0.2", "--start-time", "2026-12-18T09:00:00Z", "--log", str(fixed)
+    )
     assert out.returncode == 0, out.stderr
     first_state = _read(fixed)[0]["teleop/sim/master/state"][0]
     assert first_state[0] == 1_797_584_400 * 10**9 and first_state[2]["t"] == 0.0
@@ -198,17 +200,14 @@ def test_sim_log_opens_in_foxglove(tmp_path: Path) -> None:
 
 
 @pytest.mark.live
-def test_live_log_opens_in_foxglove(tmp_path: Path) -> None:
-    """A short real rig (``teleop up``): ``log_time`` of every state is epoch + t (monotonic),
-    ``publish_time`` the site's put, a little later; every Foxglove message valid; each event is a Log
-    line at its rig time with its level; the layout's topics all there."""
-    name = rig_name("fox")
-    log = tmp_path / "live.mcap"
-    duration = 3.0
-    with rig(tmp_path) as r:
-        up = r.start("up", "up", "paper_loss2", "--log", str(log), "--no-dashboard", "--rig", name,
-                     "--duration", str(duration))  # fmt: skip
-        assert up.wait(120) in (0, 3), r.stderr()
+def test_live_log_opens_in_foxglove(delayed_up_run: UpRun) -> None:
+    """A short real rig (``teleop up``, the session's shared run, tests/conftest.py's ``delayed_up_run``):
+    ``log_time`` of every state is epoch + t (monotonic), ``publish_time`` the site's put, a little
+    later; every Foxglove message valid; each event is a Log line at its rig time with its level; the
+    layout's topics all there."""
+    name, log = delayed_up_run.name, delayed_up_run.log
+    duration = DELAYED_UP_DURATION_S
+    assert delayed_up_run.rc in (0, 3), delayed_up_run.stderr
     msgs, schemas = _read(log)
     _check_foxglove(msgs, schemas)
     epoch_ns = msgs[f"teleop/{name}/epoch"][0][2]["epoch_ns"]

@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 from shared.mcaplog import LogWriter
 from shared.messages import encode, topics
 from tests.cli_util import teleop as run_teleop
+from tests.cli_util import teleop_main
 
 SUMMARY_KEYS = (
     "duration_s",
@@ -41,7 +42,9 @@ def teleop(*args: str, timeout: float = 120.0, env: dict[str, str] | None = None
 
 
 def ok(*args: str, env: dict[str, str] | None = None) -> str:
-    r = teleop(*args, env=env)
+    """stdout of ``teleop ARGS`` that must succeed: in this process (tests/cli_util.py's ``teleop_main``,
+    these tests are about what the commands compute), as a real process when ``env`` is given."""
+    r = teleop(*args, env=env) if env is not None else teleop_main(*args)
     assert r.returncode == 0, r.stderr
     return r.stdout
 

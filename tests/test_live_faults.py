@@ -4,6 +4,7 @@ with SIGKILL and restarted, a recorder is killed and its file recovered."""
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import signal
 import subprocess
@@ -367,32 +368,50 @@ def test_a_full_disk_ends_the_recorder_in_one_line_and_its_file_recovers(tmp_pat
         subprocess.run(["umount", "-l", str(small)], check=False)
 
 
-@pytest.mark.parametrize("what", ["deleted", "moved or replaced"])
-def test_a_log_file_deleted_or_moved_while_recording_is_said(tmp_path: Path, what: str) -> None:
+def test_a_log_file_deleted_or_moved_while_recording_is_said(tmp_path: Path) -> None:
     """The recorder used to report "wrote N messages to PATH", exit 0, when PATH had been deleted (the
     data gone) or replaced while it wrote. Now: a `log file lost` event, the status says so, and it
-    ends with one line and exit 2."""
-    name = rig_name("m")
+    ends with one line and exit 2. Both cases at once: two recorders, each of its own rig and in its
+    own directory, on one router."""
     router = endpoint()
-    log = tmp_path / "x.mcap"
+    cases = ("deleted", "moved or replaced")
+    names = {what: rig_name("m") for what in cases}
+    dirs = {what: tmp_path / what.split()[0] for what in cases}
+    logs = {what: dirs[what] / "x.mcap" for what in cases}
+    for d in dirs.values():
+        d.mkdir()
     with rig(tmp_path) as r:
         router_p = r.start("router", "router", "--listen", router)
-        rec = r.start("recorder", "record", "--log", str(log), "--rig", name, "--connect", router)
-        wait_until(lambda: "recorder" in alive_roles(router, name), 90, "recorder up", 0.5, [router_p, rec])
-        if what == "deleted":
-            log.unlink()
-        else:
-            log.rename(tmp_path / "moved.mcap")
-            log.write_bytes(b"someone else's file")
-        wait_until(lambda: "log file lost" in rec.stderr(), 10, "the recorder to notice", 0.2, [rec])
-        assert rec.stop(signal.SIGINT, 30) == 2
+        recs = {}
+        for what in cases:
+            argv = ["record", "--log", str(logs[what]), "--rig", names[what], "--connect", router]
+            recs[what] = r.start(f"recorder_{what.split()[0]}", *argv)
+        for what, rec in recs.items():
+            up = functools.partial(_alive_on, router, names[what], "recorder")
+            wait_until(up, 90, f"recorder up ({what})", 0.5, [router_p, rec])
+        logs["deleted"].unlink()
+        logs["moved or replaced"].rename(dirs["moved or replaced"] / "moved.mcap")
+        logs["moved or replaced"].write_bytes(b"someone else's file")
+        for what, rec in recs.items():
+            noticed = functools.partial(_said, rec, "log file lost")
+            wait_until(noticed, 10, f"the recorder to notice ({what})", 0.2, [rec])
+        assert all(rec.stop(signal.SIGINT, 30) == 2 for rec in recs.values())
         assert router_p.stop(signal.SIGTERM, 30) == 0
-    last = rec.stderr().strip().splitlines()[-1]
-    assert last.startswith(f"teleop record: error: {log}: was {what} while recording"), rec.stderr()
-    if what != "deleted":
-        assert log.read_bytes() == b"someone else's file"  # left alone
-        moved = read_log(tmp_path / "moved.mcap")  # the log is whole under its new name, with what it heard
-        assert any(e["event"] == "log file lost" for e in payloads(moved, f"teleop/{name}/events")), sorted(moved)
+    for what, rec in recs.items():
+        last = rec.stderr().strip().splitlines()[-1]
+        assert last.startswith(f"teleop record: error: {logs[what]}: was {what} while recording"), rec.stderr()
+    what = "moved or replaced"
+    assert logs[what].read_bytes() == b"someone else's file"  # left alone
+    moved = read_log(dirs[what] / "moved.mcap")  # the log is whole under its new name, with what it heard
+    assert any(e["event"] == "log file lost" for e in payloads(moved, f"teleop/{names[what]}/events")), sorted(moved)
+
+
+def _alive_on(router: str, name: str, role: str) -> bool:
+    return role in alive_roles(router, name)
+
+
+def _said(proc: Proc, text: str) -> bool:
+    return text in proc.stderr()
 
 
 def test_up_restarts_a_dead_router_and_the_rig_runs_on(tmp_path: Path) -> None:
@@ -424,59 +443,84 @@ def test_up_restarts_a_dead_router_and_the_rig_runs_on(tmp_path: Path) -> None:
         assert not [e for e in events(got, name, site, "peer gone")], site  # coupled throughout
 
 
-@pytest.mark.parametrize("quiet", [False, True])
-def test_a_slave_without_a_master_says_so_on_the_bus(tmp_path: Path, quiet: bool) -> None:
+def test_a_slave_without_a_master_says_so_on_the_bus(tmp_path: Path) -> None:
     """A slave waiting for its master said so only on stderr: on the bus a dashboard could not tell
     waiting from hung. It publishes a `waiting for master` event every 3 s; with --quiet, only there
-    (its waiting line used to ignore --quiet, "no status lines on stderr")."""
-    name = rig_name("w")
+    (its waiting line used to ignore --quiet, "no status lines on stderr"). Both cases at once: a
+    slave with and one without --quiet, each of its own rig, on one router."""
     router = endpoint()
+    names = {quiet: rig_name("w") for quiet in (False, True)}
     conf = zenoh.Config()
     conf.insert_json5("mode", '"client"')
     conf.insert_json5("connect/endpoints", json.dumps([router]))
     conf.insert_json5("scouting/multicast/enabled", "false")
-    heard: list[dict[str, Any]] = []
+    heard: dict[bool, list[dict[str, Any]]] = {False: [], True: []}
+
+    def hear(quiet: bool, smp: zenoh.Sample) -> None:
+        heard[quiet].append(json.loads(smp.payload.to_bytes()))
+
+    def waited(quiet: bool) -> bool:
+        return any(e["event"] == "waiting for master" for e in heard[quiet])
+
     with rig(tmp_path) as r:
         router_p = r.start("router", "router", "--listen", router)
         wait_until(lambda: "listening" in router_p.stderr() or not router_p.alive(), 60, "the router", 0.2)
         with zenoh.open(conf) as z:
-            z.declare_subscriber(f"teleop/{name}/events", lambda smp: heard.append(json.loads(smp.payload.to_bytes())))
-            argv = ["slave", "paper_loss2", "--rig", name, "--connect", router, *(["--quiet"] if quiet else [])]
-            slave = r.start("slave", *argv)
-            wait_until(lambda: any(e["event"] == "waiting for master" for e in heard), 90, "the event", 0.2, [slave])
-        assert slave.stop(signal.SIGTERM, 30) == 0 and router_p.stop(signal.SIGTERM, 30) == 0
-        assert ("waiting for master" in slave.stderr()) is not quiet, slave.stderr()
-        if quiet:
-            assert slave.stderr().strip() == "", slave.stderr()
-    waiting = [e for e in heard if e["event"] == "waiting for master"]
-    assert waiting[0]["source"] == "slave" and waiting[0]["detail"]["waited_s"] >= 3.0
+            slaves = {}
+            for quiet, name in names.items():
+                z.declare_subscriber(f"teleop/{name}/events", functools.partial(hear, quiet))
+            for quiet, name in names.items():
+                argv = ["slave", "paper_loss2", "--rig", name, "--connect", router, *(["--quiet"] if quiet else [])]
+                slaves[quiet] = r.start(f"slave{'_quiet' if quiet else ''}", *argv)
+            for quiet, slave in slaves.items():
+                wait_until(functools.partial(waited, quiet), 90, f"the event (quiet={quiet})", 0.2, [slave])
+        assert all(slave.stop(signal.SIGTERM, 30) == 0 for slave in slaves.values())
+        assert router_p.stop(signal.SIGTERM, 30) == 0
+        for quiet, slave in slaves.items():
+            assert ("waiting for master" in slave.stderr()) is not quiet, slave.stderr()
+            if quiet:
+                assert slave.stderr().strip() == "", slave.stderr()
+    for quiet in (False, True):
+        waiting = [e for e in heard[quiet] if e["event"] == "waiting for master"]
+        assert waiting[0]["source"] == "slave" and waiting[0]["detail"]["waited_s"] >= 3.0, quiet
 
 
-@pytest.mark.parametrize("role", ["slave", "channel"])
-def test_two_started_at_the_same_instant_agree_on_one(tmp_path: Path, role: str) -> None:
+def _one_ended(procs: list[Proc]) -> bool:
+    return any(not p.alive() for p in procs)
+
+
+def test_two_started_at_the_same_instant_agree_on_one(tmp_path: Path) -> None:
     """Two slaves (or relays) started together: neither had a liveliness token yet when the other
     looked, so both ran and the rig had two. Now each answers on claim/<role> from the moment it
-    looks, and the earlier claim keeps the role: exactly one ends (one line, exit 2), the other runs."""
-    name = rig_name("c")
+    looks, and the earlier claim keeps the role: exactly one ends (one line, exit 2), the other runs.
+    Both roles at once, a pair of slaves and a pair of relays, each pair of its own rig, on one router."""
     router = endpoint()
+    names = {role: rig_name("c") for role in ("slave", "channel")}
     with rig(tmp_path) as r:
         router_p = r.start("router", "router", "--listen", router)
         wait_until(lambda: "listening" in router_p.stderr() or not router_p.alive(), 60, "the router", 0.2)
-        argv = [role, "paper_loss2", f"--set=run.rate_hz={RATE_HZ}", "--rig", name, "--connect", router]
-        pair = [r.start(f"{role}{i}", *argv) for i in (1, 2)]
-        for p in pair:  # held in start-up, then let go together: their sessions open within ms
-            p.send_signal(signal.SIGSTOP)
-        for p in pair:
-            p.send_signal(signal.SIGCONT)
-        wait_until(lambda: any(not p.alive() for p in pair), 90, "one of them to give way", 0.2)
+        pairs = {}
+        for role, name in names.items():
+            argv = [role, "paper_loss2", f"--set=run.rate_hz={RATE_HZ}", "--rig", name, "--connect", router]
+            pairs[role] = [r.start(f"{role}{i}", *argv) for i in (1, 2)]
+            for p in pairs[role]:  # held in start-up, then let go together: their sessions open within ms
+                p.send_signal(signal.SIGSTOP)
+        for pair in pairs.values():
+            for p in pair:
+                p.send_signal(signal.SIGCONT)
+        for role, pair in pairs.items():
+            wait_until(functools.partial(_one_ended, pair), 90, f"one {role} to give way", 0.2)
         time.sleep(3.0)  # the other one stays
-        (lost,) = [p for p in pair if not p.alive()]
-        (kept,) = [p for p in pair if p.alive()]
-        assert lost.wait(1) == 2, lost.stderr()
-        assert f"rig {name!r} already has a {role}" in lost.stderr().strip().splitlines()[-1], lost.stderr()
-        assert "waiting for master" in kept.stderr() or "ready" in kept.stderr(), kept.stderr()
-        assert {role} <= alive_roles(router, name)
-        assert kept.stop(signal.SIGINT, 30) == 0 and router_p.stop(signal.SIGINT, 30) == 0
+        for role, pair in pairs.items():
+            name = names[role]
+            (lost,) = [p for p in pair if not p.alive()]
+            (kept,) = [p for p in pair if p.alive()]
+            assert lost.wait(1) == 2, lost.stderr()
+            assert f"rig {name!r} already has a {role}" in lost.stderr().strip().splitlines()[-1], lost.stderr()
+            assert "waiting for master" in kept.stderr() or "ready" in kept.stderr(), kept.stderr()
+            assert {role} <= alive_roles(router, name)
+            assert kept.stop(signal.SIGINT, 30) == 0
+        assert router_p.stop(signal.SIGINT, 30) == 0
 
 
 def test_a_connect_that_nothing_answers_is_said_and_the_link_that_comes_too(tmp_path: Path) -> None:

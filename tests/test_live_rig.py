@@ -17,8 +17,11 @@ from shared.loss import TO_MASTER, TO_SLAVE
 from shared.sim import channel_trace
 from teleop.scenarios import path as scenario_path
 from tests.live_util import (
+    DELAYED_UP_DURATION_S,
+    DELAYED_UP_SETS,
     Proc,
     Rig,
+    UpRun,
     assert_agrees,
     endpoint,
     events,
@@ -45,11 +48,12 @@ def _descendants_gone(pid_list: list[int]) -> bool:
 
 
 def test_up_agrees_with_sim(tmp_path: Path) -> None:
-    """10 s of the shipped demo at 1 kHz: same trajectories as the simulator, no seq gaps, the relay's
-    factor for every packet is the simulator's, nothing dropped (scale mode), clean exit."""
+    """6 s of the shipped demo at 1 kHz (its operator's pulse at 1–2 s and its loss window at 2 s within
+    it): same trajectories as the simulator, no seq gaps, the relay's factor for every packet is the
+    simulator's, nothing dropped (scale mode), clean exit."""
     name = rig_name("up")
     log_path = tmp_path / "live.mcap"
-    duration = 10.0
+    duration = 6.0
     with rig(tmp_path) as r:
         up = _up(r, "up", name, log_path, "--duration", str(duration))
         wait_until(lambda: len(psutil.Process(up.pid).children()) >= 5 or not up.alive(), 60, "up's children")
@@ -177,21 +181,18 @@ def test_sim_with_live_rules_predicts_a_hold_window(tmp_path: Path) -> None:
             print(f"note: {site} kept time at only {live[site]['on_time']:.0%} of its ticks; ratio not checked")
 
 
-def test_delayed_packets_go_out_on_their_tick(tmp_path: Path) -> None:
+def test_delayed_packets_go_out_on_their_tick(delayed_up_run: UpRun) -> None:
     """A 2 ms delay at 1 kHz: the relay holds each packet and sends it at the start of its release tick
     (the next one: it arrives in the tick after it was made), so each site uses, tick by tick, the
     packet the simulator uses (made 3 ticks before). The relay's loop once slept until its next 10 ms
     housekeeping tick when nothing was held, and a packet that came in meanwhile waited for it: most
-    left several ticks late, and the sites used older ones."""
-    name = rig_name("delay")
-    log_path = tmp_path / "delay.mcap"
-    duration = 5.0
-    sets = ["channel.delay_s=0.002"]
-    with rig(tmp_path) as r:
-        up = _up(r, "up", name, log_path, "--duration", str(duration), sets=sets)
-        assert up.wait(120) == 0, r.stderr()
-    log = read_log(log_path)
-    agreement = sim_agreement(log, name, sets, duration)
+    left several ticks late, and the sites used older ones. (The session's shared run, 5 s, also read
+    by tests/test_provenance_live.py and tests/test_foxglove.py.)"""
+    run = delayed_up_run
+    assert "channel.delay_s=0.002" in DELAYED_UP_SETS
+    assert run.rc == 0, run.stderr
+    log = read_log(run.log)
+    agreement = sim_agreement(log, run.name, DELAYED_UP_SETS, DELAYED_UP_DURATION_S)
     print("sim vs live, 2 ms delay:", agreement)
     for site, a in agreement.items():
         assert a["same_packet"] > 0.5, (site, a)  # 0.1–0.3 with the late releases; ≈ 0.99 on a quiet host

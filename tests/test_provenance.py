@@ -136,12 +136,13 @@ def _messages(path: Path) -> dict[str, list[tuple[int, int, bytes]]]:
 
 
 def test_sim_log_provenance_and_from_log_reproduces_it(tmp_path: Path) -> None:
+    """The commands run in this process (tests/cli_util.py's ``teleop_main``): this is about what they write."""
     from shared.mcaplog import read_provenance
-    from tests.cli_util import teleop
+    from tests.cli_util import teleop_main
 
     first, again, plain = tmp_path / "a.mcap", tmp_path / "b.mcap", tmp_path / "c.mcap"
     sets = ["--set", "channel.loss.rate=0.1", "--set", "channel.on_missing=hold"]
-    r = teleop("sim", "paper_loss2", *sets, "--duration", "3", "--rig", "pv", "--live-rules", "--log", str(first))
+    r = teleop_main("sim", "paper_loss2", *sets, "--duration", "3", "--rig", "pv", "--live-rules", "--log", str(first))
     assert r.returncode == 0, r.stderr
     fields, atts = read_provenance(first)
     assert fields["source"] == "teleop sim" and fields["scenario"] == "paper_loss2"
@@ -152,7 +153,7 @@ def test_sim_log_provenance_and_from_log_reproduces_it(tmp_path: Path) -> None:
     s = loads_scenario(atts["scenario.toml"].data.decode())
     assert (s.channel.loss.rate, s.channel.on_missing, s.run.duration_s) == (0.1, "hold", 3.0)
 
-    r = teleop("sim", "--from-log", str(first), "--log", str(again))
+    r = teleop_main("sim", "--from-log", str(first), "--log", str(again))
     assert r.returncode == 0, r.stderr
     a, b = _states(first), _states(again)
     assert set(a) == {"teleop/pv/master/state", "teleop/pv/slave/state"}
@@ -163,15 +164,15 @@ def test_sim_log_provenance_and_from_log_reproduces_it(tmp_path: Path) -> None:
     assert a2["scenario.toml"].data == atts["scenario.toml"].data
 
     # Without the overrides the q series differ: the comparison above can fail.
-    r = teleop("sim", "paper_loss2", "--duration", "3", "--rig", "pv", "--live-rules", "--log", str(plain))
+    r = teleop_main("sim", "paper_loss2", "--duration", "3", "--rig", "pv", "--live-rules", "--log", str(plain))
     assert r.returncode == 0, r.stderr
     assert _states(plain) != a
 
-    out = teleop("inspect", str(first))
+    out = teleop_main("inspect", str(first))
     assert out.returncode == 0, out.stderr
     assert "--set channel.loss.rate=0.1 --set channel.on_missing=hold" in out.stdout
     assert "scenario.toml" in out.stdout
-    js = json.loads(teleop("inspect", str(first), "--json").stdout)
+    js = json.loads(teleop_main("inspect", str(first), "--json").stdout)
     assert js["provenance"]["overrides"][0] == "channel.loss.rate=0.1"
     assert js["provenance"]["attachments"]["scenario.toml"]["media_type"] == "application/toml"
 

@@ -22,20 +22,17 @@ from shared.config import load_scenario, loads_scenario
 from shared.mcaplog import read_provenance
 from teleop.scenarios import path as scenario_path
 from tests.cli_util import teleop
-from tests.live_util import endpoint, rig, rig_name, wait_for_text
+from tests.live_util import DELAYED_UP_SETS, UpRun, endpoint, rig, rig_name, wait_for_text
 
 pytestmark = pytest.mark.live
 
-SETS = ["channel.loss.rate=0.05", "run.seed=3"]
+SETS = DELAYED_UP_SETS
 
 
-def test_up_log_carries_the_scenario_the_rig_ran(tmp_path: Path) -> None:
-    name = rig_name("pv")
-    log = tmp_path / "live.mcap"
-    with rig(tmp_path) as r:
-        up = r.start("up", "up", "paper_loss2", "--log", str(log), "--no-dashboard", "--rig", name,
-                     "--duration", "2", *[f"--set={x}" for x in SETS])  # fmt: skip
-        assert up.wait(120) == 0, up.stderr()
+def test_up_log_carries_the_scenario_the_rig_ran(delayed_up_run: UpRun, tmp_path: Path) -> None:
+    """The session's shared ``teleop up`` run (tests/conftest.py's ``delayed_up_run``, two ``--set``)."""
+    name, log = delayed_up_run.name, delayed_up_run.log
+    assert delayed_up_run.rc == 0, delayed_up_run.stderr
     fields, atts = read_provenance(log)
     assert fields["source"] == "teleop master" and fields["rig"] == name
     assert json.loads(fields["overrides"]) == SETS
@@ -55,12 +52,12 @@ def test_up_log_carries_the_scenario_the_rig_ran(tmp_path: Path) -> None:
     titles = {ch.topic: json.loads(summary.schemas[ch.schema_id].data).get("title") for ch in summary.channels.values()}
     assert f"teleop/{name}/scenario" in titles and "teleop.Json" not in titles.values(), titles
     assert replace(ran, base_dir=expected.base_dir) == expected
-    assert ran.channel.loss.rate == 0.05 != load_scenario(scenario_path("paper_loss2")).channel.loss.rate
+    assert ran.channel.delay_s == 0.002 != load_scenario(scenario_path("paper_loss2")).channel.delay_s
 
     out = teleop("inspect", str(log))
     assert out.returncode == 0, out.stderr
     assert "made by       teleop master" in out.stdout
-    assert "--set channel.loss.rate=0.05 --set run.seed=3" in out.stdout
+    assert "--set channel.delay_s=0.002 --set run.seed=3" in out.stdout
     assert "scenario.toml" in out.stdout
 
     # The sim re-runs what the rig ran: the same scenario tree in its own log.

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from tests.cli_util import teleop_main
 from tests.live_util import (
     TELEOP,
     Rig,
@@ -250,7 +251,7 @@ def test_a_forged_message_does_not_change_the_analysis(tmp_path: Path) -> None:
     assert kept == sum(len(v) for v in read_log(log).values()) - 1  # it is in the log, once
 
     def inspect(path: Path, *extra: str) -> subprocess.CompletedProcess[str]:
-        out = subprocess.run([*TELEOP, "inspect", str(path), *extra], capture_output=True, text=True, timeout=120)
+        out = teleop_main("inspect", str(path), *extra)  # in process: the analysis, not the process
         assert out.returncode == 0, out.stderr
         return out
 

@@ -15,7 +15,7 @@ import pytest
 from shared.config import load_scenario
 from teleop.replay import per_tick_force
 from teleop.scenarios import path as scenario_path
-from tests.cli_util import teleop
+from tests.cli_util import teleop, teleop_main
 from tests.live_util import endpoint, payloads, read_log, rig, rig_name, sim_agreement, wait_until
 
 
@@ -37,11 +37,14 @@ def test_per_tick_force_holds_each_sample() -> None:
 
 def test_a_sim_log_replays_bit_for_bit(tmp_path: Path) -> None:
     """The replay of a ``teleop sim`` log with nothing changed is the run itself: every q of both sites
-    equal to the last bit (the recorded F_h is the simulator's, JSON round-trips floats exactly)."""
+    equal to the last bit (the recorded F_h is the simulator's, JSON round-trips floats exactly). The
+    commands run in this process (tests/cli_util.py's ``teleop_main``): this is about what they compute."""
     log = tmp_path / "s.mcap"
-    r = teleop("sim", "sim_waves", "--set", "run.duration_s=6", "--set", "channel.loss.rate=0.1", "--log", str(log))
+    r = teleop_main(
+        "sim", "sim_waves", "--set", "run.duration_s=6", "--set", "channel.loss.rate=0.1", "--log", str(log)
+    )
     assert r.returncode == 0, r.stderr
-    r = teleop("replay", str(log), "--out", str(tmp_path / "o"))
+    r = teleop_main("replay", str(log), "--out", str(tmp_path / "o"))
     assert r.returncode == 0, r.stderr
     assert "RMS difference 0 (0 of its motion, max 0; same packet at 100.00%" in r.stdout, r.stdout
     doc = _json(tmp_path / "o")
@@ -54,7 +57,7 @@ def test_a_sim_log_replays_bit_for_bit(tmp_path: Path) -> None:
         seq_b, q_b = _q(b, "replay", site)
         assert np.array_equal(seq_a, seq_b) and np.array_equal(q_a, q_b), site
     # Changing the channel changes the run: more loss, larger tracking error (sim_waves' moving master).
-    r = teleop("replay", str(log), "--set", "channel.loss.rate=0.3", "--out", str(tmp_path / "o2"))
+    r = teleop_main("replay", str(log), "--set", "channel.loss.rate=0.3", "--out", str(tmp_path / "o2"))
     assert r.returncode == 0, r.stderr
     m = _json(tmp_path / "o2")["metrics"]
     assert m["replay --set"]["rms_error"] > 1.03 * m["replay"]["rms_error"], m
@@ -63,7 +66,7 @@ def test_a_sim_log_replays_bit_for_bit(tmp_path: Path) -> None:
 
 def test_bad_input_is_one_line(tmp_path: Path) -> None:
     log = tmp_path / "s.mcap"
-    assert teleop("sim", "paper_loss2", "--set", "run.duration_s=1", "--log", str(log)).returncode == 0
+    assert teleop_main("sim", "paper_loss2", "--set", "run.duration_s=1", "--log", str(log)).returncode == 0
     other = tmp_path / "other_rate.toml"  # the log's scenario at another rate: not what it ran
     other.write_text(scenario_path("paper_loss2").read_text().replace("rate_hz = 1000", "rate_hz = 500"))
     for args, text in (
@@ -135,7 +138,7 @@ def test_a_live_run_replays_and_more_loss_tracks_worse(tmp_path: Path) -> None:
     assert s.operator.kind == "pulse"
 
     out = tmp_path / "same"
-    r1 = teleop("replay", str(log), "--scenario", "paper_loss2", "--out", str(out))
+    r1 = teleop_main("replay", str(log), "--scenario", "paper_loss2", "--out", str(out))
     assert r1.returncode == 0, r1.stderr
     print(r1.stdout)
     doc = _json(out)
@@ -155,7 +158,9 @@ def test_a_live_run_replays_and_more_loss_tracks_worse(tmp_path: Path) -> None:
         assert doc["agreement"][site]["rms"] < 0.1 * sim[site]["rms"], (site, doc["agreement"][site], sim[site])
 
     out2 = tmp_path / "loss"
-    r2 = teleop("replay", str(log), "--scenario", "paper_loss2", "--set", "channel.loss.rate=0.2", "--out", str(out2))
+    r2 = teleop_main(
+        "replay", str(log), "--scenario", "paper_loss2", "--set", "channel.loss.rate=0.2", "--out", str(out2)
+    )
     assert r2.returncode == 0, r2.stderr
     print(r2.stdout)
     m = _json(out2)["metrics"]

@@ -26,7 +26,7 @@ from shared.config import ConfigError, load_scenario
 from teleop import sweep as sw
 from teleop.scenarios import path as scenario_path
 from teleop.sweep_plot import passivity_edges
-from tests.cli_util import ROOT, TELEOP, teleop
+from tests.cli_util import ROOT, TELEOP, teleop, teleop_main
 from tests.live_util import Proc
 
 GRID_3x4 = ["--grid", "channel.loss.rate=0.02:0.2:3", "--grid", "channel.loss.period_s=0.5,1,2,4"]
@@ -217,13 +217,13 @@ def test_twelve_rows_equal_teleop_sim_of_their_overrides(grid_dir: Path) -> None
                     "dropped", "drop_fraction", "lost", "lost_fraction", "diverged_t"]  # fmt: skip
     for r in rows:
         sets = [a for o in r["overrides"] for a in ("--set", o)]
-        sim = teleop("sim", "paper_loss2", *sets, "--json")
+        sim = teleop_main("sim", "paper_loss2", *sets, "--json")  # in process: no start per row
         assert sim.returncode == 0, sim.stderr
         d = json.loads(sim.stdout)
         for k in summary_keys:
             assert same(float(d[k]), float(r[k])), (r["point"], k, d[k], r[k])
     r = rows[5]
-    text = teleop("sim", "paper_loss2", *[a for o in r["overrides"] for a in ("--set", o)]).stdout
+    text = teleop_main("sim", "paper_loss2", *[a for o in r["overrides"] for a in ("--set", o)]).stdout
     assert f"rms {r['rms_error']:.4g}  max {r['max_error']:.4g}  final {r['final_error']:.4g}" in text
     assert f"min {r['energy_min']:.4g}  final {r['energy_final']:.4g}  ({r['verdict_text']})" in text
     # the sweep's own metrics come from the same run of the same overrides
