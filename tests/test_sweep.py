@@ -395,7 +395,7 @@ def dask_cluster(tmp_path: Path) -> Iterator[tuple[str, list[Proc]]]:
     finally:
         for p in reversed(procs):
             p.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + 20
+        deadline = time.monotonic() + 5  # then SIGKILL: nothing of a worker or scheduler needs keeping
         for p in reversed(procs):
             with contextlib.suppress(subprocess.TimeoutExpired):
                 p.wait(max(0.1, deadline - time.monotonic()))
