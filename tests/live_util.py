@@ -293,3 +293,29 @@ def run_up(log_dir: Path, prefix: str, sets: Sequence[str], duration_s: float) -
                      "--duration", f"{duration_s:g}", *[f"--set={x}" for x in sets])  # fmt: skip
         rc = up.wait(120)
         return UpRun(name=name, log=log, rc=rc, stderr=r.stderr())
+
+
+def claim_together(buses: Sequence[Any]) -> list[str]:
+    """Each :class:`shared.bus.Bus`'s ``claim_role`` at the same instant (threads behind a barrier):
+    per bus, ``"kept"``, its UserError's message, or ``"no answer"`` if it did not return in 30 s."""
+    import threading
+
+    from teleop.errors import UserError
+
+    outcome: dict[int, str] = {}
+    go = threading.Barrier(len(buses))
+
+    def claim(i: int) -> None:
+        go.wait()
+        try:
+            buses[i].claim_role()
+            outcome[i] = "kept"
+        except UserError as e:
+            outcome[i] = str(e)
+
+    threads = [threading.Thread(target=claim, args=(i,)) for i in range(len(buses))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30)
+    return [outcome.get(i, "no answer") for i in range(len(buses))]

@@ -21,6 +21,7 @@ from shared.loss import TO_MASTER, TO_SLAVE
 from shared.messages import decode_wave, encode
 from shared.sim import simulate
 from teleop.scenarios import path as scenario_path
+from tests.live_util import claim_together
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -538,7 +539,6 @@ def test_two_claims_at_the_same_instant_leave_exactly_one(hostile: bool) -> None
     ended them with a traceback."""
     import argparse
     import json
-    import threading
     import time
 
     import zenoh
@@ -567,27 +567,12 @@ def test_two_claims_at_the_same_instant_leave_exactly_one(hostile: bool) -> None
         return argparse.Namespace(rig="claimtest", mode="peer", zenoh_config=None, **kw)
 
     buses = [Bus(args(listen=[ep], connect=[]), "master"), Bus(args(listen=[], connect=[ep]), "master")]
-    outcome: dict[int, str] = {}
-    go = threading.Barrier(2)
-
-    def claim(i: int) -> None:
-        go.wait()
-        try:
-            buses[i].claim_role()
-            outcome[i] = "kept"
-        except UserError as e:
-            outcome[i] = str(e)
-
     try:
-        threads = [threading.Thread(target=claim, args=(i,)) for i in (0, 1)]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join(30)
-        assert sorted(outcome) == [0, 1], outcome
-        kept = [i for i, o in outcome.items() if o == "kept"]
+        outcome = claim_together(buses)
+        assert "no answer" not in outcome, outcome
+        kept = [i for i, o in enumerate(outcome) if o == "kept"]
         assert len(kept) == 1, outcome
-        (lost,) = [o for o in outcome.values() if o != "kept"]
+        (lost,) = [o for o in outcome if o != "kept"]
         assert "rig 'claimtest' already has a master" in lost and "\n" not in lost
         late = Bus(args(listen=[], connect=[ep]), "master")
         buses.append(late)
@@ -628,33 +613,11 @@ def test_claims_made_after_the_discovery_second_still_leave_exactly_one() -> Non
     had reached it: two or three of them kept the role (in about 3 rounds of 4). Now each looks for
     CLAIM_LOOK_S after its claim too. Three rigs of three, each in its own mesh, one after the other."""
     import argparse
-    import threading
     import time
 
     from shared.bus import DISCOVERY_S, Bus, free_port
-    from teleop.errors import UserError
 
     groups: list[list[Bus]] = []
-
-    def claim_together(group: list[Bus]) -> list[str]:
-        """Each bus's claim_role at once: "kept", or its UserError's message."""
-        outcome: dict[int, str] = {}
-        go = threading.Barrier(len(group))
-
-        def claim(i: int) -> None:
-            go.wait()
-            try:
-                group[i].claim_role()
-                outcome[i] = "kept"
-            except UserError as e:
-                outcome[i] = str(e)
-
-        threads = [threading.Thread(target=claim, args=(i,)) for i in range(len(group))]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join(30)
-        return [outcome.get(i, "no answer") for i in range(len(group))]
 
     try:
         for g in range(3):

@@ -386,10 +386,8 @@ def test_two_claims_at_once_over_the_secure_bus_leave_one(secure: tuple[Bundle, 
     """Two processes of one role whose sessions open together through the secure router: neither has a
     token while the other looks, so only their ``claim/<role>`` queries can tell them apart (shared/bus.py
     ``Bus.claim_role``). With those queries dropped by the router, both kept the role."""
-    import threading
-
     from shared.bus import Bus
-    from teleop.errors import UserError
+    from tests.live_util import claim_together
 
     b, r = secure
 
@@ -398,25 +396,10 @@ def test_two_claims_at_once_over_the_secure_bus_leave_one(secure: tuple[Bundle, 
         return argparse.Namespace(rig=RIG, mode="client", connect=[r.endpoint], listen=[], zenoh_config=conf)
 
     buses = [Bus(args(), role), Bus(args(), role)]
-    outcome: dict[int, str] = {}
-    go = threading.Barrier(2)
-
-    def claim(i: int) -> None:
-        go.wait()
-        try:
-            buses[i].claim_role()
-            outcome[i] = "kept"
-        except UserError as e:
-            outcome[i] = str(e)
-
     try:
-        threads = [threading.Thread(target=claim, args=(i,)) for i in (0, 1)]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join(30)
-        assert sorted(outcome) == [0, 1], outcome
-        assert sorted(o == "kept" for o in outcome.values()) == [False, True], outcome
+        outcome = claim_together(buses)
+        assert "no answer" not in outcome, outcome
+        assert sorted(o == "kept" for o in outcome) == [False, True], outcome
     finally:
         for bus in buses:
             bus.close()
