@@ -39,7 +39,7 @@ from typing import Any
 import zenoh
 
 from shared.messages import encode
-from teleop.cli import PARENT_DEATH_SIGNAL
+from shared.parent import PARENT_DEATH_SIGNAL
 from teleop.errors import UserError
 
 __all__ = [
@@ -654,7 +654,7 @@ class StopFlag:
     """SIGINT/SIGTERM set a flag the loops poll, so every ``finally`` runs (sessions close, MCAP
     files finish) and the process exits 0. A second SIGINT/SIGTERM while stopping exits at once
     (status 1). SIGHUP (the terminal went away; left alone when ignored, as under ``nohup``) and
-    ``teleop.cli.PARENT_DEATH_SIGNAL`` only ever stop cleanly: the kernel sends the parent-death signal once per
+    ``shared.parent.PARENT_DEATH_SIGNAL`` only ever stop cleanly: the kernel sends the parent-death signal once per
     exiting thread of a multi-threaded parent, so repeats must not count as a second Ctrl-C.
 
     The handlers take no lock: a Python signal handler runs on the main thread between two bytecodes,

@@ -15,6 +15,7 @@ import sys
 from typing import NoReturn
 
 from shared.config import ConfigError
+from shared.parent import PARENT_DEATH_SIGNAL
 from teleop.errors import UserError
 
 # name → (module, one-line help). The order is the order of ``teleop --help``.
@@ -39,7 +40,6 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 
 PARENT_ENV = "TELEOP_PARENT_PID"  # set by ``teleop up`` for its children
-PARENT_DEATH_SIGNAL = signal.SIGUSR1  # what they get when up dies (shared.bus.StopFlag: a clean stop)
 _PR_SET_PDEATHSIG = 1
 
 
