@@ -223,7 +223,10 @@ class OperatorInput:
     def force(self, k: int, t: float, x: F64 | None = None, xd: F64 | None = None) -> F64:
         """F_h(t) in task space, each coordinate saturated to ±force_limit_n; ``x``, ``xd`` (end
         effector) are needed only while the handle is held."""
-        f = self.scripted(k) + self.pulses.total(t)
+        f = self.scripted(k)
+        if not self.pulses and self.handle_target is None:
+            return f  # the scenario's alone: within force_limit_n by validation (a trace is clipped when read)
+        f = f + self.pulses.total(t)
         if self.handle_target is not None:
             assert x is not None and xd is not None
             with np.errstate(over="ignore", invalid="ignore"):  # a far target: ±inf, saturated below

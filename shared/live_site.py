@@ -86,14 +86,14 @@ class Receiver:
         self.peer_ok = False
 
     def offer(
-        self, data: bytes, tick: int, now_ns: int, sent_ns: int | None = None, wall_ns: int | None = None
+        self, data: Any, tick: int, now_ns: int, sent_ns: int | None = None, wall_ns: int | None = None
     ) -> bool:
-        """Take one received payload; False if it was dropped (bad, stale or late). ``sent_ns``: the
-        relay's wall-clock stamp of the put, ``wall_ns``: this process's wall clock now (no age check
-        without both)."""
+        """Take one received payload (bytes, or a Zenoh ZBytes: measured by its length before it is
+        copied out); False if it was dropped (bad, stale or late). ``sent_ns``: the relay's wall-clock
+        stamp of the put, ``wall_ns``: this process's wall clock now (no age check without both)."""
         if self.too_long(len(data)):
             return False
-        pkt = decode_wave(data, self.n)
+        pkt = decode_wave(data if isinstance(data, bytes) else data.to_bytes(), self.n)
         if pkt is None:
             return self._bad("malformed payload")
         if abs(pkt.t - pkt.seq * self.dt) > 0.5 * self.dt:
@@ -114,8 +114,7 @@ class Receiver:
         return True
 
     def too_long(self, size: int) -> bool:
-        """Whether a payload of ``size`` bytes is longer than any wave packet (then counted as bad);
-        call it with the sample's length before copying the payload out."""
+        """Whether a payload of ``size`` bytes is longer than any wave packet (then counted as bad)."""
         if size <= self.max_bytes:
             return False
         self._bad(f"payload of {size} bytes is longer than {self.max_bytes}")
@@ -369,8 +368,7 @@ def run_site(args: argparse.Namespace, role: str) -> int:
             stats.add(late_us)
             wall = time.time_ns()
             for smp in rx_sub.drain():
-                if not rx.too_long(len(smp.payload)):  # (len of a ZBytes copies nothing)
-                    rx.offer(smp.payload.to_bytes(), k, now, send_time_ns(smp.attachment), wall)
+                rx.offer(smp.payload, k, now, send_time_ns(smp.attachment), wall)
             used, used_t, w, peer_ok = rx.take(k, now)
             rare = k % poll_every == 0  # the seldom-used keys are polled at 100 Hz
             for smp in op_sub.drain() if rare else ():
