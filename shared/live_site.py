@@ -85,9 +85,7 @@ class Receiver:
         self.last_rx_ns: int | None = None
         self.peer_ok = False
 
-    def offer(
-        self, data: Any, tick: int, now_ns: int, sent_ns: int | None = None, wall_ns: int | None = None
-    ) -> bool:
+    def offer(self, data: Any, tick: int, now_ns: int, sent_ns: int | None = None, wall_ns: int | None = None) -> bool:
         """Take one received payload (bytes, or a Zenoh ZBytes: measured by its length before it is
         copied out); False if it was dropped (bad, stale or late). ``sent_ns``: the relay's wall-clock
         stamp of the put, ``wall_ns``: this process's wall clock now (no age check without both)."""
