@@ -62,7 +62,7 @@ def free_port() -> int:
 
 def late_stats(log: Path, rig: str, t0: float, t1: float) -> dict[str, dict[str, float]]:
     sys.path.insert(0, str(REPO))
-    from shared.mcaplog import iter_json
+    from teleop.shared.log.mcaplog import iter_json
 
     late: dict[str, list[float]] = {"master": [], "slave": []}
     topics = [f"teleop/{rig}/{s}/state" for s in late]
@@ -113,7 +113,7 @@ def one_run(kind: str, args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
     argv = [
         sys.executable,
         "-m",
-        "teleop.cli",
+        "teleop.cli.main",
         "up",
         args.scenario,
         "--duration",

@@ -8,9 +8,9 @@ What the recorder (``teleop record``) does for every Zenoh sample it takes: ``Re
 (``master/wave``, ``slave/wave``, ``channel/to_slave``, ``channel/to_master``, ``master/state``,
 ``slave/state``; the relay's with ``L`` and 2 % dropped), ``channel/stats`` at 100 Hz, ``epoch`` at
 1 Hz, two events a second, and the master's ``scenario`` once at the start. Attachments are those of
-``shared.bus.Publisher``: 28 bytes (stamp + counter), 36 from the relay (+ origin stamp). Side by
+``teleop.shared.runtime.bus.Publisher``: 28 bytes (stamp + counter), 36 from the relay (+ origin stamp). Side by
 side: the recorder without its Foxglove topics (``nofox``: the deriver never gets a geometry), and
-the floor, ``shared.mcaplog.LogWriter.write`` alone, the same messages at the receipt time.
+the floor, ``teleop.shared.log.mcaplog.LogWriter.write`` alone, the same messages at the receipt time.
 
 Each repeat is a fresh worker process (a warm-up pass of 1 rig second first) and reports: msgs/s
 and µs/msg over the whole run (the 0.5 s flushes included, as ``Recorder.pump`` does them), and the
@@ -50,7 +50,7 @@ STATS_HZ = 100
 FLUSH_S = 0.5  # Recorder's default flush_s
 DROP_EVERY = 50  # the relay drops every 50th packet per direction (2 %)
 
-# shared/bus.py's attachment (module docstring): send stamp [+ origin stamp] + b"TLc1", publisher id, count.
+# shared/runtime/bus.py's attachment (module docstring): send stamp [+ origin stamp] + b"TLc1", publisher id, count.
 _ATT1 = struct.Struct("<q4sQQ")
 _ATT2 = struct.Struct("<qq4sQQ")
 _MAGIC = b"TLc1"
@@ -188,16 +188,16 @@ def _timed(calls: Any, n: int, flush: Any, flush_every: int) -> dict[str, float]
 
 def measure_once(seconds: float, tmp: Path) -> dict[str, Any]:
     """One repeat of both measurements, with the tree first on sys.path."""
-    import shared.bus as bus
-    from shared.mcaplog import LogWriter
-    from teleop.recorder import Recorder
+    import teleop.shared.runtime.bus as bus
+    from teleop.recorder.node import Recorder
+    from teleop.shared.log.mcaplog import LogWriter
 
     zbytes = not hasattr(bus, "put_counter")  # an older tree's Recorder.write took the ZBytes itself
     flush_every = round(FLUSH_S * 6 * RATE_HZ)  # 0.5 s of the rig's ≈ 6 000 messages/s
 
     def run(seconds: float, name: str, foxglove: bool = True) -> tuple[dict[str, float], Recorder, int]:
         msgs = rig_messages(seconds, time.time_ns())
-        if not zbytes:  # the format written here is the one shared.bus reads
+        if not zbytes:  # the format written here is the one teleop.shared.runtime.bus reads
             assert bus.put_counter(msgs[-1][3]) is not None and bus.send_time_ns(msgs[-1][3]) is not None
         rec = Recorder(tmp / f"{name}.mcap")
         if not foxglove:  # the deriver never gets a geometry: no /foxglove/* topic, no ghost
@@ -342,7 +342,7 @@ def main(argv: list[str] | None = None) -> int:
         "created": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "wall_s": time.time() - started,
         "git": {"commit": _git("rev-parse", "--short", "HEAD"),
-                "dirty": bool(_git("status", "--porcelain", "--", "teleop/recorder.py", "shared"))},
+                "dirty": bool(_git("status", "--porcelain", "--", "recorder/node.py", "shared"))},
         "host": {"python": sys.version.split()[0], "nproc": os.cpu_count()},
         "load_average": {"before": list(load_before), "after": list(os.getloadavg())},
         "config": {"seconds": args.seconds, "rate_hz": RATE_HZ, "stats_hz": STATS_HZ, "repeats": args.repeats,

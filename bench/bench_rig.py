@@ -64,7 +64,7 @@ def probe(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
     if args.rt_priority:  # like the sites: the probe stands in for the slave's receiving side
-        from shared.ticker import set_realtime
+        from teleop.shared.runtime.ticker import set_realtime
 
         set_realtime(args.rt_priority)
     conf = zenoh.Config()
@@ -126,7 +126,7 @@ def _latency(rows: dict[str, list[list[int]]], dst: str, t0_ns: int, t1_ns: int)
 def _first_hop(log: Path, rig: str, t0_ns: int, t1_ns: int) -> dict[str, Any]:
     """Site's put → the relay's put of the same packet, per direction (µs), from the log's publish
     times (each is its sender's own stamp): needs no probe, so it is also measured without one."""
-    from shared.mcaplog import iter_json
+    from teleop.shared.log.mcaplog import iter_json
 
     sent: dict[str, dict[int, int]] = {"master": {}, "slave": {}}
     forwarded: dict[str, dict[int, int]] = {"master": {}, "slave": {}}
@@ -187,13 +187,13 @@ def _baseline_argv(rate: float, duration: float, out: Path, extra: list[str]) ->
 
 
 def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
-    from shared.mcaplog import iter_json
+    from teleop.shared.log.mcaplog import iter_json
 
     rig = f"bench{uuid.uuid4().hex[:6]}"
     tmp = Path(args.workdir) / rig
     tmp.mkdir(parents=True, exist_ok=True)
     log = tmp / "rig.mcap"
-    teleop = [sys.executable, "-m", "teleop.cli"]
+    teleop = [sys.executable, "-m", "teleop.cli.main"]
     up_argv = [
         *teleop,
         "up",

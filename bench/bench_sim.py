@@ -153,8 +153,9 @@ def _timed_loop(sim: Any) -> list[tuple[float, float]]:
 
 def measure_once(duration_s: float, tmp: Path, stream: bool, cli: bool) -> dict[str, float]:
     """One sample of every metric, with whatever ``shared`` is importable."""
-    from shared import sim, simlog
-    from shared.config import load_scenario
+    from teleop.shared.core import sim
+    from teleop.shared.core.config import load_scenario
+    from teleop.shared.log import simlog
 
     out: dict[str, float] = {}
     record = _timed_loop(sim)
@@ -177,7 +178,7 @@ def measure_once(duration_s: float, tmp: Path, stream: bool, cli: bool) -> dict[
     res = sim.simulate(s)
     t1 = time.perf_counter()
     if hasattr(simlog, "encode_log"):
-        from shared.mcaplog import write_bulk
+        from teleop.shared.log.mcaplog import write_bulk
 
         batch = simlog.encode_log(res, "sim")
         t2 = time.perf_counter()
@@ -212,7 +213,7 @@ def measure_once(duration_s: float, tmp: Path, stream: bool, cli: bool) -> dict[
     if cli:
         t0 = time.perf_counter()
         subprocess.run(
-            [sys.executable, "-m", "teleop.cli", "sim", str(SCENARIO), "--log", str(path), "--duration",
+            [sys.executable, "-m", "teleop.cli.main", "sim", str(SCENARIO), "--log", str(path), "--duration",
              str(duration_s)],
             check=True, stdout=subprocess.DEVNULL, start_new_session=True,
         )  # fmt: skip

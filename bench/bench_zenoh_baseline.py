@@ -67,21 +67,21 @@ def _stop_flag() -> list[bool]:
 
 def _origin_ns(att: zenoh.ZBytes | None) -> int | None:
     """The origin's send stamp: the only one (a bare stamp here), or, from the rig's relay, the
-    origin stamp it forwards (shared.bus: the attachment's format)."""
+    origin stamp it forwards (teleop.shared.runtime.bus: the attachment's format)."""
     if att is None:
         return None
     b = att.to_bytes()
     if len(b) == STAMP.size:
         return int(STAMP.unpack(b)[0])
-    from shared.bus import origin_time_ns
+    from teleop.shared.runtime.bus import origin_time_ns
 
     return origin_time_ns(b) or None
 
 
 def relay(args: argparse.Namespace) -> int:
     """Forward ``ping`` → ``ping_out`` and ``pong`` → ``pong_out``. ``--work none``: the payload as is;
-    ``--work core``: through the rig relay's own per-packet path (``channel.relay.RelayCore.receive``
-    with the paper_loss2 channel, under a lock, and ``shared.bus.Publisher`` with its two stamps), so
+    ``--work core``: through the rig relay's own per-packet path (``teleop.channel.relay.RelayCore.receive``
+    with the paper_loss2 channel, under a lock, and ``teleop.shared.runtime.bus.Publisher`` with its two stamps), so
     the difference between the two is what the relay's Python costs per packet."""
     stop = _stop_flag()
     s = _session([args.listen], [])
@@ -100,10 +100,10 @@ def relay(args: argparse.Namespace) -> int:
         else:
             import threading
 
-            from channel.relay import RelayCore
-            from shared.bus import Publisher, send_time_ns
-            from shared.config import load_scenario
+            from teleop.channel.relay import RelayCore
             from teleop.scenarios import path as scenario_path
+            from teleop.shared.core.config import load_scenario
+            from teleop.shared.runtime.bus import Publisher, send_time_ns
 
             sc = load_scenario(scenario_path("paper_loss2"))
             core = RelayCore(sc.channel, sc.run.seed, args.rate_hz, 1)
@@ -178,7 +178,7 @@ def ping(args: argparse.Namespace, relay_ep: str) -> dict[str, Any]:
         k = 0
         if args.align_epoch_ns:
             # In phase with a running rig: packet k leaves when the rig's master puts its wave k.
-            from shared.ticker import Ticker
+            from teleop.shared.runtime.ticker import Ticker
 
             ticker = Ticker(args.align_epoch_ns, args.rate_hz, spin_us=50.0)
             k0 = k = max(0, ticker.current_tick() + 2)
@@ -210,7 +210,7 @@ def _endpoint(args: argparse.Namespace, role: str) -> str:
 
 
 def _free_port() -> int:
-    from shared.bus import free_port
+    from teleop.shared.runtime.bus import free_port
 
     return free_port()
 
@@ -283,7 +283,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--align-offset-us", type=float, default=0.0, help="... this long after each of its ticks")
     args = p.parse_args(argv)
     if args.rt_priority:  # the children inherit it and set it again
-        from shared.ticker import set_realtime
+        from teleop.shared.runtime.ticker import set_realtime
 
         set_realtime(args.rt_priority)
     if args.role == "relay":

@@ -1,7 +1,7 @@
 """``teleop channel SCENARIO``: the relay process between the two sites.
 
 Subscribes to ``master/wave`` and ``slave/wave`` and publishes ``channel/to_slave`` and
-``channel/to_master`` after the scenario's loss stage (:mod:`channel.relay`), ``channel/stats`` at
+``channel/to_master`` after the scenario's loss stage (:mod:`teleop.channel.relay`), ``channel/stats`` at
 ``live.stats_hz`` and ``channel/settings`` at 1 Hz and on every change.
 
 Packets are handled on arrival (a Zenoh callback): one that is due — with no delay, every packet — is
@@ -13,7 +13,7 @@ packets arrive; without delay the loop wakes only for that (100 Hz). A lock keep
 the loop apart.
 
 Every payload on the relay's inputs is checked by its length before it is copied out of Zenoh or
-decoded: a wave longer than :func:`shared.messages.max_payload_bytes`, an operator message longer
+decoded: a wave longer than :func:`teleop.shared.core.messages.max_payload_bytes`, an operator message longer
 than that for n numbers, a ``channel/set`` request longer than ``SETTINGS_MAX_BYTES``: counted as bad
 (a rejected request, for ``channel/set``) and dropped.
 
@@ -35,9 +35,8 @@ from typing import Any
 
 import msgspec
 
-from channel.relay import DIRECTIONS, RelayCore
-from shared.bus import Bus, StopFlag, say, send_time_ns
-from shared.config import (
+from teleop.channel.relay import DIRECTIONS, RelayCore
+from teleop.shared.core.config import (
     PERIODIC_FORMS,
     ConfigError,
     LossCfg,
@@ -46,10 +45,11 @@ from shared.config import (
     load_raw,
     parse_scenario,
 )
-from shared.epoch import EpochService, EpochWatch, check_not_past, wait_for_epoch
-from shared.loss import TO_MASTER, TO_SLAVE
-from shared.messages import SETTINGS_MAX_BYTES, encode, max_payload_bytes
-from shared.ticker import Ticker, set_realtime, set_timer_slack
+from teleop.shared.core.loss import TO_MASTER, TO_SLAVE
+from teleop.shared.core.messages import SETTINGS_MAX_BYTES, encode, max_payload_bytes
+from teleop.shared.runtime.bus import Bus, StopFlag, say, send_time_ns
+from teleop.shared.runtime.epoch import EpochService, EpochWatch, check_not_past, wait_for_epoch
+from teleop.shared.runtime.ticker import Ticker, set_realtime, set_timer_slack
 
 __all__ = ["SETTABLE", "Settings", "run"]
 
@@ -57,7 +57,7 @@ SETTABLE = {f.name for f in fields(LossCfg)} | {"delay_s", "jitter_s"}
 _SOURCES = {TO_SLAVE: "master/wave", TO_MASTER: "slave/wave"}
 
 
-# The Fourier forms cost one cos and one sin per term and packet (shared.loss.loss_form): 23 µs a
+# The Fourier forms cost one cos and one sin per term and packet (teleop.shared.core.loss.loss_form): 23 µs a
 # packet with 500 terms, 0.46 ms with 10 000 (docs/live.md, The relay). The relay evaluates them for
 # both directions at the control rate, so the live limit is on terms × rate: 500 terms at 1 kHz is
 # ≈ 5 % of a core; 10 000 starved the relay (both sites flapping between gone and resumed).

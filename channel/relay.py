@@ -1,10 +1,10 @@
 """The relay's logic, free of I/O: per-packet loss decisions, delay/jitter/ordering, the release
 queue and the energy ledger — the same decisions and the same accounting as the simulator
-(:func:`shared.sim.channel_trace`, :func:`shared.sim._ledger`).
+(:func:`teleop.shared.core.sim.channel_trace`, :func:`teleop.shared.core.sim._ledger`).
 
 Per packet made at tick k (``seq`` = k, ``t`` = k·dt) arriving from a site:
 
-- longer than :func:`shared.messages.max_payload_bytes` (checked on the sample's length, before it is
+- longer than :func:`teleop.shared.core.messages.max_payload_bytes` (checked on the sample's length, before it is
   copied or decoded: :meth:`RelayCore.too_long`), malformed, truncated, wrong-type, non-finite,
   t ≠ seq·dt (± dt/2) or far ahead of the rig clock:
   counted in ``bad`` and dropped; not newer than the newest seen from that sender: ``stale``, dropped;
@@ -12,14 +12,14 @@ Per packet made at tick k (``seq`` = k, ``t`` = k·dt) arriving from a site:
   delay of its own), or held past its release tick by more than that (the relay itself stalled):
   ``late``, dropped — it waited in a socket or a queue, or came from a site catching up after a stall,
   and forwarding it would couple the robots to a past state;
-- energy in: dt·|w|²/2 (:func:`shared.energy.wave_energy`), booked on receipt;
-- (factor, delivered, level) from :meth:`shared.loss.LossStage.decide` — keyed by (seed, direction,
+- energy in: dt·|w|²/2 (:func:`teleop.shared.core.energy.wave_energy`), booked on receipt;
+- (factor, delivered, level) from :meth:`teleop.shared.core.loss.LossStage.decide` — keyed by (seed, direction,
   seq, t) only, so exactly the simulator's decision for that packet; a dropped packet counts in ``dropped``
   and ``lost``, a delivered one with factor 0 (``scale`` mode) in ``lost``;
-- arrival tick from :func:`shared.link.arrival_ticks` (delay + jitter), kept first-in-first-out unless
+- arrival tick from :func:`teleop.shared.core.link.arrival_ticks` (delay + jitter), kept first-in-first-out unless
   ``channel.reorder``; the packet is released at the start of tick arrive − 1 (rig time), so it is at
   the receiver for tick ``arrive`` as in the simulator; energy out dt·|L w|²/2 and ``generated``
-  (:func:`shared.energy.generated_energy`) are booked at release, with ``delivered``. The energies of
+  (:func:`teleop.shared.core.energy.generated_energy`) are booked at release, with ``delivered``. The energies of
   the booked packets are summed in batches (:meth:`RelayCore.settle`, before every stats message).
 
 ``LossStage.decide`` and ``arrival_ticks`` cost 15–200 µs per call for one packet (numpy overhead;
@@ -43,11 +43,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from shared.config import ChannelCfg
-from shared.energy import generated_energy, wave_energy
-from shared.link import arrival_ticks
-from shared.loss import TO_MASTER, TO_SLAVE, LossStage
-from shared.messages import decode_wave, encode, max_payload_bytes
+from teleop.shared.core.config import ChannelCfg
+from teleop.shared.core.energy import generated_energy, wave_energy
+from teleop.shared.core.link import arrival_ticks
+from teleop.shared.core.loss import TO_MASTER, TO_SLAVE, LossStage
+from teleop.shared.core.messages import decode_wave, encode, max_payload_bytes
 
 __all__ = ["DIRECTIONS", "Direction", "RelayCore"]
 

@@ -1,13 +1,13 @@
 """The page's controls behind the operator's password (``teleop dashboard --operator-hash FILE``).
 
 Viser has no login of its own. Viewing stays open to whoever reaches the page (``--host``); commanding
-needs the password whose scrypt hash FILE holds (``teleop certs`` writes both, teleop/security.py).
+needs the password whose scrypt hash FILE holds (``teleop certs`` writes both, shared/runtime/security.py).
 
 - Each browser connection gets its own controls (built on ``client.gui``: widgets that only that
   connection sees, and that only that connection's websocket messages reach), shown disabled under an
   "Operator access" folder with a password field and an "Unlock controls" button.
 - The password is checked here, on the server, once per connection (a reload is a new connection,
-  locked again): scrypt and a constant-time compare (``teleop.security.check_password``).
+  locked again): scrypt and a constant-time compare (``teleop.shared.runtime.security.check_password``).
 - Wrong passwords are rate limited (:class:`Attempts`): a connection waits 1, 2, 4 … 30 s after each,
   and every wrong one makes all connections wait ``global_s``, so opening more connections does not
   raise the rate (at most one wrong guess per second overall).
@@ -29,7 +29,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
-from dashboard.controls import Controls
+from teleop.dashboard.controls import Controls
 
 __all__ = ["Attempts", "OperatorAccess"]
 
@@ -105,7 +105,7 @@ class OperatorAccess:
     def __init__(
         self, server: Any, publish: Publish, password_hash: str, make_controls: MakeControls, n_task: int = 1
     ) -> None:
-        from teleop.security import check_password_hash
+        from teleop.shared.runtime.security import check_password_hash
 
         check_password_hash(password_hash)  # ValueError now, not at the first attempt
         self.server = server
@@ -243,7 +243,7 @@ class OperatorAccess:
         self._show(c, unlocked=True)
 
     def _check(self, typed: str) -> bool:
-        from teleop.security import check_password
+        from teleop.shared.runtime.security import check_password
 
         return check_password(typed, self._hash)
 

@@ -18,16 +18,16 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from dashboard.access import OperatorAccess
-from dashboard.bus_view import RigView, SiteView
-from dashboard.charts import Charts
-from dashboard.controls import Controls
-from dashboard.model import RigInfo, loss_level
-from dashboard.scene import Frame, RigScene
-from shared.numbers import finite_float
+from teleop.dashboard.access import OperatorAccess
+from teleop.dashboard.bus_view import RigView, SiteView
+from teleop.dashboard.charts import Charts
+from teleop.dashboard.controls import Controls
+from teleop.dashboard.model import RigInfo, loss_level
+from teleop.dashboard.scene import Frame, RigScene
+from teleop.shared.core.numbers import finite_float
 
 if TYPE_CHECKING:
-    from shared.bus import LinkWatch
+    from teleop.shared.runtime.bus import LinkWatch
 
 __all__ = ["Dashboard", "run"]
 
@@ -290,7 +290,7 @@ def check_host(host: str) -> None:
     """UserError unless ``host`` names an address of this machine (one the HTTP server can bind)."""
     import socket
 
-    from teleop.errors import UserError
+    from teleop.shared.core.errors import UserError
 
     try:
         infos = socket.getaddrinfo(host, None, type=socket.SOCK_STREAM)
@@ -310,8 +310,8 @@ def check_host(host: str) -> None:
 def read_operator_hash(path: str) -> str:
     """The operator password's hash from ``path`` (``operator.hash`` of ``teleop certs``); UserError
     naming the file if it cannot be read or is not such a hash."""
-    from teleop.errors import UserError
-    from teleop.security import check_password_hash
+    from teleop.shared.core.errors import UserError
+    from teleop.shared.runtime.security import check_password_hash
 
     try:
         with open(path, encoding="utf-8") as f:
@@ -339,8 +339,8 @@ def _loopback(host: str) -> bool:
 def run(args: argparse.Namespace) -> int:
     import viser
 
-    from shared.bus import StopFlag, open_watched
-    from shared.config import load_scenario
+    from teleop.shared.core.config import load_scenario
+    from teleop.shared.runtime.bus import StopFlag, open_watched
 
     info = None
     if getattr(args, "scenario", None):

@@ -25,11 +25,11 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from dashboard.model import ImpliedMaster, Percentile, RigInfo, slave_received_wave
-from shared.bus import send_time_ns
-from shared.epoch import MAX_JOINTS, parse_epoch
-from shared.messages import encode
-from shared.numbers import finite_float
+from teleop.dashboard.model import ImpliedMaster, Percentile, RigInfo, slave_received_wave
+from teleop.shared.core.messages import encode
+from teleop.shared.core.numbers import finite_float
+from teleop.shared.runtime.bus import send_time_ns
+from teleop.shared.runtime.epoch import MAX_JOINTS, parse_epoch
 
 __all__ = ["RigView", "SiteView", "State"]
 
@@ -152,7 +152,7 @@ class RigView:
             return session.declare_subscriber(f"{self.prefix}/{name}", zenoh.handlers.RingChannel(n))
 
         # With the scenario known, the ghost's input is recovered from slave/state
-        # (dashboard.model.slave_received_wave); otherwise it takes every channel/to_slave packet.
+        # (teleop.dashboard.model.slave_received_wave); otherwise it takes every channel/to_slave packet.
         self.ghost_from_states = info is not None and info.p_slave is not None
         self._subs: dict[str, Any] = {
             "master/state": ring("master/state", 4096),
@@ -195,7 +195,7 @@ class RigView:
     def publish(self, name: str, payload: dict[str, Any]) -> None:
         """Put one of the two topics the dashboard may write: ``channel/set`` or ``operator``."""
         assert name in ("channel/set", "operator"), name
-        from shared.bus import JSON
+        from teleop.shared.runtime.bus import JSON
 
         self.session.put(f"{self.prefix}/{name}", encode(payload), encoding=JSON)
 
@@ -219,7 +219,7 @@ class RigView:
         (0 if none came)."""
         n = self.info.n_joints
         other = 0
-        put_s = now  # a state put without our stamp (not through shared.bus): its arrival
+        put_s = now  # a state put without our stamp (not through teleop.shared.runtime.bus): its arrival
         for data, sent_ns in raw:
             try:
                 st = _state_dec.decode(data)

@@ -1,7 +1,7 @@
 """Live uPlot charts over a scrolling window: q_m and q_s (and the ghost q*), tracking error, L(t) with
 the loss windows shaded, and the channel energy E_ch with the energy the loss stage generated.
 
-One sample per frame goes into a :class:`dashboard.model.Trace` (30 Hz out of 1 kHz in); the charts
+One sample per frame goes into a :class:`teleop.dashboard.model.Trace` (30 Hz out of 1 kHz in); the charts
 are re-sent at ``chart_hz`` (a few Hz is plenty for a 15 s window and keeps the websocket light).
 
 Axes: every axis is labelled with its quantity and unit. uPlot prints tick values with the browser's
@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from dashboard.model import Trace
+from teleop.dashboard.model import Trace
 
 __all__ = ["Charts"]
 

@@ -16,8 +16,8 @@ import time
 from collections.abc import Callable, Iterable
 from typing import Any
 
-from shared.config import LOSS_APPLY, LOSS_MODELS, OperatorCfg
-from shared.numbers import finite_float
+from teleop.shared.core.config import LOSS_APPLY, LOSS_MODELS, OperatorCfg
+from teleop.shared.core.numbers import finite_float
 
 __all__ = ["Controls"]
 

@@ -1,6 +1,6 @@
 """Replay a ``teleop sim`` MCAP log onto Zenoh at real time: a stand-in rig for dashboard work.
 
-    python -m dashboard.dev_replay run.mcap --rig demo --listen tcp/127.0.0.1:7447 [--loop]
+    python -m teleop.dashboard.dev_replay run.mcap --rig demo --listen tcp/127.0.0.1:7447 [--loop]
 
 Publishes every logged topic under ``teleop/<rig>/...`` at its rig time, plus what a live rig adds:
 ``epoch`` (1 Hz), ``channel/settings`` (1 Hz, from the logged stats) and the liveliness tokens
@@ -20,8 +20,8 @@ from typing import Any
 
 from mcap.reader import make_reader
 
-from shared.bus import Publisher, add_zenoh_arguments, open_session
-from shared.messages import encode
+from teleop.shared.core.messages import encode
+from teleop.shared.runtime.bus import Publisher, add_zenoh_arguments, open_session
 
 SKIP = ("master/wave", "slave/wave")  # nothing on the dashboard uses them; halves the traffic
 
@@ -107,7 +107,7 @@ def _shape(path: Path) -> tuple[int, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m dashboard.dev_replay", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m teleop.dashboard.dev_replay", description=__doc__.split("\n\n")[0])
     p.add_argument("log", type=Path, help="MCAP log written by `teleop sim ... --log`")
     p.add_argument("--loop", action="store_true", help="start again at the end (a new epoch each time)")
     p.add_argument("--speed", type=float, default=1.0, help="replay speed factor (default 1)")

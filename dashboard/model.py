@@ -26,8 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from shared import robots
-from shared.config import OperatorCfg, Scenario
+from teleop.shared.core import robots
+from teleop.shared.core.config import OperatorCfg, Scenario
 
 __all__ = [
     "ImpliedMaster",
@@ -60,7 +60,7 @@ class RigInfo:
     q0_m: tuple[float, ...] = (0.0,)
     q0_s: tuple[float, ...] = (0.0,)
     k_s: float = 1.2
-    # shared.robots.params of the slave's robot; known only from a scenario (then the ghost's input
+    # teleop.shared.core.robots.params of the slave's robot; known only from a scenario (then the ghost's input
     # comes from slave/state, see :func:`slave_received_wave`)
     p_slave: tuple[float, ...] | None = None
     source: str = "default"
@@ -123,7 +123,7 @@ def slave_received_wave(
 ) -> list[float]:
     """The wave u_s the slave used at a tick, recovered from its published state (docs/design.md §1).
 
-    The slave's torque is τ = −λMq̇ − λCq + g + τ̄_s (``shared.robots.feedback_torque`` is the first
+    The slave's torque is τ = −λMq̇ − λCq + g + τ̄_s (``teleop.shared.core.robots.feedback_torque`` is the first
     part) with τ̄_s = F_sd = K_s (r_sd − r_s), and its coupling solves r_sd = (√(2b) u_s + K_s r_s)/(K_s + b).
     So F_sd = τ − feedback_torque(q, q̇), r_sd = r_s + F_sd/K_s and u_s = ((K_s + b) r_sd − K_s r_s)/√(2b):
     exactly the wave the slave acted on, after its grace period and ``on_missing`` policy, for any K_s.

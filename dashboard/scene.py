@@ -4,7 +4,7 @@ World frame: z up, the robots move in the x–z plane (task x → world x, task 
 camera looks along +y. ``mass``: two carts on rails, master above slave, so equal positions line up
 vertically; the slave's rail carries the environment (spring and damper to a fixed wall for ``msd``,
 a wall face for ``wall``). ``planar2r``: two arms with bases side by side. The ghost (where the slave
-thinks the master is, :class:`dashboard.model.ImpliedMaster`) is drawn translucent over the master.
+thinks the master is, :class:`teleop.dashboard.model.ImpliedMaster`) is drawn translucent over the master.
 The link from master to slave is green while packets get through and flashes red while they are lost.
 """
 
@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from dashboard.model import RigInfo
+from teleop.dashboard.model import RigInfo
 
 __all__ = [
     "CAMERA_FOV_DEG",
@@ -77,7 +77,7 @@ class Frame:
     ghost: Vec | None
     f_h: Vec | None
     f_e: Vec | None
-    loss: float  # 0 … 1 over the last frame (dashboard.model.loss_level)
+    loss: float  # 0 … 1 over the last frame (teleop.dashboard.model.loss_level)
     now: float  # monotonic s, for the flash phase
     hand_active: bool = False
 

@@ -39,6 +39,7 @@ COPY master_site master_site
 COPY slave_site slave_site
 COPY channel channel
 COPY dashboard dashboard
+COPY recorder recorder
 RUN pip install -c requirements.lock --no-build-isolation . && pip check && rm -rf /app/build
 COPY docker/healthcheck.py /usr/local/lib/teleop/healthcheck.py
 

@@ -6,10 +6,10 @@
   end effector, F = K (target − x) − D ẋ with K, D = ``[operator] handle_stiffness, handle_damping``;
 - ``{"kind": "reset"}``: handled by the site (both sites return to q0).
 
-The scripted part is evaluated in blocks with the same vectorised :class:`shared.forces.OperatorForce`
+The scripted part is evaluated in blocks with the same vectorised :class:`teleop.shared.core.forces.OperatorForce`
 the simulator uses (same t grid, same numbers) so a tick costs a row lookup.
 
-Limits (``[operator]``, :class:`shared.config.OperatorCfg`), enforced here, where a command is applied:
+Limits (``[operator]``, :class:`teleop.shared.core.config.OperatorCfg`), enforced here, where a command is applied:
 the total F_h is saturated to ±``force_limit_n`` per task coordinate every tick (so many small pulses
 cannot add up past it); a pulse stronger than the limit or wider than ``pulse_max_width_s``, a pulse
 beyond ``pulses_max`` pending, and any command but a release of the handle beyond ``commands_max_hz``
@@ -26,9 +26,9 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
-from shared.config import OperatorCfg
-from shared.forces import OperatorForce
-from shared.numbers import finite_float, short_repr
+from teleop.shared.core.config import OperatorCfg
+from teleop.shared.core.forces import OperatorForce
+from teleop.shared.core.numbers import finite_float, short_repr
 
 __all__ = ["BadCommand", "CommandBucket", "OperatorInput", "PendingPulses", "parse_command"]
 

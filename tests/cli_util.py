@@ -40,10 +40,10 @@ def run(argv: list[str], timeout: float = 120.0, env: dict[str, str] | None = No
 
 
 def teleop_main(*args: str) -> subprocess.CompletedProcess[str]:
-    """``teleop ARGS...`` through :func:`teleop.cli.main` in this process, its stdout and stderr taken
+    """``teleop ARGS...`` through :func:`teleop.cli.main.main` in this process, its stdout and stderr taken
     as text: the command's code without a process start, for tests of what a command computes (exit
     codes, signals and the stderr of a real process are :func:`teleop`'s)."""
-    from teleop.cli import main
+    from teleop.cli.main import main
 
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):

@@ -16,7 +16,7 @@ import psutil
 import pytest
 from hypothesis import settings
 
-from shared.config import Scenario, load_scenario
+from teleop.shared.core.config import Scenario, load_scenario
 
 if TYPE_CHECKING:
     from tests.live_util import UpRun
@@ -85,7 +85,7 @@ def scenario_file(tmp_path: Path) -> Callable[..., Path]:
 @pytest.fixture
 def load_toml(scenario_file: Callable[..., Path]) -> Callable[..., Scenario]:
     """``load_toml(text, overrides=None)`` writes a scenario with :func:`scenario_file` and loads it through
-    :func:`shared.config.load_scenario`, the path every process takes."""
+    :func:`teleop.shared.core.config.load_scenario`, the path every process takes."""
 
     def load(text: str, overrides: list[str] | None = None) -> Scenario:
         return load_scenario(scenario_file(text), overrides)

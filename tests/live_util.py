@@ -17,11 +17,11 @@ from typing import Any
 
 import numpy as np
 
-from shared.bus import free_port
-from shared.mcaplog import iter_json
+from teleop.shared.log.mcaplog import iter_json
+from teleop.shared.runtime.bus import free_port
 
 REPO = Path(__file__).resolve().parents[1]
-TELEOP = [sys.executable, "-m", "teleop.cli"]
+TELEOP = [sys.executable, "-m", "teleop.cli.main"]
 
 
 def endpoint() -> str:
@@ -223,9 +223,9 @@ def sim_agreement(
     q_sim itself, and, of the ticks where the simulator used a packet: ``on_time``, the fraction that
     used the simulator's packet or the one before it (a packet one tick late), and ``same_packet``, the
     fraction that used exactly the simulator's packet."""
-    from shared.config import load_scenario
-    from shared.sim import simulate
     from teleop.scenarios import path as scenario_path
+    from teleop.shared.core.config import load_scenario
+    from teleop.shared.core.sim import simulate
 
     s = load_scenario(scenario_path(scenario), [*overrides, f"run.duration_s={duration_s}"])
     res = simulate(s, live_rules=live_rules)
@@ -296,11 +296,11 @@ def run_up(log_dir: Path, prefix: str, sets: Sequence[str], duration_s: float) -
 
 
 def claim_together(buses: Sequence[Any]) -> list[str]:
-    """Each :class:`shared.bus.Bus`'s ``claim_role`` at the same instant (threads behind a barrier):
+    """Each :class:`teleop.shared.runtime.bus.Bus`'s ``claim_role`` at the same instant (threads behind a barrier):
     per bus, ``"kept"``, its UserError's message, or ``"no answer"`` if it did not return in 30 s."""
     import threading
 
-    from teleop.errors import UserError
+    from teleop.shared.core.errors import UserError
 
     outcome: dict[int, str] = {}
     go = threading.Barrier(len(buses))

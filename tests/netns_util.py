@@ -181,11 +181,11 @@ def router_argv(config: str | Path, python: str | None = None) -> list[str]:
     tree has it, else an equivalent one-file script."""
     import sys
 
-    from teleop.cli import COMMANDS
+    from teleop.cli.main import COMMANDS
 
     py = python or sys.executable
     if "router" in COMMANDS:
-        return [py, "-m", "teleop.cli", "router", "--zenoh-config", str(config)]
+        return [py, "-m", "teleop.cli.main", "router", "--zenoh-config", str(config)]
     return [py, "-c", _ROUTER_PY, str(config)]
 
 

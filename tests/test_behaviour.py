@@ -19,10 +19,10 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from shared.config import Scenario, parse_scenario
-from shared.loss import loss_form
-from shared.sim import SimResult, simulate
-from shared.summary import summarize, summarize_sim
+from teleop.shared.core.config import Scenario, parse_scenario
+from teleop.shared.core.loss import loss_form
+from teleop.shared.core.sim import SimResult, simulate
+from teleop.shared.core.summary import summarize, summarize_sim
 from tests.cli_util import run as run_child
 
 F64 = NDArray[np.float64]
@@ -271,7 +271,7 @@ def test_fourier_overshoot_generates_energy_at_those_packets() -> None:
 def test_fourier_generation_is_reported(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """§3.4 'the system must report both, not hide them': the summary and `teleop sim --json` carry a
     positive ``generated`` for fourier and exactly 0 for fejer (the contrast shows the check can fail)."""
-    from teleop.cli import main
+    from teleop.cli.main import main
 
     for form, positive in (("fourier", True), ("fejer", False)):
         res = run(_driven(form))
@@ -398,10 +398,10 @@ def test_total_loss_check_fails_when_the_channel_works() -> None:
 PRINTED_SIGN = r"""
 import json, sys
 import numpy as np
-import shared.step as step
-from shared.config import parse_scenario
-from shared.sim import simulate
-from shared.wave import master_coupling
+import teleop.shared.core.step as step
+from teleop.shared.core.config import parse_scenario
+from teleop.shared.core.sim import simulate
+from teleop.shared.core.wave import master_coupling
 
 def printed_sign(r_m, v_m, b, k_m):
     u_m, f_md, r_md = master_coupling(r_m, v_m, b, k_m)
@@ -425,7 +425,7 @@ def test_printed_master_sign_is_unstable() -> None:
     """docs/design.md §1 erratum: the paper prints F_md = K_m (r_md − r_m), i.e. τ̄_m = +K_m (r_m − r_md): positive
     feedback. To show it without re-implementing the tick, a child process runs the library's own
     simulator uncompiled (TELEOP_NO_JIT=1, so module globals can be swapped) twice: as shipped, and with
-    ``shared.step.master_coupling`` wrapped to return −F_md (u_m and r_md unchanged: the printed sign
+    ``teleop.shared.core.step.master_coupling`` wrapped to return −F_md (u_m and r_md unchanged: the printed sign
     cannot be solved consistently with the scattering relations at K = b, where its r_md is singular).
     Shipped: the stored energy ½ rᵀM r only falls and |q| stays within the initial offset. Printed: the
     stored energy grows without bound and the positions run away."""
@@ -476,7 +476,7 @@ def test_live_rules_grace_then_watchdog(on_missing: str) -> None:
     ``live.grace_ticks`` ticks, then applies ``on_missing``, and from ``watchdog_ms`` on it uses a zero
     wave and no packet (the peer is gone), until packets return; the lockstep rules keep holding (hold)
     or zero at once (zero), never a grace."""
-    from shared.sim import watchdog_ticks
+    from teleop.shared.core.sim import watchdog_ticks
 
     over = {
         "run": {"duration_s": 2.0},
@@ -511,8 +511,8 @@ def test_a_run_that_blows_up_says_so() -> None:
     """b·dt/M far above 2: the sampled coupling is unstable and the state overflows. The summary says
     when it stopped being finite (not "ACTIVE", which NaN energies once read as), and ``teleop sim``
     exits 1 with a one-line reason."""
-    from shared.config import load_scenario
     from teleop.scenarios import path as scenario_path
+    from teleop.shared.core.config import load_scenario
     from tests.cli_util import teleop
 
     s = load_scenario(scenario_path("paper_loss2"), ["control.b=3000", "run.duration_s=5"])
@@ -534,8 +534,8 @@ def test_a_stiff_spring_decays_as_the_continuous_system(stiffness: float) -> Non
     c = K b/(K + b): its energy decays as exp(−c t) (0.6 /s here), whatever the stiffness. The spring
     is physics, evaluated inside the integration; held over each tick instead (as it once was), it
     gained energy every tick: E(5 s)/E(0) ≈ 3·10⁹ at k = 10⁴ N/m and 1 kHz."""
-    from shared.config import load_scenario
     from teleop.scenarios import path as scenario_path
+    from teleop.shared.core.config import load_scenario
 
     sets = [f"environment.stiffness={stiffness}", "environment.damping=0", "environment.mass=0",
             "channel.loss.model='bernoulli'", "channel.loss.p=1.0", "run.duration_s=5", "slave.q0=[0.01]",
@@ -553,7 +553,7 @@ def test_reported_environment_force_includes_its_inertia(robot: str) -> None:
     force between slave and environment, its mass term too (a review found it missing: 39 % of the
     peak in sim_pulse). ẍ is checked against the finite difference of the logged task velocity, which
     agrees with the tick-start acceleration to O(dt)."""
-    from shared import robots
+    from teleop.shared.core import robots
 
     env: dict[str, Any] = {"kind": "msd", "mass": 0.4, "damping": 0.5, "stiffness": 2.0}
     edits: dict[str, Any] = {

@@ -39,9 +39,9 @@ def test_null_relay_forwards_as_it_came(tmp_path: Path, null: bool) -> None:
 
     import zenoh
 
-    from shared.bus import free_port
-    from shared.epoch import Epoch
-    from shared.messages import encode
+    from teleop.shared.core.messages import encode
+    from teleop.shared.runtime.bus import free_port
+    from teleop.shared.runtime.epoch import Epoch
     from tests.live_util import Proc, rig_name, wait_until
 
     name, ep = rig_name("null"), f"tcp/127.0.0.1:{free_port()}"
@@ -55,7 +55,7 @@ def test_null_relay_forwards_as_it_came(tmp_path: Path, null: bool) -> None:
     got: list[bytes] = []
     rate = 200.0
     epoch = Epoch(time.time_ns(), rate, 1)
-    argv = [sys.executable, "-m", "teleop.cli", "channel", "paper_loss2", f"--set=run.rate_hz={rate:g}"]
+    argv = [sys.executable, "-m", "teleop.cli.main", "channel", "paper_loss2", f"--set=run.rate_hz={rate:g}"]
     argv += ["--set=channel.loss.model=bernoulli", "--set=channel.loss.p=0.5"]  # L = 0 for half, at any t
     with zenoh.open(conf) as z:
         z.declare_queryable(f"teleop/{name}/epoch", lambda q: q.reply(q.key_expr, epoch.to_bytes()))

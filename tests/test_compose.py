@@ -16,6 +16,7 @@ import fnmatch
 import functools
 import importlib.util
 import json
+import os
 import re
 import shlex
 from collections.abc import Callable
@@ -56,7 +57,7 @@ _ERRORS: list[str] = []
 @functools.cache
 def _cli_parser() -> argparse.ArgumentParser:
     """The real ``teleop`` parser, with ``error`` recording the message instead of printing and exiting."""
-    from teleop.cli import build_parser
+    from teleop.cli.main import build_parser
 
     parser = build_parser()
 
@@ -116,15 +117,13 @@ def dockerfile_problems(dockerfile: Path, context: Path, dockerignore: Path) -> 
                     out.append(f"Dockerfile: COPY {src}: no such file in the build context")
                 elif _dockerignored(src, patterns):
                     out.append(f"Dockerfile: COPY {src}: excluded by .dockerignore")
-    # every package pyproject ships must be copied before `pip install .`
-    import tomllib
-
-    include = tomllib.loads((context / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]["find"]
+    # every folder the teleop package links to (teleop/shared -> ../shared, ...) must be copied before
+    # `pip install .`, or the wheel silently lacks that subpackage
     copied = {shlex.split(ln)[1] for ln in lines if ln.startswith("COPY ") and "--from=" not in ln}
-    for pat in include["include"]:
-        for pkg in sorted(d.name for d in context.iterdir() if (d / "__init__.py").is_file()):
-            if fnmatch.fnmatch(pkg, pat) and pkg not in copied:
-                out.append(f"Dockerfile: package {pkg} (pyproject) is not copied into the image")
+    for link in sorted(p for p in (context / "teleop").iterdir() if p.is_symlink()):
+        pkg = Path(os.readlink(link)).name
+        if pkg not in copied:
+            out.append(f"Dockerfile: package {pkg} (teleop/{link.name}) is not copied into the image")
     users = [ln.split()[1] for ln in lines if ln.startswith("USER ")]
     if not users or users[-1] in ("root", "0"):
         out.append("Dockerfile: the final USER must not be root")
@@ -206,10 +205,10 @@ def problems(
         if not argv or argv[0] != SUBCOMMAND[name]:
             out.append(f"{name}: command must start with the subcommand {SUBCOMMAND[name]!r}, got {argv[:1]}")
             continue
-        from teleop.cli import COMMANDS
+        from teleop.cli.main import COMMANDS
 
         if argv[0] not in COMMANDS:
-            out.append(f"{name}: {argv[0]!r} is not a teleop subcommand (teleop.cli.COMMANDS)")
+            out.append(f"{name}: {argv[0]!r} is not a teleop subcommand (teleop.cli.main.COMMANDS)")
             continue
         args, err = _teleop_parse(argv)
         if args is None:
@@ -250,7 +249,7 @@ def problems(
                 if host == val or not Path(host).is_file():
                     out.append(f"{name}: {val} is not a mounted file")
                 elif host.endswith(".toml"):
-                    from shared.config import load_scenario
+                    from teleop.shared.core.config import load_scenario
 
                     try:
                         load_scenario(host)
@@ -336,7 +335,7 @@ def test_scenario_is_chosen_by_environment() -> None:
 
 
 def test_secure_profile_is_valid(tmp_path: Path) -> None:
-    from teleop.security import write_bundle
+    from teleop.shared.runtime.security import write_bundle
 
     b = write_bundle(tmp_path / "certs", mount="/run/secrets")
     doc = _compose(COMPOSE, SECURE)
@@ -417,7 +416,7 @@ def test_dockerfile_validator_finds_defects(tmp_path: Path) -> None:
     bad.write_text(text.replace("USER teleop", "USER root").replace("COPY channel channel", "COPY chanel chanel"))
     found = dockerfile_problems(bad, ROOT, ROOT / ".dockerignore")
     assert any("USER" in p for p in found) and any("chanel" in p for p in found), found
-    assert any("package channel (pyproject) is not copied" in p for p in found), found
+    assert any("package channel (teleop/channel) is not copied" in p for p in found), found
     ignore = tmp_path / ".dockerignore"
     ignore.write_text((ROOT / ".dockerignore").read_text().replace("!shared/\n", ""))
     assert any("shared" in p for p in dockerfile_problems(DOCKER / "Dockerfile", ROOT, ignore))

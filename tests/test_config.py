@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from shared.config import ConfigError, Scenario, load_scenario, parse_scenario
 from teleop.scenarios import path as scenario_path
+from teleop.shared.core.config import ConfigError, Scenario, load_scenario, parse_scenario
 from tests.cli_util import teleop
 
 GOOD = """

@@ -27,8 +27,8 @@ from typing import Any
 
 import pytest
 
-from dashboard.access import Attempts
-from teleop.security import check_password, check_password_hash, hash_password, write_bundle
+from teleop.dashboard.access import Attempts
+from teleop.shared.runtime.security import check_password, check_password_hash, hash_password, write_bundle
 from tests.live_util import Proc, Rig, endpoint, rig_name, wait_until
 
 # --- pure: the hash and the rate limit ------------------------------------------------------------
@@ -218,7 +218,7 @@ class PageClient:
         self.send("GuiUpdateMessage", uuid=u, updates={"value": value})
 
     def drag_hand(self, x: float) -> None:
-        from dashboard.scene import HAND_ABOVE_CART, Z_M
+        from teleop.dashboard.scene import HAND_ABOVE_CART, Z_M
 
         wait_until(lambda: "/hand" in self.nodes, 60, "the hand gizmo")
         self.send("TransformControlsDragStartMessage", name="/hand", owner="")
@@ -241,7 +241,7 @@ class Bus:
     """The test's own zenoh session: everything published on ``operator`` and ``channel/set``."""
 
     def __init__(self, router: str, rig: str) -> None:
-        from shared.bus import open_session
+        from teleop.shared.runtime.bus import open_session
 
         ns = argparse.Namespace(rig=rig, mode="peer", connect=[router], listen=[], zenoh_config=None)
         self.session = open_session(ns)
@@ -281,7 +281,7 @@ class Page:
 
 @pytest.fixture(scope="module")
 def page() -> Iterator[Page]:
-    from shared.bus import free_port
+    from teleop.shared.runtime.bus import free_port
 
     tmp = Path(tempfile.mkdtemp(prefix="teleop-access-"))
     scenario = tmp / "scenario.toml"

@@ -115,7 +115,7 @@ class Observer:
     def __init__(self, router: str, rig: str) -> None:
         import argparse
 
-        from shared.bus import open_session
+        from teleop.shared.runtime.bus import open_session
 
         ns = argparse.Namespace(rig=rig, mode="peer", connect=[router], listen=[], zenoh_config=None)
         self.session = open_session(ns)
@@ -246,8 +246,8 @@ def _not_blank(img: np.ndarray) -> bool:
 
 
 def _project(p: np.ndarray, box: dict[str, float]) -> tuple[float, float]:
-    """World point → page pixel for the dashboard's initial camera (dashboard.scene.CAMERA_MASS)."""
-    from dashboard.scene import CAMERA_FOV_DEG, CAMERA_MASS
+    """World point → page pixel for the dashboard's initial camera (teleop.dashboard.scene.CAMERA_MASS)."""
+    from teleop.dashboard.scene import CAMERA_FOV_DEG, CAMERA_MASS
 
     cam, look = (np.asarray(v, dtype=np.float64) for v in CAMERA_MASS)
     fwd = (look - cam) / np.linalg.norm(look - cam)
@@ -274,7 +274,7 @@ def _dismiss_notifications(page: Any) -> None:
 def bench() -> Iterator[Bench]:
     from playwright.sync_api import sync_playwright
 
-    from shared.bus import free_port
+    from teleop.shared.runtime.bus import free_port
 
     tmp = Path(tempfile.mkdtemp(prefix="teleop-dash-"))
     scenario = tmp / "scenario.toml"
@@ -383,7 +383,7 @@ def test_alpha_slider_changes_the_relays_drops(bench: Bench) -> None:
 def _dragging_hand(bench: Bench) -> Iterator[None]:
     """Reset the rig, grab the hand gizmo with the mouse and pull it 0.8 m to +x; held until the block
     ends, then let go."""
-    from dashboard.scene import HAND_ABOVE_CART, HAND_SCALE, Z_M
+    from teleop.dashboard.scene import HAND_ABOVE_CART, HAND_SCALE, Z_M
 
     page, obs = bench.page, bench.obs
     page.get_by_role("button", name="Reset rig").click()
@@ -454,7 +454,7 @@ def _hz(cell: str) -> float | None:
 
 
 def _to_us(cell: str) -> float | None:
-    """A duration cell of the status table (dashboard.app._duration) in µs; None for "–"."""
+    """A duration cell of the status table (teleop.dashboard.app._duration) in µs; None for "–"."""
     if cell == "–":
         return None
     value, unit = cell.split()

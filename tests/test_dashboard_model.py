@@ -1,5 +1,5 @@
-"""The dashboard's pure part (dashboard.model, dashboard.scene.spring_points): the ghost against the
-offline simulator, the loss level, the rolling buffers, the arm's kinematics against shared.robots."""
+"""The dashboard's pure part (teleop.dashboard.model, teleop.dashboard.scene.spring_points): the ghost against the
+offline simulator, the loss level, the rolling buffers, the arm's kinematics against teleop.shared.core.robots."""
 
 from __future__ import annotations
 
@@ -16,11 +16,11 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from dashboard.model import ImpliedMaster, Percentile, RigInfo, Trace, loss_level, slave_received_wave
-from dashboard.scene import spring_points
-from shared import robots
-from shared.config import RobotCfg, Scenario
-from shared.sim import SimResult, simulate
+from teleop.dashboard.model import ImpliedMaster, Percentile, RigInfo, Trace, loss_level, slave_received_wave
+from teleop.dashboard.scene import spring_points
+from teleop.shared.core import robots
+from teleop.shared.core.config import RobotCfg, Scenario
+from teleop.shared.core.sim import SimResult, simulate
 
 BASE = """
 [run]
@@ -251,9 +251,9 @@ def _peer(listen: str | None = None, connect: str | None = None) -> Any:
 def test_relays_answer_survives_the_broadcast_that_follows_it() -> None:
     """The relay answers a request on channel/settings and also broadcasts its settings at 1 Hz; when
     both arrive between two dashboard frames, the answer must still reach the page (it was lost before)."""
-    from dashboard.bus_view import RigView
-    from shared.bus import free_port
-    from shared.messages import encode
+    from teleop.dashboard.bus_view import RigView
+    from teleop.shared.core.messages import encode
+    from teleop.shared.runtime.bus import free_port
     from tests.live_util import wait_until
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -287,8 +287,8 @@ def test_controls_show_only_their_own_answer() -> None:
     the recent answers, and never another dashboard's (their ids differ by a random prefix)."""
     import viser
 
-    from dashboard.controls import Controls
-    from shared.bus import free_port
+    from teleop.dashboard.controls import Controls
+    from teleop.shared.runtime.bus import free_port
 
     class _Person:  # a GUI event that came from a browser (a mirror update has client None)
         client = object()
@@ -322,13 +322,13 @@ def test_odd_messages_and_silent_sites_do_not_fool_or_stop_the_dashboard() -> No
     has 1. Then the sites fall silent while the relay still sends stats: shown as stopped, not live."""
     import viser
 
-    from dashboard.app import Dashboard
-    from dashboard.bus_view import RigView
-    from dashboard.model import RigInfo
-    from shared.bus import free_port
-    from shared.config import load_scenario
-    from shared.messages import encode
+    from teleop.dashboard.app import Dashboard
+    from teleop.dashboard.bus_view import RigView
+    from teleop.dashboard.model import RigInfo
     from teleop.scenarios import path as scenario_path
+    from teleop.shared.core.config import load_scenario
+    from teleop.shared.core.messages import encode
+    from teleop.shared.runtime.bus import free_port
     from tests.live_util import wait_until
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -388,7 +388,7 @@ def test_odd_messages_and_silent_sites_do_not_fool_or_stop_the_dashboard() -> No
 def test_replay_announces_the_logs_own_rate(tmp_path: Path) -> None:
     """The dev replay's epoch carries the rate of the logged run (it said 1 kHz for any log, and the
     ghost was drawn on the wrong time step for a 250 Hz one)."""
-    from dashboard.dev_replay import _shape
+    from teleop.dashboard.dev_replay import _shape
     from tests.cli_util import teleop
 
     log = tmp_path / "s250.mcap"
@@ -401,8 +401,8 @@ def test_controls_mirror_odd_settings_without_crashing() -> None:
     """A settings message with a 400-digit rate, a boolean period or a string delay moves no widget."""
     import viser
 
-    from dashboard.controls import Controls
-    from shared.bus import free_port
+    from teleop.dashboard.controls import Controls
+    from teleop.shared.runtime.bus import free_port
 
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     try:
@@ -417,7 +417,7 @@ def test_controls_mirror_odd_settings_without_crashing() -> None:
 
 
 def test_the_recorder_line_says_why_it_stopped() -> None:
-    from dashboard.app import _recorder_text
+    from teleop.dashboard.app import _recorder_text
 
     ok = {"path": "runs/a.mcap", "writing": True, "messages": 1234}
     assert _recorder_text(ok, True) == "writing `runs/a.mcap` (1,234 messages)"
@@ -434,12 +434,12 @@ def test_the_page_says_when_the_dashboard_reaches_nobody() -> None:
     listens there and the link comes, that line goes."""
     import viser
 
-    from dashboard.app import Dashboard
-    from dashboard.bus_view import RigView
-    from dashboard.model import RigInfo
-    from shared.bus import LinkWatch, free_port
-    from shared.config import load_scenario
+    from teleop.dashboard.app import Dashboard
+    from teleop.dashboard.bus_view import RigView
+    from teleop.dashboard.model import RigInfo
     from teleop.scenarios import path as scenario_path
+    from teleop.shared.core.config import load_scenario
+    from teleop.shared.runtime.bus import LinkWatch, free_port
     from tests.live_util import wait_until
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"  # nothing listens here yet
@@ -467,12 +467,12 @@ def test_status_figures_name_what_they_measure_with_units() -> None:
     clears the old run's events."""
     import viser
 
-    from dashboard.app import Dashboard, _duration
-    from dashboard.bus_view import RigView
-    from shared.bus import free_port
-    from shared.config import load_scenario
-    from shared.messages import encode
+    from teleop.dashboard.app import Dashboard, _duration
+    from teleop.dashboard.bus_view import RigView
     from teleop.scenarios import path as scenario_path
+    from teleop.shared.core.config import load_scenario
+    from teleop.shared.core.messages import encode
+    from teleop.shared.runtime.bus import free_port
     from tests.live_util import wait_until
 
     assert [_duration(x) for x in (None, 0.25, 42.4, 999.4, 999.6, 1250.0, 26764.0, 512_000.0)] == [
@@ -506,7 +506,7 @@ def test_status_figures_name_what_they_measure_with_units() -> None:
             wait_until(stepped(lambda: view.epoch is not None), 5, "the epoch")
             state: dict[str, Any] = {"q": [0.0], "qd": [0.0], "r": [0.0], "tau": [0.0], "f_ext": [0.0]}
             t0_ns = time.time_ns()
-            for k in range(100):  # in bursts, with the master's put stamps 1 ms apart (shared.bus)
+            for k in range(100):  # in bursts, with the master's put stamps 1 ms apart (teleop.shared.runtime.bus)
                 b.put(
                     f"{p}/master/state",
                     encode(state | {"seq": k, "t": k / 1000, "late_us": 40.0, "rx_age_us": 1000.0}),
@@ -559,8 +559,8 @@ def test_status_figures_name_what_they_measure_with_units() -> None:
 def test_the_dashboards_puts_declare_json() -> None:
     """What the page sends (``operator``, ``channel/set``) says it is JSON, like every other put on the
     bus, so generic Zenoh tools decode it."""
-    from dashboard.bus_view import RigView
-    from shared.bus import free_port
+    from teleop.dashboard.bus_view import RigView
+    from teleop.shared.runtime.bus import free_port
     from tests.live_util import wait_until
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"

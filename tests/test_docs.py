@@ -107,7 +107,7 @@ def test_a_planted_broken_link_or_missing_result_is_caught(tmp_path: Path) -> No
 
 
 def test_slugs_follow_github() -> None:
-    assert slug("Rig time (`shared/epoch.py`)") == "rig-time-sharedepochpy"
+    assert slug("Rig time (`shared/runtime/epoch.py`)") == "rig-time-sharedruntimeepochpy"
     assert slug("Differences from `teleop sim`") == "differences-from-teleop-sim"
     assert slug("Topics ([design.md](design.md) §5)") == "topics-designmd-5"
     assert slug("6. Scenario file (TOML) — one file drives it") == "6-scenario-file-toml--one-file-drives-it"

@@ -10,11 +10,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from shared.config import load_raw, load_scenario
-from shared.loss import loss_form
-from shared.sim import SimResult, simulate
-from teleop.cmd_figures import FIGURES
+from teleop.cli.figures import FIGURES
 from teleop.scenarios import DIR
+from teleop.shared.core.config import load_raw, load_scenario
+from teleop.shared.core.loss import loss_form
+from teleop.shared.core.sim import SimResult, simulate
 from tests.cli_util import teleop as run_teleop
 
 ALL = ["sim1", "sim2", "sim3", "sim4", "sim5", "sim6", "sim7", "forms", "maps_forms", "maps_loss"]
@@ -169,7 +169,7 @@ def test_forms_energy(runs: dict[str, SimResult]) -> None:
     assert res["paper"].energy[-1] > 10 * res["pulse"].energy[-1]  # ... by absorbing what it should pass
 
 
-# ---------------------------------------------------------------- the maps (teleop/figure_maps.py)
+# ---------------------------------------------------------------- the maps (teleop/analysis/figure_maps.py)
 
 
 def _cells(rows: list[dict[str, Any]]) -> dict[tuple[float, float], dict[str, Any]]:
@@ -180,7 +180,7 @@ def test_forms_map_builder_on_a_tiny_grid() -> None:
     """Two cells of maps_forms (10 s runs): the first window at T/2 meets a moving system; ``pulse`` and
     ``fejer`` stay passive with nothing generated, ``fourier``'s overshoot generates energy before the
     first window and E_ch goes negative (active); more loss, larger tracking error (every form)."""
-    from teleop.figure_maps import MAPS, map_rows
+    from teleop.analysis.figure_maps import MAPS, map_rows
 
     rows = map_rows(MAPS["maps_forms"], x=(0.05, 0.3), y=(2.0,), base=("run.duration_s=10.0",))
     assert list(rows) == ["pulse", "fejer", "fourier"]
@@ -200,7 +200,7 @@ def test_loss_map_builder_on_a_tiny_grid() -> None:
     """Two cells of maps_loss per model: the x axis is the fraction of packets lost (Gilbert–Elliott's
     p_gb chosen for a bad-state share π), loss in {0, 1} keeps the channel passive, and losing 30 % of
     the packets tracks worse than losing none."""
-    from teleop.figure_maps import MAPS, ge_p_gb, map_rows
+    from teleop.analysis.figure_maps import MAPS, ge_p_gb, map_rows
 
     assert ge_p_gb(0.3) / (ge_p_gb(0.3) + 0.2) == pytest.approx(0.3)
     rows = map_rows(MAPS["maps_loss"], x=(0.0, 0.3), y=(0.05,), base=("run.duration_s=10.0",))

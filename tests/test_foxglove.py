@@ -19,8 +19,8 @@ import jsonschema
 import pytest
 from mcap.reader import make_reader
 
-from shared import foxglove as fx
-from teleop.recorder import RIG_STAMP_SKEW_S, Recorder
+from teleop.recorder.node import RIG_STAMP_SKEW_S, Recorder
+from teleop.shared.log import foxglove as fx
 from tests.cli_util import teleop, teleop_main
 from tests.live_util import DELAYED_UP_DURATION_S, REPO, UpRun
 

@@ -13,14 +13,14 @@ import numpy as np
 import pytest
 from mcap.writer import CompressionType, Writer
 
-from master_site.operator import BadCommand, parse_command
-from shared.config import ConfigError, apply_overrides, load_raw, load_scenario
-from shared.epoch import parse_epoch
-from shared.messages import decode_wave
-from teleop.errors import UserError, check_writable, write_replacing
-from teleop.logdata import load_log
-from teleop.recorder import Recorder
+from teleop.master_site.operator import BadCommand, parse_command
+from teleop.recorder.node import Recorder
 from teleop.scenarios import path as scenario_path
+from teleop.shared.core.config import ConfigError, apply_overrides, load_raw, load_scenario
+from teleop.shared.core.errors import UserError, check_writable, write_replacing
+from teleop.shared.core.messages import decode_wave
+from teleop.shared.log.logdata import load_log
+from teleop.shared.runtime.epoch import parse_epoch
 from tests.cli_util import teleop
 
 DEEP = b"[" * 2000 + b"]" * 2000  # past the JSON parsers' nesting limit: RecursionError, not DecodeError
@@ -34,7 +34,7 @@ def _one_line_error(res: subprocess.CompletedProcess[str]) -> str:
 
 
 def test_deeply_nested_json_is_a_bad_message_everywhere(tmp_path: Path) -> None:
-    from channel.node import _decode, _Invalid
+    from teleop.channel.node import _decode, _Invalid
 
     assert decode_wave(DEEP, 1) is None
     assert decode_wave(b'{"seq": 1, "t": 0.0, "wave": [0.1], "x": %s}' % DEEP, 1) is None
@@ -128,7 +128,7 @@ def test_sim_refuses_a_run_that_cannot_fit_in_memory() -> None:
 def test_memory_check_sees_cgroup_limits(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """A container's memory limit is not in /proc/meminfo: the check reads the cgroup's, the tightest
     of its own and its parents', for cgroup v2 and v1."""
-    import teleop.cmd_sim as cmd_sim
+    import teleop.cli.sim as cmd_sim
 
     def files(tree: dict[str, str]) -> None:
         for rel, text in tree.items():
@@ -204,7 +204,7 @@ def test_msgspec_still_raises_recursion_error_here() -> None:
 
 
 def test_a_trace_whose_first_row_is_bad_is_not_a_header(tmp_path: Path) -> None:
-    from shared.forces import load_trace
+    from teleop.shared.core.forces import load_trace
 
     (tmp_path / "f.csv").write_text("0x1, 1\n0.5, 2\n1.0, 3\n")  # was skipped as a "header"
     with pytest.raises(ConfigError, match=r"f\.csv:1: not numbers"):
@@ -287,7 +287,7 @@ def test_up_never_records_over_its_own_scenario(tmp_path: Path) -> None:
 def test_router_endpoints_with_metadata_or_scope_are_accepted(ep: str) -> None:
     import argparse
 
-    from teleop.cmd_up import _check_endpoints
+    from teleop.cli.up import _check_endpoints
 
     _check_endpoints(argparse.Namespace(router=ep, router_listen=None, zenoh_config=None), ep)
 
@@ -319,7 +319,7 @@ def test_an_existing_output_in_a_read_only_directory_is_refused_first(tmp_path: 
 def test_say_with_stderr_closed(monkeypatch: pytest.MonkeyPatch) -> None:
     import sys
 
-    from shared.bus import say
+    from teleop.shared.runtime.bus import say
 
     monkeypatch.setattr(sys, "stderr", None)
     say("x", "nowhere to go")  # (started with 2>&-): no AttributeError
@@ -332,7 +332,7 @@ def test_a_closed_stdout_ends_a_command_quietly() -> None:
     import sys
 
     env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}  # buffered, as in a plain shell
-    argv = [sys.executable, "-m", "teleop.cli", "sim", "paper_loss2", "--duration", "1"]
+    argv = [sys.executable, "-m", "teleop.cli.main", "sim", "paper_loss2", "--duration", "1"]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, env=env)
     assert proc.stdout is not None and proc.stderr is not None
     proc.stdout.close()  # before it prints its summary

@@ -15,8 +15,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from shared.mcaplog import LogWriter
-from shared.messages import encode, topics
+from teleop.shared.core.messages import encode, topics
+from teleop.shared.log.mcaplog import LogWriter
 from tests.cli_util import teleop as run_teleop
 from tests.cli_util import teleop_main
 
@@ -294,7 +294,7 @@ def test_plot_sim_log_without_display(logs: dict[str, Any], tmp_path: Path) -> N
 
 def test_logdata_columns(logs: dict[str, Any]) -> None:
     """The loader's arrays agree with what the sim wrote (shapes, dtypes, log-time order)."""
-    from teleop.logdata import load_log
+    from teleop.shared.log.logdata import load_log
 
     path, sim, _ = logs["drop"]
     log = load_log(path)
@@ -321,7 +321,7 @@ _PAYLOAD = st.one_of(
 def _seen(v: Any) -> str:
     """A value of an object column as ``Stream.num`` and ``Stream.vec`` read it: numbers (and missing
     values, NaN) as floats, lists as lists of floats, anything else as itself."""
-    from teleop.logdata import _as_float
+    from teleop.shared.log.logdata import _as_float
 
     if isinstance(v, list):
         return "L" + repr([_as_float(x) for x in v])
@@ -352,7 +352,7 @@ def test_log_columns_do_not_depend_on_the_decode_batch(payloads: list[bytes], ti
     """``load_log`` decodes a topic a batch at a time (a long log is never all dicts at once): any
     mix of payloads gives the columns, types and log-time order that one batch of the whole gives,
     and the values as ``num`` and ``vec`` read them."""
-    from teleop.logdata import _columns
+    from teleop.shared.log.logdata import _columns
 
     lt = times[: len(payloads)]
     pt = [(x * 7) % 2**64 for x in lt]
@@ -363,7 +363,7 @@ def test_log_text_columns_share_their_strings_and_order_is_kept_or_made() -> Non
     """A long log's text columns (every state's "peer": "ok" / "gone") hold one string object per
     distinct value, not one per message (≈ 50 B a message), across decode batches too. A topic
     already in log-time order comes out as it went in; one that is not, sorted by log time."""
-    from teleop.logdata import _columns
+    from teleop.shared.log.logdata import _columns
 
     n = 1000
     payloads = [json.dumps({"seq": k, "peer": "ok" if k % 3 else "gone"}).encode() for k in range(n)]
@@ -384,11 +384,11 @@ def test_log_reading_order_is_mcaps_file_order(tmp_path: Path, wanted: list[str]
     first): the same messages, in the same order, as mcap's own reader, also for a subset of topics."""
     from mcap.reader import make_reader
 
-    from shared.config import load_scenario
-    from shared.sim import simulate
-    from shared.simlog import write_log
-    from teleop.logdata import _file_order
     from teleop.scenarios import path as scenario_path
+    from teleop.shared.core.config import load_scenario
+    from teleop.shared.core.sim import simulate
+    from teleop.shared.log.logdata import _file_order
+    from teleop.shared.log.simlog import write_log
 
     path = tmp_path / "x.mcap"
     write_log(simulate(load_scenario(scenario_path("paper_loss2"), ["run.duration_s=0.5"])), path, rig="t",
@@ -482,7 +482,7 @@ def test_a_subset_of_topics_from_a_file_without_message_indexes(tmp_path: Path) 
     nothing of its topics and must be read, not skipped (it was: no message at all for a subset)."""
     from mcap.writer import CompressionType, IndexType, Writer
 
-    from teleop.logdata import load_log
+    from teleop.shared.log.logdata import load_log
 
     path = tmp_path / "noidx.mcap"
     with open(path, "wb") as f:
@@ -511,7 +511,7 @@ def test_logs_read_alike_whatever_their_compression(tmp_path: Path, compression:
     log written three ways loads the same."""
     from mcap.writer import CompressionType, Writer
 
-    from teleop.logdata import load_log
+    from teleop.shared.log.logdata import load_log
 
     path = tmp_path / f"{compression}.mcap"
     with open(path, "wb") as f:

@@ -11,11 +11,11 @@ import numpy as np
 import psutil
 import pytest
 
-from shared import foxglove as fx
-from shared.config import load_scenario
-from shared.loss import TO_MASTER, TO_SLAVE
-from shared.sim import channel_trace
 from teleop.scenarios import path as scenario_path
+from teleop.shared.core.config import load_scenario
+from teleop.shared.core.loss import TO_MASTER, TO_SLAVE
+from teleop.shared.core.sim import channel_trace
+from teleop.shared.log import foxglove as fx
 from tests.live_util import (
     DELAYED_UP_DURATION_S,
     DELAYED_UP_SETS,

@@ -11,16 +11,16 @@ from typing import Any
 import numpy as np
 import pytest
 
-from channel.node import Settings
-from channel.relay import DIRECTIONS, RelayCore
-from master_site.operator import BadCommand, OperatorInput, parse_command
-from shared.config import apply_overrides, load_raw, load_scenario
-from shared.epoch import Epoch, parse_epoch
-from shared.live_site import Receiver
-from shared.loss import TO_MASTER, TO_SLAVE
-from shared.messages import decode_wave, encode
-from shared.sim import simulate
+from teleop.channel.node import Settings
+from teleop.channel.relay import DIRECTIONS, RelayCore
+from teleop.master_site.operator import BadCommand, OperatorInput, parse_command
 from teleop.scenarios import path as scenario_path
+from teleop.shared.core.config import apply_overrides, load_raw, load_scenario
+from teleop.shared.core.loss import TO_MASTER, TO_SLAVE
+from teleop.shared.core.messages import decode_wave, encode
+from teleop.shared.core.sim import simulate
+from teleop.shared.runtime.epoch import Epoch, parse_epoch
+from teleop.shared.runtime.live_site import Receiver
 from tests.live_util import claim_together
 
 REPO = Path(__file__).resolve().parent.parent
@@ -223,8 +223,8 @@ def test_the_relay_refuses_at_start_a_loss_form_it_cannot_evaluate_in_time(tmp_p
     import subprocess
     import sys
 
-    from channel.node import LIVE_TERMS_HZ
-    from shared.config import ConfigError
+    from teleop.channel.node import LIVE_TERMS_HZ
+    from teleop.shared.core.config import ConfigError
 
     p = scenario_path("forms_fourier")
     Settings(apply_overrides(load_raw(p), ["channel.loss.terms=1000", "run.rate_hz=500"]), str(p.parent))
@@ -232,7 +232,7 @@ def test_the_relay_refuses_at_start_a_loss_form_it_cannot_evaluate_in_time(tmp_p
         Settings(apply_overrides(load_raw(p), ["channel.loss.terms=501"]), str(p.parent))
     assert LIVE_TERMS_HZ // 1000 == 500
     res = subprocess.run(
-        [sys.executable, "-m", "teleop.cli", "channel", "forms_fourier", "--set", "channel.loss.terms=10000",
+        [sys.executable, "-m", "teleop.cli.main", "channel", "forms_fourier", "--set", "channel.loss.terms=10000",
          "--listen", "tcp/127.0.0.1:1"],
         capture_output=True, text=True, timeout=60, cwd=REPO, check=False,
     )  # fmt: skip
@@ -295,8 +295,8 @@ def test_stop_flag_signals() -> None:
     import threading
     import time
 
-    from shared.bus import StopFlag
-    from teleop.cli import PARENT_DEATH_SIGNAL
+    from teleop.cli.main import PARENT_DEATH_SIGNAL
+    from teleop.shared.runtime.bus import StopFlag
 
     sigs = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, PARENT_DEATH_SIGNAL)
     saved = {s: signal.getsignal(s) for s in sigs}
@@ -337,8 +337,8 @@ def test_master_joins_the_epoch_most_processes_follow() -> None:
     import threading
     import time
 
-    from shared.bus import Bus, free_port
-    from shared.epoch import EpochService, resolve_master_epoch
+    from teleop.shared.runtime.bus import Bus, free_port
+    from teleop.shared.runtime.epoch import EpochService, resolve_master_epoch
 
     now = time.time_ns()
     a, b = Epoch(now - 10**9, 1000.0, 1), Epoch(now - 2 * 10**9, 1000.0, 1)
@@ -461,7 +461,7 @@ def _check_old_packet(ge: Any, seed: int) -> None:
 def test_free_ports_are_never_handed_out_twice() -> None:
     """Ports chosen for processes that have not started yet are still free: the next pick must not
     return one of them again (two listeners on one port; 300 picks from 12000 collide ~98 % of runs)."""
-    from shared.bus import _ephemeral_low, free_port
+    from teleop.shared.runtime.bus import _ephemeral_low, free_port
 
     ports = [free_port() for _ in range(300)]
     assert len(set(ports)) == len(ports)
@@ -474,7 +474,7 @@ def test_a_status_line_is_one_write(monkeypatch: pytest.MonkeyPatch) -> None:
     import io
     import sys
 
-    from shared.bus import say
+    from teleop.shared.runtime.bus import say
 
     writes: list[str] = []
 
@@ -497,7 +497,7 @@ def test_a_status_line_whose_reader_is_gone_does_not_end_the_process(tmp_path: P
     done = tmp_path / "done"
     code = (
         "import sys, time\n"
-        "from shared.bus import say\n"
+        "from teleop.shared.runtime.bus import say\n"
         "say('slave', 'first')\n"
         "time.sleep(1.0)\n"  # the reader is gone by now
         "for i in range(2000):\n"
@@ -519,8 +519,8 @@ def test_a_status_line_whose_reader_is_gone_does_not_end_the_process(tmp_path: P
 
 def test_a_process_joining_past_its_duration_says_so() -> None:
     """It ran 0 ticks and exited 0, as if it had run (a second `up` joining a rig past its --duration)."""
-    from shared.epoch import check_not_past
-    from teleop.errors import UserError
+    from teleop.shared.core.errors import UserError
+    from teleop.shared.runtime.epoch import check_not_past
 
     check_not_past(None, 100.0, "demo")
     check_not_past(5.0, 4.999, "demo")
@@ -543,8 +543,8 @@ def test_two_claims_at_the_same_instant_leave_exactly_one(hostile: bool) -> None
 
     import zenoh
 
-    from shared.bus import Bus, free_port
-    from teleop.errors import UserError
+    from teleop.shared.core.errors import UserError
+    from teleop.shared.runtime.bus import Bus, free_port
 
     ep = f"tcp/127.0.0.1:{free_port()}"
     spoiler = None
@@ -615,7 +615,7 @@ def test_claims_made_after_the_discovery_second_still_leave_exactly_one() -> Non
     import argparse
     import time
 
-    from shared.bus import DISCOVERY_S, Bus, free_port
+    from teleop.shared.runtime.bus import DISCOVERY_S, Bus, free_port
 
     groups: list[list[Bus]] = []
 
@@ -650,7 +650,7 @@ def test_the_endpoints_a_configuration_connects_to_are_its_modes() -> None:
 
     import zenoh
 
-    from shared.bus import connect_endpoints
+    from teleop.shared.runtime.bus import connect_endpoints
 
     def conf(mode: str, endpoints: Any) -> zenoh.Config:
         c = zenoh.Config()

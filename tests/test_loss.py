@@ -18,9 +18,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 
-from shared.config import LossCfg
-from shared.energy import generated_energy, wave_energy
-from shared.loss import TO_MASTER, TO_SLAVE, LossStage, loss_form
+from teleop.shared.core.config import LossCfg
+from teleop.shared.core.energy import generated_energy, wave_energy
+from teleop.shared.core.loss import TO_MASTER, TO_SLAVE, LossStage, loss_form
 
 F64 = NDArray[np.float64]
 
@@ -364,7 +364,7 @@ def test_gilbert_elliott_chain_at_once_is_the_step_by_step_chain() -> None:
     """The vectorised chain (``ge_chain``) equals stepping bad_j = (u ≥ p_bg) if bad else (u < p_gb)
     one draw at a time, for any start state and both orders of p_gb and p_bg; and a stage deciding one
     long run at once decides exactly what it decides packet by packet."""
-    from shared.loss import ge_chain
+    from teleop.shared.core.loss import ge_chain
 
     rng = np.random.default_rng(3)
     for p_gb, p_bg, bad0 in ((0.05, 0.3, False), (0.3, 0.05, True), (0.5, 0.5, False), (0.9, 0.8, True)):

@@ -131,7 +131,7 @@ def _run_topology(tmp_path: Path, files: list[Path], secrets: Path | None) -> tu
     `docker compose down` stops it. Returns the recorder's log (topic → payloads) and the output dir."""
     from mcap.reader import make_reader
 
-    from shared.mcaplog import read_topics
+    from teleop.shared.log.mcaplog import read_topics
 
     scenarios = tmp_path / "scenarios"
     scenarios.mkdir()
@@ -189,7 +189,7 @@ def _run_topology(tmp_path: Path, files: list[Path], secrets: Path | None) -> tu
 
 
 def _check_rig(log: dict[str, Any], logs: Path, scenarios_dir: Path) -> None:
-    from shared.config import load_scenario
+    from teleop.shared.core.config import load_scenario
 
     s = load_scenario(scenarios_dir / "follow.toml", [f"run.duration_s={DURATION_S}"])
     rate_hz = s.run.rate_hz
@@ -230,7 +230,7 @@ def test_secure_rig_across_namespaces(tmp_path: Path) -> None:
     """With docker/secure/compose.yml: TLS to `router` (its certificate's name is checked), mutual TLS
     and a password per component, the router's access control; a stranger in its own namespace is
     refused while the rig runs."""
-    from teleop.security import write_bundle
+    from teleop.shared.runtime.security import write_bundle
 
     # the processes see the bundle where it is (compose mounts it at /run/secrets instead)
     bundle = write_bundle(tmp_path / "certs")

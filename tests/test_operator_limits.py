@@ -13,13 +13,13 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from channel.relay import RelayCore
-from master_site.operator import OperatorInput, PendingPulses, parse_command
-from shared.config import ConfigError, load_scenario
-from shared.live_site import Receiver
-from shared.loss import TO_SLAVE
-from shared.messages import decode_wave, encode
+from teleop.channel.relay import RelayCore
+from teleop.master_site.operator import OperatorInput, PendingPulses, parse_command
 from teleop.scenarios import path as scenario_path
+from teleop.shared.core.config import ConfigError, load_scenario
+from teleop.shared.core.loss import TO_SLAVE
+from teleop.shared.core.messages import decode_wave, encode
+from teleop.shared.runtime.live_site import Receiver
 
 DT = 0.001
 
@@ -157,8 +157,8 @@ def test_oversized_payloads_are_dropped_by_length_before_decoding() -> None:
 def test_the_pages_pulse_inputs_end_at_the_limits() -> None:
     import viser
 
-    from dashboard.controls import Controls
-    from shared.bus import free_port
+    from teleop.dashboard.controls import Controls
+    from teleop.shared.runtime.bus import free_port
 
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     try:
@@ -175,8 +175,8 @@ def test_the_pages_pulse_inputs_end_at_the_limits() -> None:
 
 def test_the_simulator_uses_the_same_physical_bounds() -> None:
     """``teleop sim`` reports DIVERGED where a live site would stop: the state beyond live.q_max."""
-    from shared.sim import simulate
-    from shared.summary import summarize_sim
+    from teleop.shared.core.sim import simulate
+    from teleop.shared.core.summary import summarize_sim
 
     sets = ["run.duration_s=5", "operator.amplitude=5"]
     inside = summarize_sim(simulate(load_scenario(scenario_path("paper_loss2"), sets)))
@@ -188,7 +188,7 @@ def test_the_simulator_uses_the_same_physical_bounds() -> None:
 def test_a_trace_beyond_the_force_limit_is_saturated_in_the_simulator_as_in_the_master(tmp_path: Path) -> None:
     """A trace file is not validated against operator.force_limit_n row by row: the simulator's F_h
     is clipped to it, as the live master clips its total (one rule for both)."""
-    from shared.sim import simulate
+    from teleop.shared.core.sim import simulate
 
     trace = tmp_path / "push.csv"
     trace.write_text("t,f\n0.0,0.0\n0.1,1e6\n0.2,-1e6\n0.3,0.0\n")

@@ -15,8 +15,16 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from shared.config import ConfigError, Scenario, load_raw, load_scenario, loads_scenario, parse_scenario, scenario_toml
 from teleop.scenarios import shipped
+from teleop.shared.core.config import (
+    ConfigError,
+    Scenario,
+    load_raw,
+    load_scenario,
+    loads_scenario,
+    parse_scenario,
+    scenario_toml,
+)
 
 SHIPPED = shipped()
 
@@ -137,7 +145,7 @@ def _messages(path: Path) -> dict[str, list[tuple[int, int, bytes]]]:
 
 def test_sim_log_provenance_and_from_log_reproduces_it(tmp_path: Path) -> None:
     """The commands run in this process (tests/cli_util.py's ``teleop_main``): this is about what they write."""
-    from shared.mcaplog import read_provenance
+    from teleop.shared.log.mcaplog import read_provenance
     from tests.cli_util import teleop_main
 
     first, again, plain = tmp_path / "a.mcap", tmp_path / "b.mcap", tmp_path / "c.mcap"
@@ -196,9 +204,9 @@ def test_from_log_errors_are_one_line(tmp_path: Path) -> None:
 
 
 def test_a_log_without_provenance_is_named(tmp_path: Path) -> None:
-    from shared.config import load_scenario as load
-    from shared.sim import simulate
-    from shared.simlog import write_log
+    from teleop.shared.core.config import load_scenario as load
+    from teleop.shared.core.sim import simulate
+    from teleop.shared.log.simlog import write_log
     from tests.cli_util import teleop
 
     old = tmp_path / "old.mcap"
@@ -212,11 +220,11 @@ def test_a_log_without_provenance_is_named(tmp_path: Path) -> None:
 def test_both_writers_lay_out_provenance_alike(tmp_path: Path) -> None:
     """The bulk writer writes the provenance record and attachment exactly where, and as, mcap's
     Writer does (LogWriter): the files are byte-identical."""
-    from shared.config import load_scenario as load
-    from shared.mcaplog import read_provenance
-    from shared.sim import simulate
-    from shared.simlog import write_log, write_log_stream
-    from teleop import provenance
+    from teleop.shared.core.config import load_scenario as load
+    from teleop.shared.core.sim import simulate
+    from teleop.shared.log import provenance
+    from teleop.shared.log.mcaplog import read_provenance
+    from teleop.shared.log.simlog import write_log, write_log_stream
 
     s = load(SHIPPED[0][1], ["run.duration_s=0.2"])
     res = simulate(s)
@@ -229,12 +237,12 @@ def test_both_writers_lay_out_provenance_alike(tmp_path: Path) -> None:
 
 
 def test_recover_keeps_the_provenance(tmp_path: Path) -> None:
-    from shared.config import load_scenario as load
-    from shared.mcaplog import read_provenance
-    from shared.sim import simulate
-    from shared.simlog import write_log
-    from teleop import provenance
-    from teleop.recorder import recover
+    from teleop.recorder.node import recover
+    from teleop.shared.core.config import load_scenario as load
+    from teleop.shared.core.sim import simulate
+    from teleop.shared.log import provenance
+    from teleop.shared.log.mcaplog import read_provenance
+    from teleop.shared.log.simlog import write_log
 
     s = load(SHIPPED[0][1], ["run.duration_s=0.2"])
     pv = provenance.build(s, "teleop sim", "x", [])

@@ -18,9 +18,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from shared.config import load_scenario, loads_scenario
-from shared.mcaplog import read_provenance
 from teleop.scenarios import path as scenario_path
+from teleop.shared.core.config import load_scenario, loads_scenario
+from teleop.shared.log.mcaplog import read_provenance
 from tests.cli_util import teleop
 from tests.live_util import DELAYED_UP_SETS, UpRun, endpoint, rig, rig_name, wait_for_text
 

@@ -1,4 +1,4 @@
-"""The recorder's cheap path for the 1 kHz topics (teleop/recorder.py, ``Recorder.write``) keeps what
+"""The recorder's cheap path for the 1 kHz topics (recorder/node.py, ``Recorder.write``) keeps what
 the full decode decided: a real MCAP file written by ``Recorder.write`` from a rig's messages with
 hostile ones mixed in, read back.
 
@@ -8,7 +8,7 @@ hostile ones mixed in, read back.
 - Each message's log time is :meth:`Recorder.log_time_ns` of its decoded dict; the tick topics' last
   seq counts integers only; every arrival's counter counts, a bad payload's too (a gap of two puts
   is two lost).
-- The Foxglove topics in the file are what :class:`shared.foxglove.LiveDeriver` derives from every
+- The Foxglove topics in the file are what :class:`teleop.shared.log.foxglove.LiveDeriver` derives from every
   written message's dict (``take``), whatever the recorder skipped decoding.
 """
 
@@ -23,12 +23,12 @@ from typing import Any
 import msgspec
 from mcap.reader import make_reader
 
-from shared import foxglove as fx
-from shared.bus import COUNTER_MAGIC, put_counter
-from teleop.recorder import Recorder, short_topic
+from teleop.recorder.node import Recorder, short_topic
+from teleop.shared.log import foxglove as fx
+from teleop.shared.runtime.bus import COUNTER_MAGIC, put_counter
 
 RIG = "fp"
-_ATT = struct.Struct("<q4sQQ")  # shared/bus.py's attachment: send stamp + counter
+_ATT = struct.Struct("<q4sQQ")  # shared/runtime/bus.py's attachment: send stamp + counter
 
 
 def _rig_payloads(epoch_ns: int, ticks: list[int]) -> list[tuple[str, bytes]]:

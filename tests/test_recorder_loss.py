@@ -225,7 +225,7 @@ def test_a_forged_message_does_not_change_the_analysis(tmp_path: Path) -> None:
     import zenoh
     from mcap.reader import make_reader
 
-    from shared.mcaplog import LogWriter
+    from teleop.shared.log.mcaplog import LogWriter
 
     name = rig_name("forge")
     router = endpoint()

@@ -12,9 +12,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from shared.config import load_scenario
-from teleop.replay import per_tick_force
+from teleop.analysis.replay import per_tick_force
 from teleop.scenarios import path as scenario_path
+from teleop.shared.core.config import load_scenario
 from tests.cli_util import teleop, teleop_main
 from tests.live_util import endpoint, payloads, read_log, rig, rig_name, sim_agreement, wait_until
 
@@ -86,8 +86,8 @@ def test_bad_input_is_one_line(tmp_path: Path) -> None:
 def test_a_log_without_its_scenario_needs_scenario(tmp_path: Path) -> None:
     """A log that does not carry its scenario (no provenance) is replayed with ``--scenario``, and
     without it refused in one line that says so."""
-    from shared.sim import simulate
-    from shared.simlog import write_log
+    from teleop.shared.core.sim import simulate
+    from teleop.shared.log.simlog import write_log
 
     s = load_scenario(scenario_path("paper_loss2"), ["run.duration_s=2"])
     log = tmp_path / "bare.mcap"

@@ -10,11 +10,11 @@ from hypothesis import given
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 
-from shared.config import ChannelCfg, parse_scenario
-from shared.link import arrival_ticks, fifo, new_packet_per_tick
-from shared.loss import TO_MASTER, TO_SLAVE
-from shared.rng import STREAM_DROP, STREAM_GE_LOSS, STREAM_GE_TRANSITION, STREAM_JITTER, uniform
-from shared.sim import simulate
+from teleop.shared.core.config import ChannelCfg, parse_scenario
+from teleop.shared.core.link import arrival_ticks, fifo, new_packet_per_tick
+from teleop.shared.core.loss import TO_MASTER, TO_SLAVE
+from teleop.shared.core.rng import STREAM_DROP, STREAM_GE_LOSS, STREAM_GE_TRANSITION, STREAM_JITTER, uniform
+from teleop.shared.core.sim import simulate
 
 I64 = NDArray[np.int64]
 SEQ = np.arange(100_000, dtype=np.int64)

@@ -12,8 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 
-from shared.config import RobotCfg
-from shared.robots import (
+from teleop.shared.core.config import RobotCfg
+from teleop.shared.core.robots import (
     MASS,
     PLANAR2R,
     accel,
@@ -26,8 +26,8 @@ from shared.robots import (
     params,
     rk4_step,
 )
-from shared.step import site_control
-from shared.wave import master_coupling, slave_coupling
+from teleop.shared.core.step import site_control
+from teleop.shared.core.wave import master_coupling, slave_coupling
 
 F64 = NDArray[np.float64]
 

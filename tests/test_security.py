@@ -2,7 +2,7 @@
 
 - Without the right certificate *and* password nobody gets a session.
 - Access control, deny by default: each role's publications reach the rig only on the keys of its
-  table (teleop/security.py); with access control switched off the same probe sees every one, so the
+  table (shared/runtime/security.py); with access control switched off the same probe sees every one, so the
   probe can tell the difference.
 - The live rig over TLS: a client authenticated as the dashboard publishes on channel/to_slave; the
   slave never uses those packets (its rx_seq never shows them, its position tracks the master's as
@@ -27,9 +27,9 @@ import numpy as np
 import pytest
 import zenoh
 
-from shared.bus import free_port, make_config
-from shared.messages import topics
-from teleop.security import ROLES, Bundle, rights, write_bundle
+from teleop.shared.core.messages import topics
+from teleop.shared.runtime.bus import free_port, make_config
+from teleop.shared.runtime.security import ROLES, Bundle, rights, write_bundle
 from tests.netns_util import router_argv, stop, wait_port
 
 pytestmark = pytest.mark.live
@@ -37,7 +37,7 @@ RIG = "demo"
 
 
 def _config(bundle: Bundle | None, role: str | None, endpoint: str, timeout_ms: int = 5000, **tls: Any) -> zenoh.Config:
-    """A client config as a component builds it (shared.bus.make_config over the role's file)."""
+    """A client config as a component builds it (teleop.shared.runtime.bus.make_config over the role's file)."""
     args = argparse.Namespace(
         mode="client",
         connect=[endpoint],
@@ -252,7 +252,7 @@ def _attacked_rig(tmp: Path, acl: bool, duration_s: float) -> tuple[list[dict[st
     """The whole rig over TLS (router, recorder, relay, slave, master as processes, each with its own
     credentials), attacked from t = 1 s. Returns the slave's logged states, what the intruder sent, and
     the slave's exit summary."""
-    from shared.mcaplog import read_topics
+    from teleop.shared.log.mcaplog import read_topics
 
     port = free_port()
     b = _bundle(tmp / "certs", port, acl=acl)
@@ -308,9 +308,9 @@ def test_intruder_cannot_drive_the_slave(tmp_path: Path) -> None:
     assert _used_intruders(states, sent) == []
     assert summary["rx"]["bad"] == 0 and summary["rx"]["stale"] == 0, summary
     # unaffected: the slave moves as in the offline simulator of the same scenario, far from thrown away
-    from shared.config import load_scenario
-    from shared.sim import simulate
     from teleop.scenarios import path as scenario_path
+    from teleop.shared.core.config import load_scenario
+    from teleop.shared.core.sim import simulate
 
     sim = simulate(load_scenario(scenario_path("paper_loss2"), [f"run.rate_hz={RATE_HZ}", "run.duration_s=5"]))
     t = np.array([m["t"] for m in states])
@@ -384,9 +384,9 @@ def test_the_dashboard_may_ask_channel_set_and_nobody_else(secure: tuple[Bundle,
 @pytest.mark.parametrize("role", ["master", "channel"])
 def test_two_claims_at_once_over_the_secure_bus_leave_one(secure: tuple[Bundle, Router], role: str) -> None:
     """Two processes of one role whose sessions open together through the secure router: neither has a
-    token while the other looks, so only their ``claim/<role>`` queries can tell them apart (shared/bus.py
+    token while the other looks, so only their ``claim/<role>`` queries can tell them apart (shared/runtime/bus.py
     ``Bus.claim_role``). With those queries dropped by the router, both kept the role."""
-    from shared.bus import Bus
+    from teleop.shared.runtime.bus import Bus
     from tests.live_util import claim_together
 
     b, r = secure

@@ -25,11 +25,11 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from shared.config import parse_scenario
-from shared.mcaplog import BulkWriter, LogWriter, write_bulk
-from shared.messages import topics
-from shared.sim import SimResult, simulate
-from shared.simlog import SLICE_TICKS, encode_log, write_log, write_log_stream
+from teleop.shared.core.config import parse_scenario
+from teleop.shared.core.messages import topics
+from teleop.shared.core.sim import SimResult, simulate
+from teleop.shared.log.mcaplog import BulkWriter, LogWriter, write_bulk
+from teleop.shared.log.simlog import SLICE_TICKS, encode_log, write_log, write_log_stream
 
 REPO = Path(__file__).resolve().parent.parent
 TS_READER = REPO / "tests" / "ts_reader"

@@ -21,11 +21,11 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from shared.bus import free_port
-from shared.config import ConfigError, load_scenario
-from teleop import sweep as sw
+from teleop.analysis import sweep as sw
+from teleop.analysis.sweep_plot import passivity_edges
 from teleop.scenarios import path as scenario_path
-from teleop.sweep_plot import passivity_edges
+from teleop.shared.core.config import ConfigError, load_scenario
+from teleop.shared.runtime.bus import free_port
 from tests.cli_util import ROOT, TELEOP, teleop, teleop_main
 from tests.live_util import Proc
 
@@ -227,7 +227,7 @@ def test_twelve_rows_equal_teleop_sim_of_their_overrides(grid_dir: Path) -> None
     assert f"rms {r['rms_error']:.4g}  max {r['max_error']:.4g}  final {r['final_error']:.4g}" in text
     assert f"min {r['energy_min']:.4g}  final {r['energy_final']:.4g}  ({r['verdict_text']})" in text
     # the sweep's own metrics come from the same run of the same overrides
-    from shared.sim import simulate
+    from teleop.shared.core.sim import simulate
 
     res = simulate(load_scenario(scenario_path("paper_loss2"), list(r["overrides"])))
     mine = sw.point_metrics(res, 5.0, 0.05)

@@ -19,7 +19,7 @@ from typing import Any
 
 import pytest
 
-from shared.forces import TRACE_MAX_LINE_BYTES, TRACE_MAX_ROWS
+from teleop.shared.core.forces import TRACE_MAX_LINE_BYTES, TRACE_MAX_ROWS
 from tests.cli_util import ROOT, TELEOP, run
 
 # Peak memory of a `teleop sim` that stops at its trace: its imports (numpy, numba) take ≈ 170 MB
@@ -104,8 +104,8 @@ def test_load_trace_itself_refuses_what_never_ends(tmp_path: Path) -> None:
 import resource
 resource.setrlimit(resource.RLIMIT_AS, (1 << 30, 1 << 30))
 from pathlib import Path
-import shared.forces as forces
-from shared.config import ConfigError
+import teleop.shared.core.forces as forces
+from teleop.shared.core.config import ConfigError
 forces.TRACE_MAX_BYTES = 64  # /proc/self/maps has a size of 0 and more than 64 bytes of text
 for p in ("/dev/zero", {str(fifo)!r}, "/proc/self/maps"):
     try:

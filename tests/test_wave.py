@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 
-from shared.wave import force_flow_from_waves, master_coupling, slave_coupling, waves_from_force_flow
+from teleop.shared.core.wave import force_flow_from_waves, master_coupling, slave_coupling, waves_from_force_flow
 
 Vec = NDArray[np.float64]
 

@@ -2,7 +2,7 @@
 (plus ``"L": 1.0``), with no decoding, validation, loss decision, delay or energy booking.
 
 ``bench_rig.py --null-relay`` puts this folder on ``PYTHONPATH`` for the rig it starts, so Python
-imports this module at start-up in every process of the rig; only the relay's process (``teleop.cli
+imports this module at start-up in every process of the rig; only the relay's process (``teleop.cli.main
 channel``) is changed. It measures the floor of the rig's one-way latency for a relay whose own work
 costs nothing: the same processes, sessions, keys, subscribers, scheduling and fan-out as the real
 rig, with the relay's per-packet Python removed. Never used outside the benchmark.
@@ -24,10 +24,10 @@ def _null_receive(
 
 def _install() -> None:
     argv = getattr(sys, "orig_argv", sys.argv)
-    if "teleop.cli" not in argv or "channel" not in argv:
+    if "teleop.cli.main" not in argv or "channel" not in argv:
         return
     sys.path.insert(0, os.getcwd())  # as ``-m`` will: the repository the rig runs from
-    from channel.relay import RelayCore
+    from teleop.channel.relay import RelayCore
 
     RelayCore.receive = _null_receive  # type: ignore[method-assign]
 

@@ -1,5 +1,5 @@
 # Secure profile: TLS on the router's only endpoint, mutual TLS + user/password per component, and the
-# router's access control (deny by default; see teleop/security.py and docs/deploy.md).
+# router's access control (deny by default; see shared/runtime/security.py and docs/deploy.md).
 #
 #   .venv/bin/teleop certs --out certs/compose --mount /run/secrets        # once; certs/ is git-ignored
 #   TELEOP_UID=$(id -u) docker compose -f docker/docker-compose.yml -f docker/secure/compose.yml up --build

@@ -19,7 +19,7 @@ def path(name: str) -> Path:
     if p.is_file():
         return p
     if not Path(name).exists():
-        from shared.config import ConfigError
+        from teleop.shared.core.config import ConfigError
 
         names = ", ".join(n for n, _ in shipped())
         raise ConfigError(

@@ -1,0 +1,1 @@
+"""Offline analysis on the simulator and on logs: sweeps, replay, plots and figures."""

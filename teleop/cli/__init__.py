@@ -1,0 +1,1 @@
+"""The ``teleop`` command: :mod:`teleop.cli.main` dispatches to one module per subcommand."""

@@ -1,0 +1,17 @@
+"""``teleop master SCENARIO``: the master site of the live rig (its operator, its robot, its tick)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from teleop.cli.rig_args import add_site_arguments
+
+    add_site_arguments(p, "master")
+
+
+def run(args: argparse.Namespace) -> int:
+    from teleop.shared.runtime.live_site import run_site
+
+    return run_site(args, "master")
