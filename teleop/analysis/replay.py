@@ -126,7 +126,7 @@ def _states(log_rig: Any, site: str) -> tuple[I64, F64, I64]:
 
 def recording(log: LogData, rig: str | None = None) -> Recording:
     """The recorded run of one rig of a loaded log (the only one, or ``rig``)."""
-    from teleop.cli.inspect import rig_summary
+    from teleop.analysis.inspect import rig_summary
     from teleop.shared.log.logdata import aligned_positions
 
     rigs = log.select_rigs(rig)

@@ -273,7 +273,9 @@ def run(args: argparse.Namespace) -> int:
             if not _wait_port(router_ep, 15.0, r):
                 failed.append("router")
                 raise _Abort(f"the router did not come up on {router_ep}")
-        session, alive = _watch(router_ep, rig, args.zenoh_config)
+        from teleop.shared.runtime.rig_watch import watch_alive
+
+        session, alive = watch_alive(router_ep, rig, args.zenoh_config)
         if args.router:  # a router of someone else's: is this rig already running there?
             busy = _running(alive, stop)
             if busy:
@@ -373,31 +375,6 @@ class _Abort(Exception):
     pass
 
 
-def _watch(router_ep: str, rig: str, zenoh_config: str | None) -> tuple[Any, set[str]]:
-    """A client session that tracks the rig's liveliness tokens (``teleop/<rig>/alive/<role>``)."""
-    import zenoh
-
-    from teleop.shared.core.errors import UserError
-    from teleop.shared.runtime.bus import make_config, zenoh_message
-
-    ns = argparse.Namespace(mode="client", connect=[router_ep], listen=[], zenoh_config=zenoh_config)
-    try:
-        session = zenoh.open(make_config(ns))
-    except zenoh.ZError as e:
-        raise UserError(f"cannot reach the router {router_ep}: {zenoh_message(e)}") from None
-    alive: set[str] = set()
-
-    def on_token(sample: Any) -> None:
-        role = str(sample.key_expr).rsplit("/", 1)[-1]
-        if sample.kind == zenoh.SampleKind.PUT:
-            alive.add(role)
-        else:
-            alive.discard(role)
-
-    session.liveliness().declare_subscriber(f"teleop/{rig}/alive/*", on_token, history=True)
-    return session, alive
-
-
 ROUTER_RESTARTS = 3  # a router that dies more often than this within a minute ends the run
 
 
@@ -422,7 +399,7 @@ def _restart_router(c: Child, router_ep: str, say: Any, stop: Any) -> bool:
 
 def _running(alive: set[str], stop: Any, wait_s: float = 1.0) -> list[str]:
     """The rig's master, slave and relay that already hold a liveliness token on the router: the
-    tokens come to ``_watch``'s subscriber (its history) shortly after it connects, so give them
+    tokens come to ``watch_alive``'s subscriber (its history) shortly after it connects, so give them
     ``wait_s``."""
     from teleop.shared.runtime.bus import UNIQUE_ROLES
 
