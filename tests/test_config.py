@@ -335,3 +335,13 @@ def test_a_file_named_by_set_is_relative_to_where_the_user_stands(
         scenario_path("paper_loss2"), ["operator.kind='trace'", "operator.file='trace.csv'", "run.duration_s=1"]
     )
     assert Path(s.operator.file or "").resolve() == (tmp_path / "trace.csv").resolve()
+
+
+def test_an_empty_scenario_gets_each_tables_dataclass_defaults() -> None:
+    """Defaults are written once, on the dataclasses: the parser reads them from there."""
+    from teleop.shared.core import config as c
+
+    s = parse_scenario({})
+    assert s.run == c.RunCfg() and s.control == c.ControlCfg() and s.operator == c.OperatorCfg()
+    assert s.environment == c.EnvironmentCfg() and s.channel == c.ChannelCfg() and s.channel.loss == c.LossCfg()
+    assert s.live == c.LiveCfg() and s.master.robot == c.RobotCfg()

@@ -350,9 +350,9 @@ def parse_scenario(raw: dict[str, Any], base_dir: str = ".") -> Scenario:
     d = _table(raw.get("run", {}), "run")
     _check_keys(d, {"duration_s", "rate_hz", "seed"}, "run")
     run = RunCfg(
-        duration_s=_num(d, "duration_s", "run", 40.0),
-        rate_hz=_num(d, "rate_hz", "run", 1000.0),
-        seed=_int(d, "seed", "run", 0),
+        duration_s=_num(d, "duration_s", "run", RunCfg.duration_s),
+        rate_hz=_num(d, "rate_hz", "run", RunCfg.rate_hz),
+        seed=_int(d, "seed", "run", RunCfg.seed),
     )
     _range("run.duration_s", run.duration_s, 0.0, 86400.0, lo_open=True)
     _range("run.rate_hz", run.rate_hz, 0.0, 20000.0, lo_open=True)
@@ -372,10 +372,13 @@ def parse_scenario(raw: dict[str, Any], base_dir: str = ".") -> Scenario:
 
     d = _table(raw.get("control", {}), "control")
     _check_keys(d, {"b", "lam", "k_m", "k_s"}, "control")
-    b = _num(d, "b", "control", 1.2)
+    b = _num(d, "b", "control", ControlCfg.b)
     _range("control.b", b, 0.0, None, lo_open=True)
     control = ControlCfg(
-        b=b, lam=_num(d, "lam", "control", 1.0), k_m=_num(d, "k_m", "control", b), k_s=_num(d, "k_s", "control", b)
+        b=b,
+        lam=_num(d, "lam", "control", ControlCfg.lam),
+        k_m=_num(d, "k_m", "control", b),
+        k_s=_num(d, "k_s", "control", b),
     )
     _range("control.lam", control.lam, 0.0, None)
     _range("control.k_m", control.k_m, 0.0, None, lo_open=True)
@@ -384,25 +387,25 @@ def parse_scenario(raw: dict[str, Any], base_dir: str = ".") -> Scenario:
     m = master.robot.n_task
     d = _table(raw.get("operator", {}), "operator")
     _check_keys(d, {f.name for f in fields(OperatorCfg)}, "operator")
-    amp = _vec(d, "amplitude", "operator", (1.0,))
+    amp = _vec(d, "amplitude", "operator", OperatorCfg.amplitude)
     assert amp is not None
     if len(amp) == 1:
         amp = amp * m
     if len(amp) != m:
         raise ConfigError("operator.amplitude", f"must have {_one_or(m)} entries, got {len(amp)}")
     operator = OperatorCfg(
-        kind=_str(d, "kind", "operator", "none", OPERATOR_KINDS),
+        kind=_str(d, "kind", "operator", OperatorCfg.kind, OPERATOR_KINDS),
         amplitude=amp,
-        start_s=_num(d, "start_s", "operator", 1.0),
-        width_s=_num(d, "width_s", "operator", 1.0),
-        frequency_hz=_num(d, "frequency_hz", "operator", 0.5),
-        file=_str(d, "file", "operator", ""),
-        handle_stiffness=_num(d, "handle_stiffness", "operator", 20.0),
-        handle_damping=_num(d, "handle_damping", "operator", 2.0),
-        force_limit_n=_num(d, "force_limit_n", "operator", 50.0),
-        pulse_max_width_s=_num(d, "pulse_max_width_s", "operator", 10.0),
-        pulses_max=_int(d, "pulses_max", "operator", 32),
-        commands_max_hz=_num(d, "commands_max_hz", "operator", 50.0),
+        start_s=_num(d, "start_s", "operator", OperatorCfg.start_s),
+        width_s=_num(d, "width_s", "operator", OperatorCfg.width_s),
+        frequency_hz=_num(d, "frequency_hz", "operator", OperatorCfg.frequency_hz),
+        file=_str(d, "file", "operator", OperatorCfg.file),
+        handle_stiffness=_num(d, "handle_stiffness", "operator", OperatorCfg.handle_stiffness),
+        handle_damping=_num(d, "handle_damping", "operator", OperatorCfg.handle_damping),
+        force_limit_n=_num(d, "force_limit_n", "operator", OperatorCfg.force_limit_n),
+        pulse_max_width_s=_num(d, "pulse_max_width_s", "operator", OperatorCfg.pulse_max_width_s),
+        pulses_max=_int(d, "pulses_max", "operator", OperatorCfg.pulses_max),
+        commands_max_hz=_num(d, "commands_max_hz", "operator", OperatorCfg.commands_max_hz),
     )
     _range("operator.force_limit_n", operator.force_limit_n, 0.0, 1e6, lo_open=True)
     _range("operator.pulse_max_width_s", operator.pulse_max_width_s, 0.0, 3600.0, lo_open=True)
@@ -428,17 +431,17 @@ def parse_scenario(raw: dict[str, Any], base_dir: str = ".") -> Scenario:
     d = _table(raw.get("environment", {}), "environment")
     _check_keys(d, {f.name for f in fields(EnvironmentCfg)}, "environment")
     ms = slave.robot.n_task
-    pos = _vec(d, "position", "environment", (0.0,))
+    pos = _vec(d, "position", "environment", EnvironmentCfg.position)
     assert pos is not None
     if len(pos) == 1:
         pos = pos * ms
     if len(pos) != ms:
         raise ConfigError("environment.position", f"must have {_one_or(ms)} entries, got {len(pos)}")
     environment = EnvironmentCfg(
-        kind=_str(d, "kind", "environment", "free", ENVIRONMENT_KINDS),
-        mass=_num(d, "mass", "environment", 0.0),
-        damping=_num(d, "damping", "environment", 0.0),
-        stiffness=_num(d, "stiffness", "environment", 0.0),
+        kind=_str(d, "kind", "environment", EnvironmentCfg.kind, ENVIRONMENT_KINDS),
+        mass=_num(d, "mass", "environment", EnvironmentCfg.mass),
+        damping=_num(d, "damping", "environment", EnvironmentCfg.damping),
+        stiffness=_num(d, "stiffness", "environment", EnvironmentCfg.stiffness),
         position=pos,
     )
     for name in ("mass", "damping", "stiffness"):
@@ -448,10 +451,10 @@ def parse_scenario(raw: dict[str, Any], base_dir: str = ".") -> Scenario:
     _check_keys(d, {"delay_s", "jitter_s", "on_missing", "reorder", "loss"}, "channel")
     loss = parse_loss(_table(d.get("loss", {}), "channel.loss"), "channel.loss", LossCfg())
     channel = ChannelCfg(
-        delay_s=_num(d, "delay_s", "channel", 0.0),
-        jitter_s=_num(d, "jitter_s", "channel", 0.0),
-        on_missing=_str(d, "on_missing", "channel", "zero", ON_MISSING),
-        reorder=_bool(d, "reorder", "channel", False),
+        delay_s=_num(d, "delay_s", "channel", ChannelCfg.delay_s),
+        jitter_s=_num(d, "jitter_s", "channel", ChannelCfg.jitter_s),
+        on_missing=_str(d, "on_missing", "channel", ChannelCfg.on_missing, ON_MISSING),
+        reorder=_bool(d, "reorder", "channel", ChannelCfg.reorder),
         loss=loss,
     )
     _range("channel.delay_s", channel.delay_s, 0.0, 60.0)
@@ -467,10 +470,10 @@ def parse_scenario(raw: dict[str, Any], base_dir: str = ".") -> Scenario:
     _check_keys(d, {f.name for f in fields(LiveCfg)}, "live")
     q_max, qd_max = default_bounds(master, slave, environment)
     live = LiveCfg(
-        grace_ticks=_int(d, "grace_ticks", "live", 3),
-        watchdog_ms=_num(d, "watchdog_ms", "live", 50.0),
-        stats_hz=_num(d, "stats_hz", "live", 100.0),
-        state_every=_int(d, "state_every", "live", 1),
+        grace_ticks=_int(d, "grace_ticks", "live", LiveCfg.grace_ticks),
+        watchdog_ms=_num(d, "watchdog_ms", "live", LiveCfg.watchdog_ms),
+        stats_hz=_num(d, "stats_hz", "live", LiveCfg.stats_hz),
+        state_every=_int(d, "state_every", "live", LiveCfg.state_every),
         q_max=_num(d, "q_max", "live", q_max),
         qd_max=_num(d, "qd_max", "live", qd_max),
     )
