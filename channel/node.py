@@ -46,7 +46,14 @@ from teleop.shared.core.config import (
     parse_scenario,
 )
 from teleop.shared.core.loss import TO_MASTER, TO_SLAVE
-from teleop.shared.core.messages import SETTINGS_MAX_BYTES, encode, max_payload_bytes
+from teleop.shared.core.messages import (
+    SETTINGS_MAX_BYTES,
+    ChannelSettings,
+    LossSettings,
+    WavePacket,
+    encode,
+    max_payload_bytes,
+)
 from teleop.shared.runtime.bus import Bus, StopFlag, say, send_time_ns
 from teleop.shared.runtime.epoch import EpochService, EpochWatch, check_not_past, wait_for_epoch
 from teleop.shared.runtime.ticker import Ticker, set_realtime, set_timer_slack
@@ -91,6 +98,8 @@ class Settings:
         if not isinstance(d, dict):
             return False, "must be a JSON object", None
         req_id = d.get("id")
+        if req_id is not None and type(req_id) not in (str, int, float):  # echoed in the settings (ChannelSettings.id)
+            return False, "id: must be a string, a number or null", None
         keys = set(d) - {"id"}
         unknown = keys - SETTABLE
         if unknown:
@@ -112,17 +121,10 @@ class Settings:
         self.raw, self.scenario = raw, s
         return True, "", req_id
 
-    def message(self, t: float, ok: bool, error: str, req_id: Any) -> dict[str, Any]:
+    def message(self, t: float, ok: bool, error: str, req_id: Any) -> ChannelSettings:
+        """The ``channel/settings`` message: the settings now, answering request ``req_id`` (or None)."""
         ch = self.scenario.channel
-        return {
-            "t": t,
-            "ok": ok,
-            "error": error,
-            "id": req_id,
-            "loss": asdict(ch.loss),
-            "delay_s": ch.delay_s,
-            "jitter_s": ch.jitter_s,
-        }
+        return ChannelSettings(t, ok, error, req_id, LossSettings(**asdict(ch.loss)), ch.delay_s, ch.jitter_s)
 
 
 def _decode(data: bytes) -> Any:
@@ -193,15 +195,10 @@ def run(args: argparse.Namespace) -> int:
             pub_for = pubs
 
             def callback(sample: Any) -> None:
-                if len(sample.payload) > core.max_bytes:  # before copying 8 MB out of Zenoh
-                    with lock:
-                        core.too_long(len(sample.payload))
-                    return
-                data = sample.payload.to_bytes()
                 origin = send_time_ns(sample.attachment) or 0
                 tick = clock["ticker"].current_tick()
-                with lock:
-                    for d, payload, t0 in core.receive(direction, data, tick, origin):
+                with lock:  # the payload is measured before it is copied out of Zenoh (check_wave)
+                    for d, payload, t0 in core.receive(direction, sample.payload, tick, origin):
                         pub_for[d].put(payload, t0 or None)
                     if core.heap and core.heap[0].release < wake_before[0]:
                         woken.set()  # held, and due before the loop would wake: wake it
@@ -318,7 +315,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _apply(
     settings: Settings, core: RelayCore, lock: threading.Lock, d: Any, t: float, pub: Any, events: Any
-) -> dict[str, Any]:
+) -> ChannelSettings:
     if isinstance(d, _Invalid):
         ok, err, rid = False, d.why, None
     else:
@@ -332,9 +329,9 @@ def _apply(
     detail = {
         "request": d if not isinstance(d, _Invalid) else None,
         "error": err,
-        "loss": msg["loss"],
-        "delay_s": msg["delay_s"],
-        "jitter_s": msg["jitter_s"],
+        "loss": msgspec.structs.asdict(msg.loss),
+        "delay_s": msg.delay_s,
+        "jitter_s": msg.jitter_s,
     }
     if ok:
         events.emit(t, "settings changed", detail)
@@ -347,7 +344,7 @@ def _apply(
 def _warm_up(s: Scenario) -> None:
     """Run the per-packet path once on a throwaway core (numpy's first calls are slow)."""
     core = RelayCore(s.channel, s.run.seed, s.run.rate_hz, s.n_joints)
-    pkt = encode({"seq": 0, "t": 0.0, "wave": [0.0] * s.n_joints})
+    pkt = encode(WavePacket(0, 0.0, [0.0] * s.n_joints))
     core.receive(TO_SLAVE, pkt, 0)
     core.prefetch()
     core.due(10)

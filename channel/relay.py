@@ -5,8 +5,8 @@ queue and the energy ledger — the same decisions and the same accounting as th
 Per packet made at tick k (``seq`` = k, ``t`` = k·dt) arriving from a site:
 
 - longer than :func:`teleop.shared.core.messages.max_payload_bytes` (checked on the sample's length, before it is
-  copied or decoded: :meth:`RelayCore.too_long`), malformed, truncated, wrong-type, non-finite,
-  t ≠ seq·dt (± dt/2) or far ahead of the rig clock:
+  copied or decoded), malformed, truncated, wrong-type, non-finite, t ≠ seq·dt (± dt/2) or far ahead
+  of the rig clock (:func:`teleop.shared.core.messages.check_wave`, the sites' validator too):
   counted in ``bad`` and dropped; not newer than the newest seen from that sender: ``stale``, dropped;
   made more than ``late_after_s`` (the watchdog) before the relay's current tick on arrival (before any
   delay of its own), or held past its release tick by more than that (the relay itself stalled):
@@ -38,7 +38,6 @@ import copy
 import heapq
 import threading
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -47,7 +46,7 @@ from teleop.shared.core.config import ChannelCfg
 from teleop.shared.core.energy import generated_energy, wave_energy
 from teleop.shared.core.link import arrival_ticks
 from teleop.shared.core.loss import TO_MASTER, TO_SLAVE, LossStage
-from teleop.shared.core.messages import decode_wave, encode, max_payload_bytes
+from teleop.shared.core.messages import BadPacket, ChannelStats, RelayedWave, check_wave, encode
 
 __all__ = ["DIRECTIONS", "Direction", "RelayCore"]
 
@@ -198,7 +197,6 @@ class RelayCore:
         self.n = n_joints
         self.ch = ch
         self.max_ahead = max(10, round(rate_hz))
-        self.max_bytes = max_payload_bytes(n_joints)
         size = max(16, round(block_s * rate_hz))
         self.dirs = {d: Direction(d, ch, seed, rate_hz, size) for d in DIRECTIONS}
         self.heap: list[_Held] = []
@@ -253,28 +251,15 @@ class RelayCore:
         self.bad += 1
         self.last_bad = why
 
-    def too_long(self, size: int) -> bool:
-        """Whether a payload of ``size`` bytes is longer than any wave packet (then counted as bad)."""
-        if size <= self.max_bytes:
-            return False
-        self._bad(f"payload of {size} bytes is longer than {self.max_bytes}")
-        return True
-
-    def receive(self, direction: int, data: bytes, now_tick: int, origin_ns: int = 0) -> list[tuple[int, bytes, int]]:
-        """Take one packet from a site (``origin_ns``: its sender's stamp, passed on); returns what to
-        publish now, in order: (direction, payload, origin_ns) of every held packet that is due, then
-        this one if it is due too (else it waits in the queue)."""
-        if self.too_long(len(data)):
-            return []
-        pkt = decode_wave(data, self.n)
-        if pkt is None:
-            self._bad("malformed payload")
-            return []
-        if abs(pkt.t - pkt.seq * self.dt) > 0.5 * self.dt:
-            self._bad(f"t={pkt.t!r} does not match seq={pkt.seq}")
-            return []
-        if pkt.seq > now_tick + self.max_ahead:
-            self._bad(f"seq={pkt.seq} is far ahead of the rig clock (tick {now_tick})")
+    def receive(self, direction: int, data: object, now_tick: int, origin_ns: int = 0) -> list[tuple[int, bytes, int]]:
+        """Take one packet from a site (``data``: bytes or the Zenoh sample's ZBytes, measured before
+        it is copied; ``origin_ns``: its sender's stamp, passed on); returns what to publish now, in
+        order: (direction, payload, origin_ns) of every held packet that is due, then this one if it
+        is due too (else it waits in the queue)."""
+        try:
+            pkt = check_wave(data, self.n, self.dt, now_tick, self.max_ahead)
+        except BadPacket as e:
+            self._bad(str(e))
             return []
         if self.late_ticks and now_tick - pkt.seq > self.late_ticks:
             self.late += 1  # never entered the channel: no energy booked
@@ -296,7 +281,7 @@ class RelayCore:
         if not self.ch.reorder:
             arrive = max(arrive, d.last_arrive)
             d.last_arrive = arrive
-        payload = encode({"seq": pkt.seq, "t": pkt.t, "wave": [factor * x for x in pkt.wave], "L": factor})
+        payload = encode(RelayedWave(pkt.seq, pkt.t, [factor * x for x in pkt.wave], factor))
         release = arrive - 1
         if release <= now_tick:
             ready = self.due(now_tick) if self.heap else []
@@ -338,22 +323,23 @@ class RelayCore:
             out.append((h.direction, h.payload, h.origin_ns))
         return out
 
-    def stats(self, t: float) -> dict[str, Any]:
+    def stats(self, t: float) -> ChannelStats:
+        """The ``channel/stats`` message at rig time ``t`` (the ledger settled first)."""
         self.settle()
         loss = self.ch.loss
-        return {
-            "t": t,
-            "L": self.dirs[TO_SLAVE].level,
-            "L_to_master": self.dirs[TO_MASTER].level,
-            "delivered": self.delivered,
-            "dropped": self.dropped,
-            "lost": self.lost,
-            "energy": self.energy,
-            "generated": self.generated,
-            "model": loss.model,
-            "apply": loss.apply,
-            "rate": loss.rate,
-            "period_s": loss.period_s,
-            "delay_s": self.ch.delay_s,
-            "in_flight": len(self.heap),
-        }
+        return ChannelStats(
+            t=t,
+            L=self.dirs[TO_SLAVE].level,
+            L_to_master=self.dirs[TO_MASTER].level,
+            delivered=self.delivered,
+            dropped=self.dropped,
+            lost=self.lost,
+            energy=self.energy,
+            generated=self.generated,
+            model=loss.model,
+            apply=loss.apply,
+            rate=loss.rate,
+            period_s=loss.period_s,
+            delay_s=self.ch.delay_s,
+            in_flight=len(self.heap),
+        )

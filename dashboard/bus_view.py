@@ -26,7 +26,7 @@ import msgspec
 import numpy as np
 
 from teleop.dashboard.model import ImpliedMaster, Percentile, RigInfo, slave_received_wave
-from teleop.shared.core.messages import encode
+from teleop.shared.core.messages import ChannelStats, SiteState, WavePacket, encode, lenient
 from teleop.shared.core.numbers import finite_float
 from teleop.shared.runtime.bus import send_time_ns
 from teleop.shared.runtime.epoch import MAX_JOINTS, parse_epoch
@@ -36,48 +36,25 @@ __all__ = ["RigView", "SiteView", "State"]
 STALE_S = 1.0  # no data for this long: the rig is stopped, not just slow
 
 
-class State(msgspec.Struct):
-    t: float
-    q: list[float]
-    qd: list[float] = []
-    r: list[float] = []
-    tau: list[float] = []
-    f_ext: list[float] = []
-    x: list[float] = []
-    seq: int = -1
-    late_us: float = 0.0
-    rx_age_us: float = -1.0
-    rx_seq: int = -1
-    peer: str = "ok"
-
-
-class Stats(msgspec.Struct):
-    t: float
-    L: float
-    delivered: int
-    dropped: int
-    energy: float
-    generated: float
-    L_to_master: float = 1.0
-    model: str = ""
-    apply: str = ""
-    rate: float = 0.0
-    period_s: float = 0.0
-    delay_s: float = 0.0
-    in_flight: int = 0
-    lost: int = 0
-
-
-class Wave(msgspec.Struct):
-    seq: int
-    t: float
-    wave: list[float]
-    L: float = 1.0
+# The contract's messages (teleop.shared.core.messages), read leniently: anyone can put on an open bus
+# and a replayed log may predate a field, so a missing field takes the value shown for "unknown".
+State: Any = lenient(
+    SiteState,
+    "State",
+    {"qd": [], "r": [], "tau": [], "f_ext": [], "x": [], "stored": 0.0, "seq": -1, "late_us": 0.0}
+    | {"rx_age_us": -1.0, "rx_seq": -1, "peer": "ok"},
+)
+Stats: Any = lenient(
+    ChannelStats,
+    "Stats",
+    {"L_to_master": 1.0, "lost": 0, "model": "", "apply": "", "rate": 0.0, "period_s": 0.0, "delay_s": 0.0}
+    | {"in_flight": 0},
+)
 
 
 _state_dec = msgspec.json.Decoder(State)
 _stats_dec = msgspec.json.Decoder(Stats)
-_wave_dec = msgspec.json.Decoder(Wave)
+_wave_dec = msgspec.json.Decoder(WavePacket)  # channel/to_slave: its L is not needed
 _any_dec = msgspec.json.Decoder()
 
 
@@ -85,7 +62,7 @@ _any_dec = msgspec.json.Decoder()
 class SiteView:
     """What the status panel shows about one site (master or slave)."""
 
-    latest: State | None = None
+    latest: Any = None  # the newest State
     late_us: Percentile = field(default_factory=lambda: Percentile(3000))
     rx_age_us: Percentile = field(default_factory=lambda: Percentile(3000))
     # (when the site put it, s, seq) of the newest state of each frame; the put's stamp, not the arrival
@@ -121,7 +98,8 @@ class RigView:
     """Subscriptions for ``teleop/<rig>/**`` and the values derived from them."""
 
     def __init__(self, session: Any, rig: str, info: RigInfo | None = None) -> None:
-        import zenoh
+        from teleop.shared.runtime.pubsub import RingSubscriber
+        from teleop.shared.runtime.rig_watch import watch_tokens
 
         self.session = session
         self.rig = rig
@@ -131,8 +109,8 @@ class RigView:
         self.master = SiteView()
         self.slave = SiteView()
         self.ghost = ImpliedMaster(self.info)
-        self.stats: Stats | None = None
-        self.stats_prev: Stats | None = None
+        self.stats: Any = None  # the newest Stats
+        self.stats_prev: Any = None
         self.settings: dict[str, Any] | None = None
         # The relay's recent answers to requests (settings messages with an ``id``), any dashboard's:
         # kept apart from its 1 Hz broadcast, which would otherwise hide them before a frame looks.
@@ -148,13 +126,13 @@ class RigView:
         self._lock = threading.Lock()
         self._alive: set[str] = set()
 
-        def ring(name: str, n: int) -> Any:
-            return session.declare_subscriber(f"{self.prefix}/{name}", zenoh.handlers.RingChannel(n))
+        def ring(name: str, n: int) -> RingSubscriber:
+            return RingSubscriber(session, f"{self.prefix}/{name}", n)
 
         # With the scenario known, the ghost's input is recovered from slave/state
         # (teleop.dashboard.model.slave_received_wave); otherwise it takes every channel/to_slave packet.
         self.ghost_from_states = info is not None and info.p_slave is not None
-        self._subs: dict[str, Any] = {
+        self._subs: dict[str, RingSubscriber] = {
             "master/state": ring("master/state", 4096),
             "slave/state": ring("slave/state", 4096),
             "channel/settings": ring("channel/settings", 16),
@@ -169,18 +147,15 @@ class RigView:
             z = [0.0] * self.info.n_joints
             slave_received_wave(self.info, z, z, z, z)
         self._cb_subs = [
-            session.liveliness().declare_subscriber(f"{self.prefix}/alive/**", self._on_alive, history=True),
+            watch_tokens(session, f"{self.prefix}/alive/**", self._on_alive),
         ]
         self._token = session.liveliness().declare_token(f"{self.prefix}/alive/dashboard")
 
     # ------------------------------------------------------------ callbacks (zenoh threads)
 
-    def _on_alive(self, sample: Any) -> None:
-        import zenoh
-
-        role = str(sample.key_expr).rsplit("/", 1)[-1]
+    def _on_alive(self, role: str, present: bool) -> None:
         with self._lock:
-            if sample.kind == zenoh.SampleKind.PUT:
+            if present:
                 self._alive.add(role)
             else:
                 self._alive.discard(role)
@@ -204,13 +179,7 @@ class RigView:
 
     def _drain_stamped(self, name: str) -> list[tuple[bytes, int | None]]:
         """Everything queued on ``name``: (payload, the sender's put stamp in wall-clock ns or None)."""
-        sub = self._subs[name]
-        out: list[tuple[bytes, int | None]] = []
-        while True:
-            s = sub.try_recv()
-            if s is None:
-                return out
-            out.append((s.payload.to_bytes(), send_time_ns(s.attachment)))
+        return [(s.payload.to_bytes(), send_time_ns(s.attachment)) for s in self._subs[name].drain()]
 
     def _site(
         self, site: SiteView, raw: list[tuple[bytes, int | None]], now: float, ghost: ImpliedMaster | None = None

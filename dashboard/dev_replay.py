@@ -15,12 +15,14 @@ import json
 import signal
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 from mcap.reader import make_reader
 
-from teleop.shared.core.messages import encode
+from teleop.shared.core.config import LossCfg
+from teleop.shared.core.messages import ChannelSettings, Epoch, LossSettings, encode
 from teleop.shared.runtime.bus import Publisher, add_zenoh_arguments, open_session
 
 SKIP = ("master/wave", "slave/wave")  # nothing on the dashboard uses them; halves the traffic
@@ -56,24 +58,21 @@ def replay_once(session: Any, path: Path, rig: str, speed: float, stop_after_s: 
                 next_meta = t_rig + 1.0
                 session.put(
                     f"teleop/{rig}/epoch",
-                    encode({"epoch_ns": epoch_ns, "rate_hz": _shape(path)[1], "n_joints": _shape(path)[0]}),
+                    encode(Epoch(epoch_ns, rate_hz=_shape(path)[1], n_joints=_shape(path)[0])),
                 )
                 if last_stats:
+                    # The stats carry the loss model's main keys; the others are the defaults.
                     loss = {k: last_stats[k] for k in ("model", "apply", "rate", "period_s") if k in last_stats}
-                    session.put(
-                        f"teleop/{rig}/channel/settings",
-                        encode(
-                            {
-                                "t": t_rig,
-                                "ok": True,
-                                "error": "",
-                                "id": "",
-                                "loss": loss,
-                                "delay_s": last_stats.get("delay_s", 0.0),
-                                "jitter_s": 0.0,
-                            }
-                        ),
+                    settings = ChannelSettings(
+                        t=t_rig,
+                        ok=True,
+                        error="",
+                        id="",
+                        loss=LossSettings(**(asdict(LossCfg()) | loss)),
+                        delay_s=last_stats.get("delay_s", 0.0),
+                        jitter_s=0.0,
                     )
+                    session.put(f"teleop/{rig}/channel/settings", encode(settings))
             if name == "channel/stats":
                 last_stats = json.loads(message.data)
             pub = pubs.get(name)

@@ -53,7 +53,7 @@ from mcap.writer import CompressionType, Writer
 
 from teleop.shared.core.config import parse_scenario
 from teleop.shared.core.errors import UserError, write_replacing
-from teleop.shared.core.messages import encode
+from teleop.shared.core.messages import Event, RelayedWave, SiteState, encode
 from teleop.shared.log import foxglove as fx
 from teleop.shared.log.mcaplog import PROFILE, LogWriter, log_writer_of
 from teleop.shared.runtime.bus import ATTACHMENT, ATTACHMENT_RELAYED, COUNTER_MAGIC, put_counter, send_time_ns
@@ -127,45 +127,23 @@ def _scene_geometry(data: bytes) -> fx.SceneGeometry | None:
         return None
 
 
-class _Wave(msgspec.Struct, forbid_unknown_fields=True, gc=False):
-    """A wave packet's fields (teleop.shared.core.messages WAVE_SCHEMA), each decoded as the untyped decoder
-    would (``Any``). A payload with any other field fails and takes the full decode, so one that
-    decodes here is exactly one the untyped decoder takes as a JSON object (the skipped fields of a
-    lenient Struct would escape its UTF-8 and number-range checks)."""
-
-    seq: Any = None
-    t: Any = None
-    wave: Any = None
-    L: Any = None
+def _fields_of(message: type[msgspec.Struct], name: str) -> Any:
+    """A Struct with the fields of a contract message (:mod:`teleop.shared.core.messages`), each decoded as
+    the untyped decoder would (``Any``, None if missing). A payload with any other field fails and
+    takes the full decode, so one that decodes here is exactly one the untyped decoder takes as a
+    JSON object (the skipped fields of a lenient Struct would escape its UTF-8 and number-range
+    checks). The recorder keeps what it gets, valid or not: it is evidence."""
+    fields = [(f.name, Any, None) for f in msgspec.structs.fields(message)]
+    return msgspec.defstruct(name, fields, forbid_unknown_fields=True, gc=False)
 
 
-class _State(msgspec.Struct, forbid_unknown_fields=True, gc=False):
-    """A site state's fields (teleop.shared.core.messages STATE_SCHEMA), as :class:`_Wave`."""
-
-    seq: Any = None
-    t: Any = None
-    q: Any = None
-    qd: Any = None
-    r: Any = None
-    tau: Any = None
-    f_ext: Any = None
-    x: Any = None
-    stored: Any = None
-    late_us: Any = None
-    rx_age_us: Any = None
-    rx_seq: Any = None
-    peer: Any = None
+_Wave = _fields_of(RelayedWave, "_Wave")  # the wave topics (a site's packets have no L)
+_State = _fields_of(SiteState, "_State")
 
 
 # How write() handles a topic (by its short name, found once per key): the decoder of its fields,
 # whether it is a tick topic, and what the Foxglove deriver takes of it.
 _FULL, _PLAIN, _MASTER_STATE, _SLAVE_STATE, _TO_SLAVE = range(5)
-
-
-class _Event(msgspec.Struct):
-    t: float
-    source: str
-    event: str
 
 
 class Recorder:
@@ -186,7 +164,7 @@ class Recorder:
         self._wave_decoder = msgspec.json.Decoder(_Wave)
         self._state_decoder = msgspec.json.Decoder(_State)
         self._routes: dict[str, tuple[str, int, Any, bool]] = {}  # key → its route (_route)
-        self._event_decoder = msgspec.json.Decoder(_Event)
+        self._event_decoder = msgspec.json.Decoder(Event)
         self.epoch_ns: int | None = None  # the rig's, once an announcement went by (for rig time)
         self.rate_hz: float | None = None
         self.last_tick: dict[str, tuple[int, int]] = {}  # tick topic → (last seq, its send stamp)
@@ -234,7 +212,7 @@ class Recorder:
         counter, if it has one, goes to ``loss`` either way (it arrived).
 
         The contract's 1 kHz topics take a cheap path with the same outcome: their fields decoded
-        into a Struct (:class:`_Wave`, :class:`_State`; any other payload takes the full decode), and
+        into a Struct (:func:`_fields_of`; any other payload takes the full decode), and
         a master state decoded fully only when the Foxglove deriver draws a frame from it."""
         self.received += 1
         route = self._routes.get(topic)

@@ -16,10 +16,12 @@ from typing import Any
 
 
 def _null_receive(
-    self: Any, direction: int, data: bytes, now_tick: int, origin_ns: int = 0
+    self: Any, direction: int, data: Any, now_tick: int, origin_ns: int = 0
 ) -> list[tuple[int, bytes, int]]:
-    """RelayCore.receive replaced: the packet goes out at once, unchanged but for the factor L = 1."""
-    return [(direction, data[:-1] + b',"L":1.0}', origin_ns)]
+    """RelayCore.receive replaced: the packet (bytes or the sample's ZBytes) goes out at once, unchanged
+    but for the factor L = 1."""
+    raw = data if isinstance(data, bytes) else data.to_bytes()
+    return [(direction, raw[:-1] + b',"L":1.0}', origin_ns)]
 
 
 def _install() -> None:

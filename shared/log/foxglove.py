@@ -23,7 +23,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import msgspec
+
 from teleop.shared.core.config import Scenario
+from teleop.shared.core.messages import TRACKING_TOPIC, Tracking
 from teleop.shared.core.numbers import finite_float
 
 __all__ = [
@@ -46,7 +49,6 @@ __all__ = [
 SCENE_TOPIC = "/foxglove/scene"
 TF_TOPIC = "/foxglove/tf"
 LOG_TOPIC = "/foxglove/log"
-TRACKING_TOPIC = "/foxglove/tracking"
 SCENE_HZ = 40.0  # scene, transforms and tracking error per second of rig time (not one per 1 kHz tick)
 
 # foxglove.LogLevel
@@ -372,8 +374,10 @@ def _arm_environment(geo: SceneGeometry, tip: tuple[float, float]) -> dict[str, 
 
 
 def tracking(t: float, q_m: Sequence[float], q_s: Sequence[float]) -> dict[str, Any]:
-    """The tracking error e = q_m − q_s per joint at rig time ``t`` (``teleop.Tracking``)."""
-    return {"t": t, "e": [float(a) - float(b) for a, b in zip(q_m, q_s, strict=True)]}
+    """The tracking error e = q_m − q_s per joint at rig time ``t``
+    (:class:`teleop.shared.core.messages.Tracking`, as a dict)."""
+    out: dict[str, Any] = msgspec.to_builtins(Tracking(t, [float(a) - float(b) for a, b in zip(q_m, q_s, strict=True)]))
+    return out
 
 
 _ERROR_WORDS = ("diverged", "lost", "failed")

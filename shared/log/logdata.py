@@ -9,10 +9,11 @@ Every problem reading the file (missing, not MCAP, truncated, corrupt chunk) is 
 :class:`teleop.shared.core.errors.UserError`.
 
 Messages on the contract's topics that do not match it (:func:`contract_mask`: a field of the
-topic's schema of the wrong kind, a non-finite number, a vector of another length than the topic's
-usual one, or missing where most messages of the topic have it — anyone can put on an open bus) are
-kept out of the columns and counted in :attr:`Stream.invalid`, so the analysis of the real data
-does not see them. The log itself keeps them: it is evidence.
+topic's message (its Struct, :func:`teleop.shared.core.messages.field_kinds`) of the wrong kind, a
+non-finite number, a vector of another length than the topic's usual one, or missing where most
+messages of the topic have it — anyone can put on an open bus) are kept out of the columns and
+counted in :attr:`Stream.invalid`, so the analysis of the real data does not see them.
+The log itself keeps them: it is evidence.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from teleop.shared.core.errors import UserError
-from teleop.shared.core.messages import field_kinds
+from teleop.shared.core.messages import CONTROL_MESSAGES, RelayedWave, SiteState, WavePacket, field_kinds
 from teleop.shared.core.numbers import finite_float
 
 __all__ = [
@@ -52,9 +53,10 @@ __all__ = [
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
 
-WAVE_TOPICS = ("master/wave", "slave/wave", "channel/to_slave", "channel/to_master")
-STATE_TOPICS = ("master/state", "slave/state")
-CONTRACT_TOPICS = (*WAVE_TOPICS, *STATE_TOPICS, "channel/stats")
+# The control-path topics of the contract, by their message (teleop.shared.core.messages).
+WAVE_TOPICS = tuple(n for n, s in CONTROL_MESSAGES.items() if s in (WavePacket, RelayedWave))
+STATE_TOPICS = tuple(n for n, s in CONTROL_MESSAGES.items() if s is SiteState)
+CONTRACT_TOPICS = tuple(CONTROL_MESSAGES)
 RUNTIME_TOPICS = ("epoch", "channel/set", "channel/settings", "operator", "events")
 _KNOWN = (*CONTRACT_TOPICS, *RUNTIME_TOPICS)
 

@@ -57,7 +57,7 @@ from mcap.records import (
 from mcap.writer import CompressionType, Writer
 from numpy.typing import NDArray
 
-from teleop.shared.core.messages import schema_bytes
+from teleop.shared.core.messages import schema_bytes, schema_for_topic
 
 __all__ = [
     "BulkWriter",
@@ -192,7 +192,8 @@ def read_provenance(path: str | Path) -> tuple[dict[str, str], dict[str, LogAtta
 
 
 def _schema_name(topic: str) -> str:
-    name: str = json.loads(schema_bytes(topic)).get("title", "teleop.Json")
+    """The name of a topic's schema record: its schema's title (``teleop.SiteState``, ``foxglove.Log``)."""
+    name: str = schema_for_topic(topic).get("title", "teleop.Json")
     return name
 
 

@@ -10,7 +10,7 @@ scene and tracking error at ``scene_hz``, and a ``started`` and a ``stopped`` lo
 with one msgspec call over rows made from whole columns, and :class:`teleop.shared.log.mcaplog.BulkWriter`
 writes the chunks in bulk (the slices change nothing in the file; they keep the encoded log out of
 memory: :func:`encode_log` is the whole log at once). :func:`write_log_stream` is the
-straightforward one (one dict and one ``LogWriter.write`` per message, ≈ 15× slower); the two produce
+straightforward one (one message built by keyword and one ``LogWriter.write`` each, ≈ 15× slower); the two produce
 the same file, and the tests hold them to that.
 """
 
@@ -28,7 +28,7 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
-from teleop.shared.core.messages import encode, topics
+from teleop.shared.core.messages import ChannelStats, RelayedWave, SiteState, WavePacket, encode, topics
 from teleop.shared.core.sim import Interrupted, SimResult
 from teleop.shared.log import foxglove as fx
 from teleop.shared.log.mcaplog import BulkWriter, LogWriter, Provenance
@@ -60,52 +60,8 @@ FAMILY_ORDER = (
 )
 
 
-# Row types of the payloads: msgspec encodes a Struct's fields in declaration order, exactly as the
-# dicts of ``_iter_messages`` (the contract's field order, shared/core/messages.py).
-class _Wave(msgspec.Struct):
-    seq: int
-    t: float
-    wave: list[float]
-
-
-class _RelayedWave(msgspec.Struct):
-    seq: int
-    t: float
-    wave: list[float]
-    L: float
-
-
-class _State(msgspec.Struct):
-    seq: int
-    t: float
-    q: list[float]
-    qd: list[float]
-    r: list[float]
-    tau: list[float]
-    f_ext: list[float]
-    x: list[float]
-    stored: float
-    late_us: float
-    rx_age_us: float
-    rx_seq: int
-
-
-class _Stats(msgspec.Struct):
-    t: float
-    L: float
-    L_to_master: float
-    delivered: int
-    dropped: int
-    lost: int
-    energy: float
-    generated: float
-    model: str
-    apply: str
-    rate: float
-    period_s: float
-    delay_s: float
-
-
+# The payloads are the contract's messages (teleop.shared.core.messages), made row by row from whole
+# columns: msgspec encodes a Struct's fields in declaration order, the contract's order on the wire.
 _encoder = msgspec.json.Encoder()
 
 
@@ -163,7 +119,7 @@ def _families(
         a, b = np.searchsorted(rel_all, (lo, hi), side="left").tolist()
         order = order_all[a:b]
         relayed = map(
-            _RelayedWave,
+            RelayedWave,
             order.tolist(),
             t[order].tolist(),
             (tr.factor[order, None] * sent[order]).tolist(),
@@ -171,7 +127,7 @@ def _families(
         )
         out[name] = (np.rint(t[rel_all[a:b]] * NS).astype(np.int64), _lines(relayed))
     for name, sent in (("master/wave", res.u_m), ("slave/wave", res.v_s)):
-        out[name] = (t_ns, _lines(map(_Wave, seq_l, t_l, sent[lo:hi].tolist())))
+        out[name] = (t_ns, _lines(map(WavePacket, seq_l, t_l, sent[lo:hi].tolist())))
     dt = s.run.dt_s
     for name, q, qd, r, tau, f, x, st, rx in (
         ("master/state", res.q_m, res.qd_m, res.r_m, res.tau_m, res.f_h, res.x_m, res.stored_m, res.rx_seq_m),
@@ -182,7 +138,7 @@ def _families(
         rx = rx[lo:hi]
         age = np.where(rx >= 0, (seq - rx) * dt * 1e6, -1.0)
         states = map(
-            _State,
+            SiteState,
             seq_l,
             t_l,
             q[lo:hi].tolist(),
@@ -199,7 +155,7 @@ def _families(
         out[name] = (t_ns, _lines(states))
     loss = s.channel.loss
     stats = map(
-        _Stats,
+        ChannelStats,
         t_l,
         res.to_slave.level[lo:hi].tolist(),
         res.to_master.level[lo:hi].tolist(),
@@ -349,12 +305,12 @@ def _iter_messages(
         rel_l = rel.tolist()
         topic = top[name]
         yield from (
-            (t_ns[rel_l[k]], topic, encode({"seq": k, "t": t[k], "wave": out[k], "L": fac[k]})) for k in order.tolist()
+            (t_ns[rel_l[k]], topic, encode(RelayedWave(seq=k, t=t[k], wave=out[k], L=fac[k]))) for k in order.tolist()
         )
     for name, sent in (("master/wave", res.u_m), ("slave/wave", res.v_s)):
         w = sent.tolist()
         topic = top[name]
-        yield from ((t_ns[k], topic, encode({"seq": k, "t": t[k], "wave": w[k]})) for k in range(n))
+        yield from ((t_ns[k], topic, encode(WavePacket(seq=k, t=t[k], wave=w[k]))) for k in range(n))
     for name, q, qd, r, tau, f, x, st, seq in (
         ("master/state", res.q_m, res.qd_m, res.r_m, res.tau_m, res.f_h, res.x_m, res.stored_m, res.rx_seq_m),
         ("slave/state", res.q_s, res.qd_s, res.r_s, res.tau_s, res.f_e, res.x_s, res.stored_s, res.rx_seq_s),
@@ -366,20 +322,20 @@ def _iter_messages(
                 t_ns[k],
                 topic,
                 encode(
-                    {
-                        "seq": k,
-                        "t": t[k],
-                        "q": ql[k],
-                        "qd": qdl[k],
-                        "r": rl[k],
-                        "tau": taul[k],
-                        "f_ext": fl[k],
-                        "x": xl[k],
-                        "stored": stl[k],
-                        "late_us": 0.0,
-                        "rx_age_us": (k - seql[k]) * dt * 1e6 if seql[k] >= 0 else -1.0,
-                        "rx_seq": seql[k],
-                    }
+                    SiteState(
+                        seq=k,
+                        t=t[k],
+                        q=ql[k],
+                        qd=qdl[k],
+                        r=rl[k],
+                        tau=taul[k],
+                        f_ext=fl[k],
+                        x=xl[k],
+                        stored=stl[k],
+                        late_us=0.0,
+                        rx_age_us=(k - seql[k]) * dt * 1e6 if seql[k] >= 0 else -1.0,
+                        rx_seq=seql[k],
+                    )
                 ),
             )
             for k in range(n)
@@ -392,21 +348,21 @@ def _iter_messages(
             t_ns[k],
             topic,
             encode(
-                {
-                    "t": t[k],
-                    "L": lv[k],
-                    "L_to_master": lvm[k],
-                    "delivered": dl[k],
-                    "dropped": dr[k],
-                    "lost": ls[k],
-                    "energy": en[k],
-                    "generated": ge[k],
-                    "model": loss.model,
-                    "apply": loss.apply,
-                    "rate": loss.rate,
-                    "period_s": loss.period_s,
-                    "delay_s": s.channel.delay_s,
-                }
+                ChannelStats(
+                    t=t[k],
+                    L=lv[k],
+                    L_to_master=lvm[k],
+                    delivered=dl[k],
+                    dropped=dr[k],
+                    lost=ls[k],
+                    energy=en[k],
+                    generated=ge[k],
+                    model=loss.model,
+                    apply=loss.apply,
+                    rate=loss.rate,
+                    period_s=loss.period_s,
+                    delay_s=s.channel.delay_s,
+                )
             ),
         )
         for k in range(n)
@@ -427,7 +383,7 @@ def write_log_stream(
     scene_hz: float = fx.SCENE_HZ,
 ) -> int:
     """Write the same log one message at a time through :class:`LogWriter` (mcap's own Writer),
-    from one dict per message: slow, but each payload reads like the contract. Returns the count."""
+    from one message built by keyword at a time: slow, but each payload reads like the contract. Returns the count."""
     with LogWriter(
         path, chunk_size=chunk_size, metadata=_metadata(res, rig, scenario_path), provenance=provenance
     ) as w:

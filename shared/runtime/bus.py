@@ -48,10 +48,9 @@ from teleop.shared.runtime.stamps import (  # noqa: F401  TRANSITIONAL
     send_time_ns,
 )
 
-__all__ = ["CLAIM_LOOK_S", "DISCOVERY_S", "ROLES", "UNIQUE_ROLES", "Bus"]
+__all__ = ["CLAIM_LOOK_S", "DISCOVERY_S", "UNIQUE_ROLES", "Bus"]
 
 
-ROLES = ("master", "slave", "channel", "recorder", "dashboard", "router", "up")
 
 
 UNIQUE_ROLES = ("master", "slave", "channel")  # one of each per rig (Bus.alive)

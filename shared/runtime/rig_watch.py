@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from typing import Any
 
 import zenoh
@@ -10,7 +11,18 @@ import zenoh
 from teleop.shared.core.errors import UserError
 from teleop.shared.runtime.bus import make_config, zenoh_message
 
-__all__ = ["watch_alive"]
+__all__ = ["watch_alive", "watch_tokens"]
+
+
+def watch_tokens(session: zenoh.Session, key: str, changed: Callable[[str, bool], None]) -> Any:
+    """A liveliness subscriber (with history) on ``key``: ``changed(name, present)`` for each token put
+    or deleted, ``name`` its key's last chunk (the role of ``teleop/<rig>/alive/<role>``). Runs on
+    Zenoh's threads. Undeclare the returned subscriber when done."""
+
+    def on_token(sample: Any) -> None:
+        changed(str(sample.key_expr).rsplit("/", 1)[-1], sample.kind == zenoh.SampleKind.PUT)
+
+    return session.liveliness().declare_subscriber(key, on_token, history=True)
 
 
 def watch_alive(router_ep: str, rig: str, zenoh_config: str | None) -> tuple[Any, set[str]]:
@@ -22,13 +34,5 @@ def watch_alive(router_ep: str, rig: str, zenoh_config: str | None) -> tuple[Any
     except zenoh.ZError as e:
         raise UserError(f"cannot reach the router {router_ep}: {zenoh_message(e)}") from None
     alive: set[str] = set()
-
-    def on_token(sample: Any) -> None:
-        role = str(sample.key_expr).rsplit("/", 1)[-1]
-        if sample.kind == zenoh.SampleKind.PUT:
-            alive.add(role)
-        else:
-            alive.discard(role)
-
-    session.liveliness().declare_subscriber(f"teleop/{rig}/alive/*", on_token, history=True)
+    watch_tokens(session, f"teleop/{rig}/alive/*", lambda role, up: alive.add(role) if up else alive.discard(role))
     return session, alive

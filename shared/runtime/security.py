@@ -43,6 +43,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from teleop.shared.core.messages import ROLES
+
 __all__ = [
     "ROLES",
     "Bundle",
@@ -56,8 +58,6 @@ __all__ = [
     "router_config",
     "write_bundle",
 ]
-
-ROLES: tuple[str, ...] = ("master", "slave", "channel", "recorder", "dashboard")
 
 # Message kinds of zenoh 1.x access control (``access_control/rules/*/messages``).
 _PUT = ["put", "delete"]
