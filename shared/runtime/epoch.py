@@ -36,6 +36,7 @@ import msgspec
 import zenoh
 
 from teleop.shared.core.errors import UserError
+from teleop.shared.core.messages import Epoch as EpochMessage
 from teleop.shared.core.messages import encode
 from teleop.shared.core.numbers import finite_float
 from teleop.shared.runtime.bus import Bus, Events, Publisher, RingQueryable, RingSubscriber, StopFlag, say
@@ -58,7 +59,7 @@ class Epoch:
     n_joints: int
 
     def to_bytes(self) -> bytes:
-        return encode({"epoch_ns": self.epoch_ns, "rate_hz": self.rate_hz, "n_joints": self.n_joints})
+        return encode(EpochMessage(self.epoch_ns, self.rate_hz, self.n_joints))
 
     def t_now(self) -> float:
         """Rig time now (s) by this host's wall clock."""

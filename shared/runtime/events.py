@@ -10,6 +10,7 @@ from typing import Any
 
 import zenoh
 
+from teleop.shared.core.messages import Event, encode
 from teleop.shared.runtime.pubsub import Publisher
 
 __all__ = ["Events", "mute_stream", "say"]
@@ -50,7 +51,7 @@ class Events:
         self._last: dict[str, float] = {}
 
     def emit(self, t: float, event: str, detail: Any = None, echo: bool = True) -> None:
-        self._pub.put_obj({"t": t, "source": self.source, "event": event, "detail": detail})
+        self._pub.put(encode(Event(t, self.source, event, detail)))
         if echo and not self.quiet:
             say(self.source, f"t={t:.3f} {event}" + (f": {json.dumps(detail)}" if detail is not None else ""))
 

@@ -16,6 +16,7 @@ from typing import Any
 import msgspec
 import zenoh
 
+from teleop.shared.core.messages import Scenario as ScenarioMessage
 from teleop.shared.runtime.bus import Bus, Publisher, RingQueryable
 
 __all__ = ["KEY", "ScenarioQuery", "ScenarioService", "parse_scenario_message", "scenario_message"]
@@ -24,14 +25,9 @@ KEY = "scenario"  # teleop/<rig>/scenario
 MAX_BYTES = 1 << 20  # a scenario's TOML is about 1 kB; anything near this is not one
 
 
-class _Message(msgspec.Struct):
-    toml: str
-    provenance: dict[str, str]
-
-
 def scenario_message(toml: str, provenance: dict[str, str]) -> bytes:
     """The payload on ``teleop/<rig>/scenario``."""
-    return msgspec.json.encode(_Message(toml=toml, provenance=provenance))
+    return msgspec.json.encode(ScenarioMessage(toml=toml, provenance=provenance))
 
 
 def parse_scenario_message(data: bytes) -> tuple[str, dict[str, str]] | None:
@@ -39,7 +35,7 @@ def parse_scenario_message(data: bytes) -> tuple[str, dict[str, str]] | None:
     if len(data) > MAX_BYTES:
         return None
     try:
-        m = msgspec.json.decode(data, type=_Message)
+        m = msgspec.json.decode(data, type=ScenarioMessage)
     except (msgspec.DecodeError, msgspec.ValidationError, RecursionError):
         return None
     return m.toml, m.provenance

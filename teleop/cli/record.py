@@ -24,6 +24,8 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from teleop.shared.core.messages import UNSET, RecorderStatus, encode
+
 if TYPE_CHECKING:
     from teleop.recorder.node import Recorder
     from teleop.shared.runtime.bus import Bus, Events, Publisher, RingSubscriber, StopFlag
@@ -113,8 +115,19 @@ def run(args: argparse.Namespace) -> int:
             rec.tail(time.time_ns())
         except OSError as e:
             failed = e
-            detail = {"path": str(path), "error": e.strerror or str(e), "messages": sum(rec.counts.values())}
-            status.put_obj({"t": rec.rig_time(), "path": str(path.resolve()), "writing": False} | detail)
+            error, written = e.strerror or str(e), sum(rec.counts.values())
+            detail = {"path": str(path), "error": error, "messages": written}
+            status.put(
+                encode(
+                    RecorderStatus(
+                        t=rec.rig_time(),
+                        path=str(path),
+                        writing=False,
+                        messages=written,
+                        error=error,
+                    )
+                )
+            )
             events.emit(rec.rig_time(), "log write failed", detail, echo=False)
         sub.undeclare()
     finally:
@@ -212,16 +225,18 @@ def _record(
                 problem = rec.path_problem()
                 if problem is not None:
                     events.emit(rec.rig_time(), "log file lost", {"path": str(path), "what": problem})
-            status.put_obj(
-                {
-                    "t": rec.rig_time(),
-                    "path": str(path.resolve()),
-                    "writing": True,
-                    "messages": sum(rec.counts.values()),
-                    "bad": sum(rec.bad.values()),
-                    "lost": rec.loss.total,
-                }
-                | ({"error": f"the log file was {problem}"} if problem else {})
+            status.put(
+                encode(
+                    RecorderStatus(
+                        t=rec.rig_time(),
+                        path=str(path.resolve()),
+                        writing=True,
+                        messages=sum(rec.counts.values()),
+                        bad=sum(rec.bad.values()),
+                        lost=rec.loss.total,
+                        error=f"the log file was {problem}" if problem else UNSET,
+                    )
+                )
             )
         n_bad = sum(rec.bad.values())
         if n_bad != reported and events.rate_limited(
