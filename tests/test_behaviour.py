@@ -421,6 +421,7 @@ json.dump(out, sys.stdout)
 """
 
 
+@pytest.mark.live
 def test_printed_master_sign_is_unstable() -> None:
     """docs/design.md §1 erratum: the paper prints F_md = K_m (r_md − r_m), i.e. τ̄_m = +K_m (r_m − r_md): positive
     feedback. To show it without re-implementing the tick, a child process runs the library's own
@@ -507,6 +508,7 @@ def test_live_rules_grace_then_watchdog(on_missing: str) -> None:
     assert live.live_rules and not lock.live_rules
 
 
+@pytest.mark.live
 def test_a_run_that_blows_up_says_so() -> None:
     """b·dt/M far above 2: the sampled coupling is unstable and the state overflows. The summary says
     when it stopped being finite (not "ACTIVE", which NaN energies once read as), and ``teleop sim``

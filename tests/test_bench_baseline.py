@@ -12,6 +12,8 @@ import pytest
 
 from tests.cli_util import run
 
+pytestmark = pytest.mark.live
+
 BENCH = Path(__file__).resolve().parent.parent / "bench" / "bench_zenoh_baseline.py"
 
 

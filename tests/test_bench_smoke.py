@@ -26,6 +26,7 @@ def _bench_module() -> ModuleType:
     return mod
 
 
+@pytest.mark.live
 def test_quick_run_writes_results(tmp_path: Path) -> None:
     out = tmp_path / "sim.json"
     env = dict(os.environ, TELEOP_NO_JIT="1")
@@ -68,6 +69,7 @@ def test_mann_whitney_p() -> None:
 RECORDER_BENCH = REPO / "bench" / "bench_recorder.py"
 
 
+@pytest.mark.live
 def test_recorder_quick_run_writes_results(tmp_path: Path) -> None:
     """bench/bench_recorder.py --quick runs Recorder.write (with and without its Foxglove topics) and
     the bare LogWriter.write on the rig's message mix and writes every field of its results file (no

@@ -5,9 +5,13 @@ from __future__ import annotations
 import re
 import subprocess
 
+import pytest
+
 from teleop.scenarios import DIR
 
 from .cli_util import ROOT, teleop
+
+pytestmark = pytest.mark.live
 
 
 def test_version_names_the_package_version_and_this_checkout_commit() -> None:

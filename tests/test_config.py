@@ -267,6 +267,7 @@ def _teleop(*args: str) -> tuple[int, str, str]:
     return r.returncode, r.stdout, r.stderr
 
 
+@pytest.mark.live
 def test_cli_reports_a_bad_scenario_in_one_line(scenario_file: Callable[..., Path]) -> None:
     bad = scenario_file("[channel.loss]\nrate = 1.5\n", name="BAD.toml")
     rc, out, err = _teleop("sim", str(bad))
@@ -277,6 +278,7 @@ def test_cli_reports_a_bad_scenario_in_one_line(scenario_file: Callable[..., Pat
     assert "Traceback" not in err and out == ""
 
 
+@pytest.mark.live
 @pytest.mark.parametrize(
     ("argv", "option"),
     [
@@ -297,6 +299,7 @@ def test_cli_rejects_out_of_range_options(argv: tuple[str, ...], option: str) ->
     assert f"argument {option}: " in err.strip().splitlines()[-1] and "must be in" in err, err
 
 
+@pytest.mark.live
 def test_cli_checks_its_output_and_run_before_working(tmp_path: Path) -> None:
     """Each is one line and exit 2, before any work: an unwritable log for sim (it ran the whole
     simulation first) and up (it started processes first), a run shorter than a tick, a non-text

@@ -76,6 +76,7 @@ def test_attempts_back_off_per_key_and_bound_all_keys() -> None:
     assert guesses <= 61
 
 
+@pytest.mark.live
 def test_a_bad_hash_file_is_one_line_and_exit_2(tmp_path: Path) -> None:
     from tests.cli_util import teleop
 

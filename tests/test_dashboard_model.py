@@ -248,6 +248,7 @@ def _peer(listen: str | None = None, connect: str | None = None) -> Any:
     return zenoh.open(conf)
 
 
+@pytest.mark.live
 def test_relays_answer_survives_the_broadcast_that_follows_it() -> None:
     """The relay answers a request on channel/settings and also broadcasts its settings at 1 Hz; when
     both arrive between two dashboard frames, the answer must still reach the page (it was lost before)."""
@@ -315,6 +316,7 @@ def test_controls_show_only_their_own_answer() -> None:
         server.stop()
 
 
+@pytest.mark.live
 def test_odd_messages_and_silent_sites_do_not_fool_or_stop_the_dashboard() -> None:
     """Real sessions, a real RigView and Dashboard (Viser server, no browser). Each of these once
     ended the dashboard with a traceback: an event whose t is not a number, settings whose rate is a
@@ -385,6 +387,7 @@ def test_odd_messages_and_silent_sites_do_not_fool_or_stop_the_dashboard() -> No
         server.stop()
 
 
+@pytest.mark.live
 def test_replay_announces_the_logs_own_rate(tmp_path: Path) -> None:
     """The dev replay's epoch carries the rate of the logged run (it said 1 kHz for any log, and the
     ghost was drawn on the wrong time step for a 250 Hz one)."""
@@ -428,6 +431,7 @@ def test_the_recorder_line_says_why_it_stopped() -> None:
     assert _recorder_text({"error": 5}, False) == "not running (last file `?`)"  # odd payloads: no crash
 
 
+@pytest.mark.live
 def test_the_page_says_when_the_dashboard_reaches_nobody() -> None:
     """A dashboard whose --connect nothing answers showed "waiting for rig …", as if the rig were not
     running. The page now says that there is no Zenoh link and names the endpoint; once something
@@ -459,6 +463,7 @@ def test_the_page_says_when_the_dashboard_reaches_nobody() -> None:
         server.stop()
 
 
+@pytest.mark.live
 def test_status_figures_name_what_they_measure_with_units() -> None:
     """Real sessions, a real RigView and Dashboard (Viser server, no browser). The status table reads
     each site's late p99 and wave age with a unit that fits the size (µs below 1 ms, ms above), a
@@ -556,6 +561,7 @@ def test_status_figures_name_what_they_measure_with_units() -> None:
         server.stop()
 
 
+@pytest.mark.live
 def test_the_dashboards_puts_declare_json() -> None:
     """What the page sends (``operator``, ``channel/set``) says it is JSON, like every other put on the
     bus, so generic Zenoh tools decode it."""

@@ -35,6 +35,7 @@ def assert_real_png(path: Path) -> None:
     assert 0.02 < ink < 0.6, (path, ink)
 
 
+@pytest.mark.live
 def test_every_figure_quick(tmp_path: Path) -> None:
     """The default set (no --only) is all ten; --quick only shortens the runs (and the maps' grids)."""
     r = teleop("figures", "--out", str(tmp_path / "figs"), "--quick")
@@ -46,6 +47,7 @@ def test_every_figure_quick(tmp_path: Path) -> None:
     assert [f.name for f in FIGURES] == ALL
 
 
+@pytest.mark.live
 def test_one_full_figure_and_bad_names(tmp_path: Path) -> None:
     r = teleop("figures", "--out", str(tmp_path), "--only", "sim4")
     assert r.returncode == 0, r.stderr

@@ -169,6 +169,7 @@ def test_hostile_payloads_derive_nothing_invalid_and_never_raise(tmp_path: Path)
 # ---------------------------------------------------------------- logs
 
 
+@pytest.mark.live
 def test_sim_log_opens_in_foxglove(tmp_path: Path) -> None:
     """``teleop sim``: stamped from when it ran (a real date), every Foxglove message valid, the
     scene decimated, the layout's topics all there; ``--start-time`` sets rig t = 0."""

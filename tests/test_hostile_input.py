@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from mcap.writer import CompressionType, Writer
 
-from teleop.master_site.operator import BadCommand, parse_command
 from teleop.recorder.node import Recorder
 from teleop.scenarios import path as scenario_path
+from teleop.shared.core.commands import BadCommand, parse_command
 from teleop.shared.core.config import ConfigError, apply_overrides, load_raw, load_scenario
 from teleop.shared.core.errors import UserError, check_writable, write_replacing
 from teleop.shared.core.messages import decode_wave
@@ -77,6 +77,7 @@ def test_a_bom_is_not_a_toml_error(tmp_path: Path) -> None:
     assert load_scenario(p).run.rate_hz == load_scenario(scenario_path("paper_loss2")).run.rate_hz
 
 
+@pytest.mark.live
 def test_huge_numbers_and_times_in_a_log_read_as_values(tmp_path: Path) -> None:
     """A legal JSON int above 1e308 (a run-time settings id the relay echoes) and a log time past 2^63
     made inspect and plot raise OverflowError."""
@@ -95,6 +96,7 @@ def test_huge_numbers_and_times_in_a_log_read_as_values(tmp_path: Path) -> None:
     assert res.returncode == 0, res.stderr
 
 
+@pytest.mark.live
 def test_sim_never_overwrites_its_own_inputs(tmp_path: Path) -> None:
     scen = tmp_path / "my.toml"
     scen.write_bytes(scenario_path("paper_loss2").read_bytes())
@@ -120,6 +122,7 @@ def test_a_failed_write_leaves_the_old_file(tmp_path: Path) -> None:
     assert write_replacing(dst, "--log", lambda part: part.write_bytes(b"new")) == 3 and dst.read_bytes() == b"new"
 
 
+@pytest.mark.live
 def test_sim_refuses_a_run_that_cannot_fit_in_memory() -> None:
     err = _one_line_error(teleop("sim", "paper_loss2", "--duration", "86400", "--set", "run.rate_hz=20000"))
     assert "ticks needs" in err and "GiB" in err
@@ -171,6 +174,7 @@ def test_outputs_that_are_not_plain_files(tmp_path: Path) -> None:
         check_writable(fifo, "--log")  # opening it would block for ever
 
 
+@pytest.mark.live
 def test_figures_arguments_checked_before_simulating(tmp_path: Path) -> None:
     assert "--dpi" in _one_line_error(teleop("figures", "--out", str(tmp_path), "--dpi", "0"))
     assert "--only" in _one_line_error(teleop("figures", "--out", str(tmp_path), "--only", ","))
@@ -178,6 +182,7 @@ def test_figures_arguments_checked_before_simulating(tmp_path: Path) -> None:
     assert "is a directory" in _one_line_error(teleop("figures", "--out", str(tmp_path), "--only", "sim1", "--quick"))
 
 
+@pytest.mark.live
 def test_zenoh_configuration_errors_are_one_line(tmp_path: Path) -> None:
     bad = tmp_path / "bad.json5"
     bad.write_text("{ bad")
@@ -187,6 +192,7 @@ def test_zenoh_configuration_errors_are_one_line(tmp_path: Path) -> None:
     assert ".rs:" not in err
 
 
+@pytest.mark.live
 def test_recover_of_garbage_keeps_the_existing_output(tmp_path: Path) -> None:
     garbage = tmp_path / "garbage.mcap"
     garbage.write_bytes(b"\x89MCAP0\r\n" + np.random.default_rng(1).bytes(3000))
@@ -213,6 +219,7 @@ def test_a_trace_whose_first_row_is_bad_is_not_a_header(tmp_path: Path) -> None:
     assert load_trace(tmp_path / "g.csv", 1).shape == (2, 2)
 
 
+@pytest.mark.live
 def test_inspect_names_what_is_wrong_with_odd_paths(tmp_path: Path) -> None:
     magic = tmp_path / "magic.mcap"
     magic.write_bytes(b"\x89MCAP0\r\n")
@@ -220,6 +227,7 @@ def test_inspect_names_what_is_wrong_with_odd_paths(tmp_path: Path) -> None:
     assert "is a directory" in _one_line_error(teleop("inspect", str(tmp_path)))  # was "no such file"
 
 
+@pytest.mark.live
 def test_dashboard_on_an_address_of_another_machine_is_an_error_not_a_hang() -> None:
     """viser retried binding 192.0.2.1 (TEST-NET: nobody's; only a local bind is tried, nothing is
     sent) for ever, ignoring --duration and SIGTERM."""
@@ -227,6 +235,7 @@ def test_dashboard_on_an_address_of_another_machine_is_an_error_not_a_hang() -> 
     assert "not an address of this machine" in _one_line_error(res)
 
 
+@pytest.mark.live
 @pytest.mark.parametrize(
     ("flags", "says"),
     [
@@ -244,12 +253,14 @@ def test_up_checks_its_options_before_starting_anything(tmp_path: Path, flags: l
     assert not any(ln.startswith("[router]") for ln in err), res.stderr
 
 
+@pytest.mark.live
 def test_certs_refuses_a_rig_name_no_process_accepts_and_a_relative_mount(tmp_path: Path) -> None:
     assert "--rig" in _one_line_error(teleop("certs", "--out", str(tmp_path / "a"), "--rig", "a/b"))
     assert "--mount" in _one_line_error(teleop("certs", "--out", str(tmp_path / "b"), "--mount", "rel/dir"))
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()  # nothing written
 
 
+@pytest.mark.live
 def test_up_refuses_a_loss_form_the_live_relay_cannot_evaluate_in_time(tmp_path: Path) -> None:
     res = teleop("up", "forms_fourier", "--set", "channel.loss.terms=10000", "--no-dashboard", "--duration", "2",
                  "--log", str(tmp_path / "x.mcap"), timeout=60)  # fmt: skip
@@ -257,6 +268,7 @@ def test_up_refuses_a_loss_form_the_live_relay_cannot_evaluate_in_time(tmp_path:
     assert not (tmp_path / "x.mcap").exists() and "[router]" not in res.stderr
 
 
+@pytest.mark.live
 def test_certs_hints_name_the_files_where_the_processes_see_them(tmp_path: Path) -> None:
     res = teleop("certs", "--out", str(tmp_path / "b"), "--mount", "/run/secrets", "--listen", "tls/0.0.0.0:7999")
     assert res.returncode == 0, res.stderr
@@ -267,11 +279,13 @@ def test_certs_hints_name_the_files_where_the_processes_see_them(tmp_path: Path)
         assert (tmp_path / "b" / ln.split("--zenoh-config /run/secrets/")[1].split()[0]).is_file()
 
 
+@pytest.mark.live
 def test_a_missing_scenario_lists_the_shipped_ones() -> None:
     err = _one_line_error(teleop("sim", "paper_loss2.toml"))  # a shipped name with .toml, not a file here
     assert "no such scenario file" in err and "paper_loss2, sim_loss2" in err
 
 
+@pytest.mark.live
 def test_up_never_records_over_its_own_scenario(tmp_path: Path) -> None:
     scen = tmp_path / "my.toml"
     scen.write_bytes(scenario_path("paper_loss2").read_bytes())
@@ -325,6 +339,7 @@ def test_say_with_stderr_closed(monkeypatch: pytest.MonkeyPatch) -> None:
     say("x", "nowhere to go")  # (started with 2>&-): no AttributeError
 
 
+@pytest.mark.live
 def test_a_closed_stdout_ends_a_command_quietly() -> None:
     """`teleop inspect LOG | head -1`: no BrokenPipeError traceback; the exit status of a tool ended by
     SIGPIPE."""
@@ -346,6 +361,7 @@ def test_a_closed_stdout_ends_a_command_quietly() -> None:
     assert rc == 128 + signal.SIGPIPE and "Traceback" not in err and "Exception" not in err, err
 
 
+@pytest.mark.live
 def test_up_names_a_router_port_another_program_holds(tmp_path: Path) -> None:
     """It said, 10 s later, "cannot reach the router" (its own router had failed to listen)."""
     import socket
@@ -360,6 +376,7 @@ def test_up_names_a_router_port_another_program_holds(tmp_path: Path) -> None:
     assert "[router]" not in res.stderr and not (tmp_path / "x.mcap").exists()
 
 
+@pytest.mark.live
 @pytest.mark.parametrize(
     ("args", "says"),
     [
@@ -374,6 +391,7 @@ def test_an_empty_path_is_an_error_not_the_default(args: list[str], says: str) -
     assert says in _one_line_error(teleop(*args, timeout=60))
 
 
+@pytest.mark.live
 @pytest.mark.parametrize(
     ("args", "says"),
     [

@@ -148,6 +148,7 @@ def _copy(src: Path, w: LogWriter, rename: tuple[str, str] | None = None) -> Non
             w.write(topic, m.data, m.log_time, m.publish_time)
 
 
+@pytest.mark.live
 def test_two_rigs_in_one_log(logs: dict[str, Any], tmp_path: Path) -> None:
     both = tmp_path / "both.mcap"
     with LogWriter(both) as w:
@@ -242,6 +243,7 @@ def test_inspect_live_shaped_log(tmp_path: Path) -> None:
     assert_real_png(png)
 
 
+@pytest.mark.live
 def test_broken_files_are_one_line_errors(logs: dict[str, Any], tmp_path: Path) -> None:
     good = logs["fourier"][0].read_bytes()
     cases = {
@@ -283,6 +285,7 @@ def assert_real_png(path: Path) -> None:
     assert 0.02 < ink < 0.6
 
 
+@pytest.mark.live
 def test_plot_sim_log_without_display(logs: dict[str, Any], tmp_path: Path) -> None:
     """Agg only: plotting works with no DISPLAY even when an interactive backend is asked for."""
     env = {k: v for k, v in os.environ.items() if k != "DISPLAY"} | {"MPLBACKEND": "TkAgg"}
@@ -419,6 +422,7 @@ def _live_log_plus(tmp_path: Path, name: str, extra: list[tuple[str, dict[str, A
     return out
 
 
+@pytest.mark.live
 def test_odd_values_on_the_bus_do_not_break_inspect_or_plot(tmp_path: Path) -> None:
     """The recorder writes any JSON object it hears, so a live log may hold a state with t a string, q
     null, ragged or a dict, or stats with a string energy (a stray put): inspect and plot read the
@@ -437,6 +441,7 @@ def test_odd_values_on_the_bus_do_not_break_inspect_or_plot(tmp_path: Path) -> N
     assert_real_png(tmp_path / "odd.png")
 
 
+@pytest.mark.live
 def test_recover_never_touches_its_input_or_a_half_written_output(logs: dict[str, Any], tmp_path: Path) -> None:
     """``-o`` a hard link of the input is refused (it was truncated before being read); ``-o`` a
     directory or an unwritable place is a one-line error; an existing output is replaced only by a
@@ -458,6 +463,7 @@ def test_recover_never_touches_its_input_or_a_half_written_output(logs: dict[str
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fixed.mcap", "in.mcap", "link.mcap"]  # no .part left
 
 
+@pytest.mark.live
 def test_plot_of_values_near_the_float_limit_is_a_one_line_error(tmp_path: Path) -> None:
     """Finite but huge values (a state with q = ±1e308, a wave of 1e308) made matplotlib raise
     (arange length, singular matrix) through ``teleop plot``: a one-line error, the old PNG kept."""
@@ -529,6 +535,7 @@ def test_logs_read_alike_whatever_their_compression(tmp_path: Path, compression:
     assert st.publish_time_ns.tolist() == [10 * i + 1 for i in range(300)]
 
 
+@pytest.mark.live
 def test_a_corrupt_chunk_is_a_one_line_error(logs: dict[str, Any], tmp_path: Path) -> None:
     """A byte flipped inside a chunk (the file's summary intact): the CRC or zstd says so, one line."""
     from mcap.reader import make_reader

@@ -13,11 +13,12 @@ import pytest
 
 from teleop.channel.node import Settings
 from teleop.channel.relay import DIRECTIONS, RelayCore
-from teleop.master_site.operator import BadCommand, OperatorInput, parse_command
+from teleop.master_site.operator import OperatorInput
 from teleop.scenarios import path as scenario_path
+from teleop.shared.core.commands import BadCommand, parse_command
 from teleop.shared.core.config import apply_overrides, load_raw, load_scenario
 from teleop.shared.core.loss import TO_MASTER, TO_SLAVE
-from teleop.shared.core.messages import decode_wave, encode
+from teleop.shared.core.messages import RelayedWave, decode_wave, encode
 from teleop.shared.core.sim import simulate
 from teleop.shared.runtime.epoch import Epoch, parse_epoch
 from teleop.shared.runtime.live_site import Receiver
@@ -57,7 +58,7 @@ def test_relay_core_is_the_simulators_channel(sets: list[str]) -> None:
 
     def take(tick: int, out: list[tuple[int, bytes, int]]) -> None:
         for d, payload, _origin in out:
-            pkt = decode_wave(payload, s.n_joints)
+            pkt = decode_wave(payload, s.n_joints, RelayedWave)
             assert pkt is not None
             released[d].append((pkt.seq, tick, pkt.L, pkt.wave))
 
@@ -213,10 +214,11 @@ def test_runtime_settings_validated_like_the_file() -> None:
         assert not ok and why in err, (bad, err)
     assert st.scenario.channel.loss.model == "fejer" and st.scenario.channel.loss.rate == 0.05  # kept
     msg = st.message(1.0, True, "", None)
-    assert msg["loss"]["rate"] == 0.05 and msg["delay_s"] == 0.01
-    assert st.change({"jitter_s": -0.0})[0] and str(st.message(1.0, True, "", None)["jitter_s"]) == "0.0"
+    assert msg.loss.rate == 0.05 and msg.delay_s == 0.01
+    assert st.change({"jitter_s": -0.0})[0] and str(st.message(1.0, True, "", None).jitter_s) == "0.0"
 
 
+@pytest.mark.live
 def test_the_relay_refuses_at_start_a_loss_form_it_cannot_evaluate_in_time(tmp_path: Path) -> None:
     """A scenario the simulator runs (`terms` up to 10 000) but the live relay would fall behind on:
     one line, exit 2, before anything is opened; at half the rate twice the terms are fine."""
@@ -329,6 +331,7 @@ def test_stop_flag_signals() -> None:
             signal.signal(s, h)
 
 
+@pytest.mark.live
 def test_master_joins_the_epoch_most_processes_follow() -> None:
     """Three real sessions serve the rig's epoch, two of them A and one B (a process left over from an
     earlier run): a master that starts takes A. Each answer counts (without NONE consolidation, Zenoh
@@ -488,6 +491,7 @@ def test_a_status_line_is_one_write(monkeypatch: pytest.MonkeyPatch) -> None:
     assert writes == ["[master] peer ok\n"]
 
 
+@pytest.mark.live
 def test_a_status_line_whose_reader_is_gone_does_not_end_the_process(tmp_path: Path) -> None:
     """`teleop up … | head`: once the reader of stderr exits, every status line meets EPIPE. It once
     killed the control loops at their next event and the recorder before it wrote anything."""
@@ -528,6 +532,7 @@ def test_a_process_joining_past_its_duration_says_so() -> None:
         check_not_past(5.0, 5.0, "demo")
 
 
+@pytest.mark.live
 @pytest.mark.parametrize("hostile", [False, True])
 def test_two_claims_at_the_same_instant_leave_exactly_one(hostile: bool) -> None:
     """Two masters whose sessions open together (real Zenoh sessions, linked on loopback): neither has
@@ -606,6 +611,7 @@ def test_two_claims_at_the_same_instant_leave_exactly_one(hostile: bool) -> None
             spoiler.close()
 
 
+@pytest.mark.live
 def test_claims_made_after_the_discovery_second_still_leave_exactly_one() -> None:
     """Three masters whose sessions are linked and past their first second (a process held between
     opening its session and claiming: a loaded host) claim together. Each used to look only until

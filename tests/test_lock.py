@@ -227,6 +227,7 @@ def _resolve(registry: Path, tmp: Path, constrain: bool) -> tuple[dict[str, str]
     }
 
 
+@pytest.mark.live
 def test_newer_patch_release_does_not_change_the_install(tmp_path: Path) -> None:
     pins = _pins()
     registry = tmp_path / "registry"

@@ -14,8 +14,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from teleop.channel.relay import RelayCore
-from teleop.master_site.operator import OperatorInput, PendingPulses, parse_command
+from teleop.master_site.operator import OperatorInput, PendingPulses
 from teleop.scenarios import path as scenario_path
+from teleop.shared.core.commands import parse_command
 from teleop.shared.core.config import ConfigError, load_scenario
 from teleop.shared.core.loss import TO_SLAVE
 from teleop.shared.core.messages import decode_wave, encode

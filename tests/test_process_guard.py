@@ -10,8 +10,11 @@ import textwrap
 from pathlib import Path
 
 import psutil
+import pytest
 
 from tests.cli_util import ROOT, run
+
+pytestmark = pytest.mark.live
 
 LEAKY = """
 import subprocess, sys

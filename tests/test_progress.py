@@ -15,6 +15,8 @@ import pytest
 
 from tests.cli_util import ROOT, TELEOP, teleop
 
+pytestmark = pytest.mark.live
+
 
 def _on_pty(*args: str, timeout_s: float = 180.0) -> tuple[int, str, bytes]:
     """``teleop ARGS`` with stderr on a pty (stdout a pipe): exit code, stdout, what the pty got."""

@@ -185,6 +185,7 @@ def test_sim_log_provenance_and_from_log_reproduces_it(tmp_path: Path) -> None:
     assert js["provenance"]["attachments"]["scenario.toml"]["media_type"] == "application/toml"
 
 
+@pytest.mark.live
 def test_from_log_errors_are_one_line(tmp_path: Path) -> None:
     from tests.cli_util import teleop
 
@@ -203,6 +204,7 @@ def test_from_log_errors_are_one_line(tmp_path: Path) -> None:
         assert len(r.stderr.strip().splitlines()) == 1 and needle in r.stderr, (argv, r.stderr)
 
 
+@pytest.mark.live
 def test_a_log_without_provenance_is_named(tmp_path: Path) -> None:
     from teleop.shared.core.config import load_scenario as load
     from teleop.shared.core.sim import simulate

@@ -64,6 +64,7 @@ def test_a_sim_log_replays_bit_for_bit(tmp_path: Path) -> None:
     assert m["replay"] == rec
 
 
+@pytest.mark.live
 def test_bad_input_is_one_line(tmp_path: Path) -> None:
     log = tmp_path / "s.mcap"
     assert teleop_main("sim", "paper_loss2", "--set", "run.duration_s=1", "--log", str(log)).returncode == 0
@@ -83,6 +84,7 @@ def test_bad_input_is_one_line(tmp_path: Path) -> None:
     assert r.returncode == 2 and "no such file" in r.stderr, r.stderr
 
 
+@pytest.mark.live
 def test_a_log_without_its_scenario_needs_scenario(tmp_path: Path) -> None:
     """A log that does not carry its scenario (no provenance) is replayed with ``--scenario``, and
     without it refused in one line that says so."""

@@ -290,6 +290,7 @@ def _digest_update(h: Any, topic: str, log: int, pub: int, seq: int, data: bytes
     h.update(data)
 
 
+@pytest.mark.live
 @pytest.mark.parametrize(("name", "chunk_size"), [("jitter_drop", 32 << 10), ("planar2r", 4 << 20)])
 def test_typescript_reader_agrees(
     results: dict[str, SimResult], ts_reader: Path, tmp_path: Path, name: str, chunk_size: int

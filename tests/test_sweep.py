@@ -206,6 +206,7 @@ def grid_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.mark.live
 def test_twelve_rows_equal_teleop_sim_of_their_overrides(grid_dir: Path) -> None:
     rows = table(grid_dir)
     assert len(rows) == 12
@@ -235,6 +236,7 @@ def test_twelve_rows_equal_teleop_sim_of_their_overrides(grid_dir: Path) -> None
     assert r["input_end_s"] == pytest.approx(2.0)  # the pulse of paper_loss2 ends at 2 s
 
 
+@pytest.mark.live
 def test_csv_holds_the_same_rows(grid_dir: Path) -> None:
     rows = table(grid_dir)
     csv = pacsv.read_csv(grid_dir / "results.csv").to_pylist()
@@ -244,6 +246,7 @@ def test_csv_holds_the_same_rows(grid_dir: Path) -> None:
         assert same(c["rms_error"], r["rms_error"]) and c["verdict"] == r["verdict"]
 
 
+@pytest.mark.live
 def test_plot_redraws_from_the_table(grid_dir: Path) -> None:
     fig = grid_dir / "figures" / "heatmaps.png"
     assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -253,6 +256,7 @@ def test_plot_redraws_from_the_table(grid_dir: Path) -> None:
     assert fig.is_file() and str(fig) in r.stdout
 
 
+@pytest.mark.live
 def test_one_and_three_axes_draw_lines_and_panels(tmp_path: Path) -> None:
     one = teleop("sweep", "paper_loss2", "--set", "run.duration_s=3", "--grid", "control.b=0.5,1,2",
                  "--out", str(tmp_path / "one"), "--jobs", "1")  # fmt: skip
@@ -271,6 +275,7 @@ def test_one_and_three_axes_draw_lines_and_panels(tmp_path: Path) -> None:
 # ---------------------------------------------------------------- bad grids: one line, before any work
 
 
+@pytest.mark.live
 @pytest.mark.parametrize(
     ("args", "words"),
     [
@@ -296,6 +301,7 @@ def test_bad_grid_is_one_line_before_any_work(tmp_path: Path, args: list[str], w
     assert not out.exists()  # nothing was started (the directory is made after validation)
 
 
+@pytest.mark.live
 def test_huge_grid_runs_with_yes_only_up_to_the_hard_limit(tmp_path: Path) -> None:
     r = teleop("sweep", "paper_loss2", "--grid", "control.b=1:2:1000", "--grid", "control.lam=1:2:1000",
                "--grid", "run.seed=0:99:100", "--yes", "--out", str(tmp_path / "o"), timeout=60)  # fmt: skip
@@ -314,6 +320,7 @@ def _wait_parts(out: Path, proc: subprocess.Popen[str], timeout_s: float = 120.0
     raise AssertionError(f"no finished chunk in {out} (rc {proc.poll()})")
 
 
+@pytest.mark.live
 def test_ctrl_c_keeps_finished_points_and_resume_runs_the_rest(tmp_path: Path) -> None:
     out = tmp_path / "resume"
     args = ["sweep", "paper_loss2", "--set", "run.duration_s=30", "--grid", "channel.loss.rate=0.01:0.3:40",

@@ -22,6 +22,8 @@ import pytest
 from teleop.shared.core.forces import TRACE_MAX_LINE_BYTES, TRACE_MAX_ROWS
 from tests.cli_util import ROOT, TELEOP, run
 
+pytestmark = pytest.mark.live
+
 # Peak memory of a `teleop sim` that stops at its trace: its imports (numpy, numba) take ≈ 170 MB
 # here; the trace files below are up to 1 GiB, so a whole read is far above this.
 RSS_LIMIT_KB = 450 * 1024

@@ -1,12 +1,18 @@
 """The live site: the one control loop the master and the slave run (``teleop master|slave SCENARIO``).
 
+The loop is the same for both roles; what differs is the role's object, a :class:`Site`
+(``teleop.master_site.site.MasterSite``, ``teleop.slave_site.site.SlaveSite``): the key it receives on,
+how it joins the rig's time axis, its external force, the force its state reports, the operator
+commands it takes, what it serves and follows besides the epoch, and its summary fields.
+
 Tick k (rig time t = k·dt, due at the rig's absolute deadline, :mod:`teleop.shared.runtime.ticker`) does what the
 simulator's loop does for its site, with the same functions (:mod:`teleop.shared.core.sim` ``_loop``):
 
 1. take the newest wave packet received from the relay without blocking (:class:`Receiver`), then
    :func:`teleop.shared.core.step.receive` (grace ``live.grace_ticks``, then ``channel.on_missing``);
-2. the external force: the operator's F_h on the master; the slave's environment −Jᵀ F_e acts inside
-   the integration, and the state reports F_e from :func:`teleop.shared.core.step.slave_env_force`;
+2. the external force (:meth:`Site.force`): the operator's F_h on the master; the slave's environment
+   −Jᵀ F_e acts inside the integration, and the state reports F_e from
+   :func:`teleop.shared.core.step.slave_env_force` (:meth:`Site.reported_force`);
 3. :func:`teleop.shared.core.step.site_tick` → τ, the outgoing wave, r, and the state at t + dt;
 4. publish the wave packet ``{seq: k, t, wave}`` first (it is on the critical path), then the state
    (docs/design.md §5 plus ``late_us``, ``rx_age_us``, ``rx_seq``, ``peer``).
@@ -23,11 +29,13 @@ this tick started late). After ``live.watchdog_ms`` without a valid packet the p
 received wave is zero (the robot is only damped locally) until packets return, which resumes the
 coupling by itself. Both transitions are events on ``teleop/<rig>/events``.
 
-Operator messages (``teleop/<rig>/operator``) are polled at 100 Hz and dropped by length past
-:func:`teleop.shared.core.messages.max_payload_bytes` of the task dimension; the master applies them within the
-scenario's ``[operator]`` limits (:mod:`teleop.master_site.operator`), the slave only ``reset``, through a
-bucket of the same rate. A site whose state leaves ``live.q_max`` / ``live.qd_max`` or stops being
-finite emits ``diverged`` and ends with one line, exit 2.
+Operator messages (``teleop/<rig>/operator``) are polled at 100 Hz, dropped by length past
+:func:`teleop.shared.core.messages.max_payload_bytes` of the task dimension and parsed by
+:func:`teleop.shared.core.commands.parse_command`; the site applies the kinds it takes
+(:meth:`Site.apply`): the master all, within the scenario's ``[operator]`` limits
+(master_site/operator.py), the slave only ``reset``, through a bucket of the same rate. A site whose
+state leaves ``live.q_max`` / ``live.qd_max`` or stops being finite emits ``diverged`` and ends with
+one line, exit 2.
 """
 
 from __future__ import annotations
@@ -36,28 +44,24 @@ import argparse
 import gc
 import time
 from collections import deque
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from teleop.shared.core import robots
-from teleop.shared.core.config import LiveCfg, Scenario
-from teleop.shared.core.messages import decode_wave, encode, max_payload_bytes
-from teleop.shared.core.step import ENV_FREE, environment_params, receive, site_tick, slave_env_force, stored_energy
-from teleop.shared.runtime.bus import Bus, StopFlag, say, send_time_ns
-from teleop.shared.runtime.epoch import (
-    Epoch,
-    EpochService,
-    EpochWatch,
-    check_not_past,
-    resolve_master_epoch,
-    wait_for_epoch,
-)
-from teleop.shared.runtime.scenario_topic import ScenarioService, scenario_message
+from teleop.shared.core.commands import BadCommand, parse_command
+from teleop.shared.core.config import LiveCfg, Scenario, SiteCfg
+from teleop.shared.core.messages import BadPacket, SiteState, WavePacket, check_wave, encode, max_payload_bytes
+from teleop.shared.core.step import receive, site_tick, slave_env_force, stored_energy
+from teleop.shared.runtime.bus import Bus
+from teleop.shared.runtime.epoch import Epoch, EpochService, check_not_past
+from teleop.shared.runtime.events import Events, say
+from teleop.shared.runtime.signals import StopFlag
+from teleop.shared.runtime.stamps import send_time_ns
 from teleop.shared.runtime.ticker import Ticker, set_realtime, set_timer_slack
 
-__all__ = ["Receiver", "SiteModel", "run_site"]
+__all__ = ["Receiver", "Site", "SiteLoop", "SiteModel", "load_live_scenario", "run_site"]
 
 F64 = NDArray[np.float64]
 NS_PER_MS = 1_000_000
@@ -75,7 +79,6 @@ class Receiver:
         self.hold = hold
         self.watchdog_ns = int(watchdog_ms * NS_PER_MS)
         self.max_ahead = max_ahead_ticks
-        self.max_bytes = max_payload_bytes(n)
         self.counts = {"received": 0, "bad": 0, "stale": 0, "late": 0}
         self.last_late_ms = 0.0  # how long the latest late packet had been in transit
         self.last_bad = ""
@@ -96,15 +99,10 @@ class Receiver:
         """Take one received payload (bytes, or a Zenoh ZBytes: measured by its length before it is
         copied out); False if it was dropped (bad, stale or late). ``sent_ns``: the relay's wall-clock
         stamp of the put, ``wall_ns``: this process's wall clock now (no age check without both)."""
-        if self.too_long(len(data)):
-            return False
-        pkt = decode_wave(data if isinstance(data, bytes) else data.to_bytes(), self.n)
-        if pkt is None:
-            return self._bad("malformed payload")
-        if abs(pkt.t - pkt.seq * self.dt) > 0.5 * self.dt:
-            return self._bad(f"t={pkt.t!r} does not match seq={pkt.seq}")
-        if pkt.seq > tick + self.max_ahead:
-            return self._bad(f"seq={pkt.seq} is far ahead of the rig clock (tick {tick})")
+        try:
+            pkt = check_wave(data, self.n, self.dt, tick, self.max_ahead)
+        except BadPacket as e:
+            return self._bad(str(e))
         if sent_ns is not None and wall_ns is not None and wall_ns - sent_ns > self.watchdog_ns:
             self.counts["late"] += 1
             self.last_late_ms = (wall_ns - sent_ns) / NS_PER_MS
@@ -116,13 +114,6 @@ class Receiver:
         self.pending.append((pkt.seq, pkt.t, np.array(pkt.wave, dtype=np.float64)))
         self.last_rx_ns = now_ns
         self.counts["received"] += 1
-        return True
-
-    def too_long(self, size: int) -> bool:
-        """Whether a payload of ``size`` bytes is longer than any wave packet (then counted as bad)."""
-        if size <= self.max_bytes:
-            return False
-        self._bad(f"payload of {size} bytes is longer than {self.max_bytes}")
         return True
 
     def _bad(self, why: str) -> bool:
@@ -154,36 +145,50 @@ class Receiver:
 
 
 class SiteModel:
-    """One robot and its coupling: the state and the compiled step functions of :mod:`teleop.shared.core.step`."""
+    """One robot and its coupling: the state and the compiled step functions of :mod:`teleop.shared.core.step`.
 
-    def __init__(self, s: Scenario, role: str) -> None:
-        self.is_master = role == "master"
-        site = s.master if self.is_master else s.slave
+    The role gives what differs between the sites: its robot and initial state (``site``: the
+    scenario's ``[master]`` or ``[slave]``), its coupling gain ``k`` (k_m | k_s) and side of the
+    coupling law (``master_side``, docs/design.md §1), the environment inside its integration
+    (``env_kind``, ``env_p``: ``ENV_FREE`` on the master) and the environment's ``added_mass``."""
+
+    def __init__(
+        self,
+        s: Scenario,
+        site: SiteCfg,
+        k: float,
+        master_side: bool,
+        env_kind: int,
+        env_p: F64,
+        added_mass: float,
+    ) -> None:
         self.p = robots.params(site.robot)
         self.q0 = np.array(site.q0, dtype=np.float64)
         self.qd0 = np.array(site.qd0, dtype=np.float64)
         self.q = self.q0.copy()
         self.qd = self.qd0.copy()
-        c = s.control
-        self.lam, self.b = c.lam, c.b
-        self.k = c.k_m if self.is_master else c.k_s
+        self.lam, self.b = s.control.lam, s.control.b
+        self.k = k
+        self.master_side = master_side
         self.dt = s.run.dt_s
-        self.env_kind, self.env_p = environment_params(s.environment)
-        self.added = s.environment.mass if (not self.is_master and s.environment.kind == "msd") else 0.0
+        self.env_kind, self.env_p = env_kind, env_p
+        self.added = added_mass
         self.n = site.robot.n_joints
         self.m = site.robot.n_task
 
     def reset(self) -> None:
+        """Back to the initial state (q0, q̇0)."""
         self.q = self.q0.copy()
         self.qd = self.qd0.copy()
 
     def env_force(self, q: F64, qd: F64, tau: F64) -> F64:
-        """F_e at the state (q, q̇) under the tick's torque τ (slave;
-        :func:`teleop.shared.core.step.slave_env_force`)."""
+        """F_e at the state (q, q̇) under the tick's torque τ
+        (:func:`teleop.shared.core.step.slave_env_force`; zero under ``ENV_FREE``)."""
         f: F64 = slave_env_force(self.env_kind, self.env_p, self.p, q, qd, tau, self.added)
         return f
 
     def task_state(self) -> tuple[F64, F64]:
+        """(x, ẋ) of the end effector at the current state."""
         x: F64 = robots.forward(self.p, self.q)
         xd: F64 = robots.matvec(robots.jacobian(self.p, self.q), self.qd)
         return x, xd
@@ -192,10 +197,9 @@ class SiteModel:
         """(τ, outgoing wave, r, x, stored) at the current state; then the state advances by dt.
         ``f_task``: the master's F_h, held over the tick; the slave's environment is evaluated inside
         the integration (:func:`teleop.shared.core.step.integrate`), so its ``f_task`` is zero."""
-        env = self.env_kind if not self.is_master else ENV_FREE
         tau, wave, r, q_n, qd_n = site_tick(
-            self.p, self.q, self.qd, rx_wave, f_task, self.added, self.lam, self.b, self.k, self.is_master, self.dt,
-            env, self.env_p,
+            self.p, self.q, self.qd, rx_wave, f_task, self.added, self.lam, self.b, self.k, self.master_side,
+            self.dt, self.env_kind, self.env_p,
         )  # fmt: skip
         x = robots.forward(self.p, self.q)
         stored = float(stored_energy(self.p, self.q, r))
@@ -212,6 +216,51 @@ class SiteModel:
         self.task_state()
         self.step(z, np.zeros(self.m))
         self.q, self.qd = q, qd
+
+
+@runtime_checkable
+class Site(Protocol):
+    """What the loop needs from a role; the role's differences live in its class
+    (master_site/site.py, slave_site/site.py), the loop asks no role questions."""
+
+    role: str  # "master" | "slave": its keys <role>/wave, <role>/state and its liveliness token
+    rx_key: str  # the key its waves arrive on: "channel/to_master" | "channel/to_slave"
+    command_kinds: frozenset[str]  # the operator commands it takes (the others are not its business)
+    scenario: Scenario
+    model: SiteModel
+
+    def warm_up(self) -> None:
+        """Compile everything the tick calls (before the epoch: the first deadline must not wait)."""
+        ...
+
+    def join(self, bus: Bus, stop: StopFlag, events: Events, quiet: bool) -> EpochService | None:
+        """Join the rig's time axis: the epoch served from now on, or None if stopped before there was one."""
+        ...
+
+    def serve(self) -> None:
+        """Answer what the site serves besides the epoch (while waiting for the first tick and at 100 Hz)."""
+        ...
+
+    def force(self, k: int, t: float) -> F64:
+        """The task-space force held over tick ``k`` (at rig time ``t``, before the step)."""
+        ...
+
+    def reported_force(self, f_task: F64, q: F64, qd: F64, tau: F64) -> F64:
+        """``f_ext`` of the state message: the tick's force, at its start state (q, q̇) under τ."""
+        ...
+
+    def apply(self, cmd: dict[str, Any], t: float) -> str | None:
+        """Apply a parsed operator command of a kind in ``command_kinds`` at rig time ``t``: None if
+        applied, else why it is rejected (the loop resets the model on an applied ``reset``)."""
+        ...
+
+    def follow_epoch(self, t: float, events: Events) -> Epoch | None:
+        """Watch the rig's epoch (at 100 Hz, after the tick's events): a new epoch to re-base on, or None."""
+        ...
+
+    def summary(self) -> dict[str, Any]:
+        """The site's own fields of the ``stopped`` event."""
+        ...
 
 
 def _diverged(events: Any, role: str, t: float, q: F64, qd: F64, live: LiveCfg) -> None:
@@ -239,21 +288,12 @@ def _diverged(events: Any, role: str, t: float, q: F64, qd: F64, live: LiveCfg) 
     )
 
 
-def _scenario_service(bus: Bus, s: Scenario, args: argparse.Namespace) -> ScenarioService:
-    """The master's resolved scenario on ``teleop/<rig>/scenario`` (:mod:`teleop.shared.runtime.scenario_topic`):
-    what a live log records as the scenario the rig ran."""
-    from teleop.shared.core.config import scenario_toml
-    from teleop.shared.log.provenance import provenance_fields
-
-    fields = provenance_fields("teleop master", str(args.scenario), list(args.set)) | {"rig": bus.rig}
-    return ScenarioService(bus, scenario_message(scenario_toml(s), fields))
-
-
-def load_live_scenario(args: argparse.Namespace) -> Scenario:
+def load_live_scenario(scenario: str, overrides: list[str]) -> Scenario:
+    """The scenario a site runs: a shipped name or a file, with its ``--set`` overrides."""
     from teleop.scenarios import path as scenario_path
     from teleop.shared.core.config import load_scenario
 
-    return load_scenario(scenario_path(args.scenario), list(args.set))
+    return load_scenario(scenario_path(scenario), overrides)
 
 
 class _Stats:
@@ -292,76 +332,67 @@ class _Stats:
         }
 
 
-def run_site(args: argparse.Namespace, role: str) -> int:
-    """The process: load, warm up, join the rig's time axis, tick until stopped."""
-    from teleop.master_site.operator import BadCommand, CommandBucket, OperatorInput, parse_command
+class SiteLoop:
+    """One site's loop on an open bus (module docstring): its ports, its receiver, its ticks and the
+    events they cause. Built before the epoch (:meth:`__init__` claims the role and declares the
+    keys), started on it (:meth:`start`), run until stopped (:meth:`run`), then :meth:`stopped`."""
 
-    s = load_live_scenario(args)
-    stop = StopFlag()
-    quiet = bool(getattr(args, "quiet", False))
-    is_master = role == "master"
-    model = SiteModel(s, role)
-    model.warm_up()  # before the epoch: the first deadline must not wait for numba
-    dt = s.run.dt_s
-    n = model.n
-    opin = OperatorInput(s.operator, s.base_dir, model.m, dt) if is_master else None
-    if opin is not None:
-        opin.warm_up()
-    resets = CommandBucket(s.operator.commands_max_hz)  # the slave's: it applies only reset
-    op_max_bytes = max_payload_bytes(model.m)
-    rx = Receiver(
-        n,
-        dt,
-        s.live.grace_ticks,
-        s.channel.on_missing == "hold",
-        s.live.watchdog_ms,
-        max_ahead_ticks=max(10, round(s.run.rate_hz)),
-    )
-    set_timer_slack()
-    sched = set_realtime(args.rt_priority)
-    bus = Bus(args, role)
-    stats = _Stats()
-    try:
+    def __init__(self, site: Site, bus: Bus, quiet: bool) -> None:
+        s = site.scenario
+        self.site, self.bus, self.model = site, bus, site.model
+        self.dt = s.run.dt_s
+        self.rate_hz = s.run.rate_hz
+        self.live = s.live
+        self.rx = Receiver(
+            self.model.n,
+            self.dt,
+            s.live.grace_ticks,
+            s.channel.on_missing == "hold",
+            s.live.watchdog_ms,
+            max_ahead_ticks=max(10, round(s.run.rate_hz)),
+        )
+        self.op_max_bytes = max_payload_bytes(self.model.m)
+        self.poll_every = max(1, round(s.run.rate_hz / 100.0))  # the seldom-used keys are polled at 100 Hz
+        self.stats = _Stats()
+        self.bad_rx_seen = 0  # counts already reported in rate-limited events
+        self.late_seen = 0
+        self.bad_operator = 0
+        self.op_rejected = 0
+        self.peer_was: bool | None = None
         bus.claim_role()  # before anything is declared: a second master or slave is refused
-        wave_pub = bus.publisher(f"{role}/wave", realtime=True)
-        state_pub = bus.publisher(f"{role}/state")
-        rx_sub = bus.ring("channel/to_master" if is_master else "channel/to_slave", 64)
-        op_sub = bus.ring("operator", 16)
-        events = bus.events(quiet=quiet)
+        self.wave_pub = bus.publisher(f"{site.role}/wave", realtime=True)
+        self.state_pub = bus.publisher(f"{site.role}/state")
+        self.rx_sub = bus.ring(site.rx_key, 64)
+        self.op_sub = bus.ring("operator", 16)
+        self.events = bus.events(quiet=quiet)
         bus.alive()
-        if not quiet:
-            say(role, f"ready: rig {bus.rig!r}, {s.run.rate_hz:g} Hz, {n} joint(s), {sched}")
-        epoch: Epoch | None
-        if is_master:
-            epoch, reused = resolve_master_epoch(bus, s.run.rate_hz, n, args.start_delay)
-            if not quiet:
-                say(role, ("joined the running rig" if reused else "new rig") + f", epoch_ns {epoch.epoch_ns}")
-        else:
-            epoch = wait_for_epoch(bus, stop, s.run.rate_hz, n, role, events=events)
-            if epoch is None:
-                return 0
-        service = EpochService(bus, epoch, announce=is_master)
-        scenario_service = _scenario_service(bus, s, args) if is_master else None
-        watch = None if is_master else EpochWatch(bus, epoch)
-        ticker = Ticker(epoch.epoch_ns, s.run.rate_hz, spin_us=args.spin_us)
-        k = ticker.first_tick()
-        duration = args.duration
-        check_not_past(duration, k * dt, bus.rig)
-        events.emit(k * dt, "started", {"tick": k, "epoch_ns": epoch.epoch_ns, "scheduling": sched})
-        state_every = s.live.state_every
-        poll_every = max(1, round(s.run.rate_hz / 100.0))
-        no_force = np.zeros(model.m)
-        bad_seen = {"rx": 0, "late": 0, "operator": 0, "epoch": 0}
-        op_rejected = 0
-        peer_was: bool | None = None
-        while not stop and ticker.deadline_mono_ns(k) - time.monotonic_ns() > 1_000_000_000:
-            service.poll()  # a long --start-delay: answer epoch queries and watch the links meanwhile
-            if scenario_service is not None:
-                scenario_service.poll()
-            bus.check_links(k * dt)
+
+    def start(self, service: EpochService, spin_us: float, duration_s: float | None, sched: str) -> None:
+        """Put the loop on the epoch ``service`` serves: the first tick is the current one."""
+        self.service = service
+        self.spin_us = spin_us
+        self.duration_s = duration_s
+        self.ticker = Ticker(service.epoch.epoch_ns, self.rate_hz, spin_us=spin_us)
+        self.k = self.ticker.first_tick()
+        check_not_past(duration_s, self.k * self.dt, self.bus.rig)
+        self.events.emit(
+            self.k * self.dt, "started", {"tick": self.k, "epoch_ns": service.epoch.epoch_ns, "scheduling": sched}
+        )
+
+    def wait_for_start(self, stop: StopFlag) -> None:
+        """A long ``--start-delay``: answer epoch queries and watch the links until ~1 s before the first tick."""
+        while not stop and self.ticker.deadline_mono_ns(self.k) - time.monotonic_ns() > 1_000_000_000:
+            self.service.poll()
+            self.site.serve()
+            self.bus.check_links(self.k * self.dt)
             stop.wait(0.2)
-        gc.collect()
-        gc.freeze()  # everything allocated so far is permanent: collections stay short
+
+    def run(self, stop: StopFlag) -> None:
+        """Tick until stopped or at ``--duration``."""
+        site, model, rx, stats, ticker = self.site, self.model, self.rx, self.stats, self.ticker
+        wave_pub, state_pub, rx_sub = self.wave_pub, self.state_pub, self.rx_sub
+        dt, duration, state_every, poll_every = self.dt, self.duration_s, self.live.state_every, self.poll_every
+        k = self.k
         while not stop:
             late_ns = ticker.wait(k, stop)
             if stop:
@@ -376,124 +407,148 @@ def run_site(args: argparse.Namespace, role: str) -> int:
             for smp in rx_sub.drain():
                 rx.offer(smp.payload, k, now, send_time_ns(smp.attachment), wall)
             used, used_t, w, peer_ok = rx.take(k, now)
-            rare = k % poll_every == 0  # the seldom-used keys are polled at 100 Hz
-            for smp in op_sub.drain() if rare else ():
-                size = len(smp.payload)
-                try:
-                    if size > op_max_bytes:
-                        raise BadCommand(f"payload of {size} bytes is longer than {op_max_bytes}")
-                    cmd = parse_command(smp.payload.to_bytes(), model.m)
-                except BadCommand as e:
-                    bad_seen["operator"] += 1
-                    events.rate_limited(t, "bad operator message", {"count": bad_seen["operator"], "reason": str(e)})
-                    continue
-                if opin is not None:
-                    why = opin.apply(cmd, t)
-                elif cmd["kind"] == "reset":
-                    why = None if resets.take(t) else "more than operator.commands_max_hz resets/s"
-                else:
-                    continue  # the slave's business is reset only
-                if why is not None:
-                    op_rejected += 1
-                    events.rate_limited(
-                        t, "operator rejected", {"count": op_rejected, "kind": cmd["kind"], "reason": why}, 0.2
-                    )
-                    continue
-                if cmd["kind"] == "reset":
-                    model.reset()
-                events.emit(
-                    t, "operator", {k_: (v.tolist() if isinstance(v, np.ndarray) else v) for k_, v in cmd.items()}
-                )
-            if is_master:
-                assert opin is not None
-                if opin.needs_task_state:
-                    x0, xd0 = model.task_state()
-                    f_ext = opin.force(k, t, x0, xd0)
-                else:
-                    f_ext = opin.force(k, t)
-                f_task = f_ext
-            else:
-                f_ext = f_task = no_force  # F_e is applied inside the integration
+            rare = k % poll_every == 0
+            if rare:
+                self._commands(t)
+            f_task = site.force(k, t)
             q, qd = model.q, model.qd
             tau, wave, r, x, stored = model.step(w, f_task)
-            wave_pub.put(encode({"seq": k, "t": t, "wave": wave.tolist()}))
+            wave_pub.put(encode(WavePacket(k, t, wave.tolist())))
             stats.sent(time.monotonic_ns() - now)
             if k % state_every == 0:
-                if not is_master:  # F_e at the tick's start under its τ, as the simulator logs it
-                    f_ext = model.env_force(q, qd, tau)
+                f_ext = site.reported_force(f_task, q, qd, tau)
                 state_pub.put(
                     encode(
-                        {
-                            "seq": k,
-                            "t": t,
-                            "q": q.tolist(),
-                            "qd": qd.tolist(),
-                            "r": r.tolist(),
-                            "tau": tau.tolist(),
-                            "f_ext": f_ext.tolist(),
-                            "x": x.tolist(),
-                            "stored": stored,
-                            "late_us": late_us,
-                            "rx_age_us": (t - used_t) * 1e6 if used >= 0 else -1.0,
-                            "rx_seq": used,
-                            "peer": "ok" if peer_ok else "gone",
-                        }
+                        SiteState(
+                            seq=k,
+                            t=t,
+                            q=q.tolist(),
+                            qd=qd.tolist(),
+                            r=r.tolist(),
+                            tau=tau.tolist(),
+                            f_ext=f_ext.tolist(),
+                            x=x.tolist(),
+                            stored=stored,
+                            late_us=late_us,
+                            rx_age_us=(t - used_t) * 1e6 if used >= 0 else -1.0,
+                            rx_seq=used,
+                            peer="ok" if peer_ok else "gone",
+                        )
                     )
                 )
             # Housekeeping after the time-critical part.
             if rare:
-                service.poll()
-                if scenario_service is not None:
-                    scenario_service.poll()
-                bus.check_links(t)
-                if not s.live.in_bounds(model.q, model.qd):
-                    _diverged(events, role, t, model.q, model.qd, s.live)
-            if peer_ok != peer_was:
-                if peer_ok:
-                    events.emit(t, "peer ok" if peer_was is None else "peer resumed", {"rx_seq": rx.newest_seen})
-                elif peer_was is not None:
-                    events.emit(t, "peer gone", {"last_rx_seq": rx.newest_seen, "watchdog_ms": s.live.watchdog_ms})
-                if peer_ok or peer_was is not None:
-                    peer_was = peer_ok
-            if rx.counts["late"] != bad_seen["late"] and events.rate_limited(
-                t, "late packets", {"key": rx_sub.key, "count": rx.counts["late"], "transit_ms": rx.last_late_ms}
-            ):
-                bad_seen["late"] = rx.counts["late"]
-            if rx.counts["bad"] != bad_seen["rx"] and events.rate_limited(
-                t, "bad packets", {"key": rx_sub.key, "count": rx.counts["bad"], "reason": rx.last_bad}
-            ):
-                bad_seen["rx"] = rx.counts["bad"]
-            if watch is not None and rare:
-                new_epoch = watch.poll()
-                if watch.bad != bad_seen["epoch"] and events.rate_limited(
-                    t, "bad epoch messages", {"count": watch.bad}
-                ):
-                    bad_seen["epoch"] = watch.bad
+                self._housekeeping(t)
+            self._report(t, peer_ok)
+            if rare:
+                new_epoch = site.follow_epoch(t, self.events)
                 if new_epoch is not None:
-                    events.emit(t, "epoch changed", {"epoch_ns": new_epoch.epoch_ns})
-                    service.set_epoch(new_epoch)
-                    ticker = Ticker(new_epoch.epoch_ns, s.run.rate_hz, spin_us=args.spin_us)
-                    rx.reset()
-                    peer_was = None
-                    k = ticker.first_tick()
+                    k = self._rebase(t, new_epoch)
+                    ticker = self.ticker
                     continue
             k, skipped = ticker.next(k)
             if skipped:
                 stats.skipped += skipped
-                events.emit(k * dt, "skipped ticks", {"count": skipped, "resume_tick": k, "late_tick_t": t})
-        summary = stats.summary() | {
-            "rx": dict(rx.counts),
-            "bad_operator": bad_seen["operator"],
-            "operator_rejected": op_rejected,
-            "bad_epoch": watch.bad if watch is not None else 0,
-        }
-        if opin is not None:
-            summary["operator"] = {
-                "accepted": opin.accepted,
-                "rejected": dict(opin.rejected),
-                "saturated_ticks": opin.saturated_ticks,
-            }
-        events.emit(k * dt, "stopped", summary)
+                self.events.emit(k * dt, "skipped ticks", {"count": skipped, "resume_tick": k, "late_tick_t": t})
+        self.k = k
+
+    def _commands(self, t: float) -> None:
+        """The operator messages waiting: parsed, applied by the site if it takes their kind, reported."""
+        events, model = self.events, self.model
+        for smp in self.op_sub.drain():
+            size = len(smp.payload)
+            try:
+                if size > self.op_max_bytes:
+                    raise BadCommand(f"payload of {size} bytes is longer than {self.op_max_bytes}")
+                cmd = parse_command(smp.payload.to_bytes(), model.m)
+            except BadCommand as e:
+                self.bad_operator += 1
+                events.rate_limited(t, "bad operator message", {"count": self.bad_operator, "reason": str(e)})
+                continue
+            if cmd["kind"] not in self.site.command_kinds:
+                continue
+            why = self.site.apply(cmd, t)
+            if why is not None:
+                self.op_rejected += 1
+                events.rate_limited(
+                    t, "operator rejected", {"count": self.op_rejected, "kind": cmd["kind"], "reason": why}, 0.2
+                )
+                continue
+            if cmd["kind"] == "reset":
+                model.reset()
+            events.emit(t, "operator", {k_: (v.tolist() if isinstance(v, np.ndarray) else v) for k_, v in cmd.items()})
+
+    def _housekeeping(self, t: float) -> None:
+        """At 100 Hz: serve the epoch and the site's own keys, watch the links and the state's bounds."""
+        self.service.poll()
+        self.site.serve()
+        self.bus.check_links(t)
+        model = self.model
+        if not self.live.in_bounds(model.q, model.qd):
+            _diverged(self.events, self.site.role, t, model.q, model.qd, self.live)
+
+    def _report(self, t: float, peer_ok: bool) -> None:
+        """Events for the peer's transitions, and rate-limited ones for late and bad packets."""
+        rx, events = self.rx, self.events
+        if peer_ok != self.peer_was:
+            if peer_ok:
+                events.emit(t, "peer ok" if self.peer_was is None else "peer resumed", {"rx_seq": rx.newest_seen})
+            elif self.peer_was is not None:
+                events.emit(t, "peer gone", {"last_rx_seq": rx.newest_seen, "watchdog_ms": self.live.watchdog_ms})
+            if peer_ok or self.peer_was is not None:
+                self.peer_was = peer_ok
+        if rx.counts["late"] != self.late_seen and events.rate_limited(
+            t, "late packets", {"key": self.rx_sub.key, "count": rx.counts["late"], "transit_ms": rx.last_late_ms}
+        ):
+            self.late_seen = rx.counts["late"]
+        if rx.counts["bad"] != self.bad_rx_seen and events.rate_limited(
+            t, "bad packets", {"key": self.rx_sub.key, "count": rx.counts["bad"], "reason": rx.last_bad}
+        ):
+            self.bad_rx_seen = rx.counts["bad"]
+
+    def _rebase(self, t: float, epoch: Epoch) -> int:
+        """Move to a new epoch (seqs start again): the first tick on it."""
+        self.events.emit(t, "epoch changed", {"epoch_ns": epoch.epoch_ns})
+        self.service.set_epoch(epoch)
+        self.ticker = Ticker(epoch.epoch_ns, self.rate_hz, spin_us=self.spin_us)
+        self.rx.reset()
+        self.peer_was = None
+        return self.ticker.first_tick()
+
+    def stopped(self) -> None:
+        """The ``stopped`` event: the loop's statistics, the receiver's counts and the site's fields."""
+        summary = (
+            self.stats.summary()
+            | {"rx": dict(self.rx.counts), "bad_operator": self.bad_operator, "operator_rejected": self.op_rejected}
+            | self.site.summary()
+        )
+        self.events.emit(self.k * self.dt, "stopped", summary)
+
+
+def run_site(args: argparse.Namespace, site: Site) -> int:
+    """The process: warm up, open the bus, join the rig's time axis, tick until stopped (0; also when
+    stopped before the rig had an epoch). Uses ``args``' bus flags, ``--rt-priority``, ``--spin-us``,
+    ``--duration`` and ``--quiet``."""
+    stop = StopFlag()
+    quiet = bool(getattr(args, "quiet", False))
+    site.warm_up()  # before the epoch: the first deadline must not wait for numba
+    set_timer_slack()
+    sched = set_realtime(args.rt_priority)
+    bus = Bus(args, site.role)
+    try:
+        loop = SiteLoop(site, bus, quiet)
+        if not quiet:
+            s = site.scenario
+            say(site.role, f"ready: rig {bus.rig!r}, {s.run.rate_hz:g} Hz, {site.model.n} joint(s), {sched}")
+        service = site.join(bus, stop, loop.events, quiet)
+        if service is None:
+            return 0
+        loop.start(service, args.spin_us, args.duration, sched)
+        loop.wait_for_start(stop)
+        gc.collect()
+        gc.freeze()  # everything allocated so far is permanent: collections stay short
+        loop.run(stop)
+        loop.stopped()
         return 0
     finally:
         bus.close()
