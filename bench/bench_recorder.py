@@ -8,7 +8,7 @@ What the recorder (``teleop record``) does for every Zenoh sample it takes: ``Re
 (``master/wave``, ``slave/wave``, ``channel/to_slave``, ``channel/to_master``, ``master/state``,
 ``slave/state``; the relay's with ``L`` and 2 % dropped), ``channel/stats`` at 100 Hz, ``epoch`` at
 1 Hz, two events a second, and the master's ``scenario`` once at the start. Attachments are those of
-``teleop.shared.runtime.bus.Publisher``: 28 bytes (stamp + counter), 36 from the relay (+ origin stamp). Side by
+``teleop.shared.runtime.pubsub.Publisher``: 28 bytes (stamp + counter), 36 from the relay (+ origin stamp). Side by
 side: the recorder without its Foxglove topics (``nofox``: the deriver never gets a geometry), and
 the floor, ``teleop.shared.log.mcaplog.LogWriter.write`` alone, the same messages at the receipt time.
 
@@ -50,7 +50,7 @@ STATS_HZ = 100
 FLUSH_S = 0.5  # Recorder's default flush_s
 DROP_EVERY = 50  # the relay drops every 50th packet per direction (2 %)
 
-# shared/runtime/bus.py's attachment (module docstring): send stamp [+ origin stamp] + b"TLc1", publisher id, count.
+# shared/runtime/stamps.py's attachment (module docstring): send stamp [+ origin stamp] + b"TLc1", publisher id, count.
 _ATT1 = struct.Struct("<q4sQQ")
 _ATT2 = struct.Struct("<qq4sQQ")
 _MAGIC = b"TLc1"
@@ -188,7 +188,7 @@ def _timed(calls: Any, n: int, flush: Any, flush_every: int) -> dict[str, float]
 
 def measure_once(seconds: float, tmp: Path) -> dict[str, Any]:
     """One repeat of both measurements, with the tree first on sys.path."""
-    import teleop.shared.runtime.bus as bus
+    import teleop.shared.runtime.stamps as bus
     from teleop.recorder.node import Recorder
     from teleop.shared.log.mcaplog import LogWriter
 

@@ -84,7 +84,7 @@ class Cluster:
     """A Dask scheduler and workers on 127.0.0.1, ended by PID."""
 
     def __init__(self, workers: int, log_dir: Path) -> None:
-        from teleop.shared.runtime.bus import free_port
+        from teleop.shared.runtime.ports import free_port
 
         self.address = f"tcp://127.0.0.1:{free_port()}"
         port = self.address.rsplit(":", 1)[1]

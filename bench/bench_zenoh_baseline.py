@@ -73,7 +73,7 @@ def _origin_ns(att: zenoh.ZBytes | None) -> int | None:
     b = att.to_bytes()
     if len(b) == STAMP.size:
         return int(STAMP.unpack(b)[0])
-    from teleop.shared.runtime.bus import origin_time_ns
+    from teleop.shared.runtime.stamps import origin_time_ns
 
     return origin_time_ns(b) or None
 
@@ -81,7 +81,7 @@ def _origin_ns(att: zenoh.ZBytes | None) -> int | None:
 def relay(args: argparse.Namespace) -> int:
     """Forward ``ping`` → ``ping_out`` and ``pong`` → ``pong_out``. ``--work none``: the payload as is;
     ``--work core``: through the rig relay's own per-packet path (``teleop.channel.relay.RelayCore.receive``
-    with the paper_loss2 channel, under a lock, and ``teleop.shared.runtime.bus.Publisher`` with its two stamps), so
+    with the paper_loss2 channel, under a lock, and ``teleop.shared.runtime.pubsub.Publisher`` with its two stamps), so
     the difference between the two is what the relay's Python costs per packet."""
     stop = _stop_flag()
     s = _session([args.listen], [])
@@ -103,7 +103,8 @@ def relay(args: argparse.Namespace) -> int:
             from teleop.channel.relay import RelayCore
             from teleop.scenarios import path as scenario_path
             from teleop.shared.core.config import load_scenario
-            from teleop.shared.runtime.bus import Publisher, send_time_ns
+            from teleop.shared.runtime.pubsub import Publisher
+            from teleop.shared.runtime.stamps import send_time_ns
 
             sc = load_scenario(scenario_path("paper_loss2"))
             core = RelayCore(sc.channel, sc.run.seed, args.rate_hz, 1)
@@ -210,7 +211,7 @@ def _endpoint(args: argparse.Namespace, role: str) -> str:
 
 
 def _free_port() -> int:
-    from teleop.shared.runtime.bus import free_port
+    from teleop.shared.runtime.ports import free_port
 
     return free_port()
 

@@ -54,8 +54,11 @@ from teleop.shared.core.messages import (
     encode,
     max_payload_bytes,
 )
-from teleop.shared.runtime.bus import Bus, StopFlag, say, send_time_ns
+from teleop.shared.runtime.bus import Bus
 from teleop.shared.runtime.epoch import EpochService, EpochWatch, check_not_past, wait_for_epoch
+from teleop.shared.runtime.events import say
+from teleop.shared.runtime.signals import StopFlag
+from teleop.shared.runtime.stamps import send_time_ns
 from teleop.shared.runtime.ticker import Ticker, set_realtime, set_timer_slack
 
 __all__ = ["SETTABLE", "Settings", "run"]

@@ -27,7 +27,7 @@ from teleop.dashboard.scene import Frame, RigScene
 from teleop.shared.core.numbers import finite_float
 
 if TYPE_CHECKING:
-    from teleop.shared.runtime.bus import LinkWatch
+    from teleop.shared.runtime.linkwatch import LinkWatch
 
 __all__ = ["Dashboard", "run"]
 
@@ -340,7 +340,8 @@ def run(args: argparse.Namespace) -> int:
     import viser
 
     from teleop.shared.core.config import load_scenario
-    from teleop.shared.runtime.bus import StopFlag, open_watched
+    from teleop.shared.runtime.session import open_watched
+    from teleop.shared.runtime.signals import StopFlag
 
     info = None
     if getattr(args, "scenario", None):

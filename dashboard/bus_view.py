@@ -28,8 +28,8 @@ import numpy as np
 from teleop.dashboard.model import ImpliedMaster, Percentile, RigInfo, slave_received_wave
 from teleop.shared.core.messages import ChannelStats, SiteState, WavePacket, encode, lenient
 from teleop.shared.core.numbers import finite_float
-from teleop.shared.runtime.bus import send_time_ns
 from teleop.shared.runtime.epoch import MAX_JOINTS, parse_epoch
+from teleop.shared.runtime.stamps import send_time_ns
 
 __all__ = ["RigView", "SiteView", "State"]
 
@@ -170,7 +170,7 @@ class RigView:
     def publish(self, name: str, payload: dict[str, Any]) -> None:
         """Put one of the two topics the dashboard may write: ``channel/set`` or ``operator``."""
         assert name in ("channel/set", "operator"), name
-        from teleop.shared.runtime.bus import JSON
+        from teleop.shared.runtime.pubsub import JSON
 
         self.session.put(f"{self.prefix}/{name}", encode(payload), encoding=JSON)
 

@@ -23,7 +23,8 @@ from mcap.reader import make_reader
 
 from teleop.shared.core.config import LossCfg
 from teleop.shared.core.messages import ChannelSettings, Epoch, LossSettings, encode
-from teleop.shared.runtime.bus import Publisher, add_zenoh_arguments, open_session
+from teleop.shared.runtime.pubsub import Publisher
+from teleop.shared.runtime.session import add_zenoh_arguments, open_session
 
 SKIP = ("master/wave", "slave/wave")  # nothing on the dashboard uses them; halves the traffic
 

@@ -19,13 +19,25 @@ import numpy as np
 from numpy.typing import NDArray
 
 from teleop.dashboard.model import RigInfo
+from teleop.shared.core.scene_style import (
+    CART,
+    ENV_RGB,
+    GHOST_RGB,
+    LINK_LOST,
+    LINK_OK,
+    MASTER_RGB,
+    RAIL_HALF,
+    SLAVE_RGB,
+    Z_M,
+    Z_S,
+    arm_base_x,
+)
 
 __all__ = [
     "CAMERA_FOV_DEG",
     "CAMERA_MASS",
     "HAND_ABOVE_CART",
     "HAND_SCALE",
-    "Z_M",
     "Frame",
     "RigScene",
     "camera_arm",
@@ -34,20 +46,9 @@ __all__ = [
 
 Vec = NDArray[np.float64]
 
-MASTER_RGB = (235, 140, 40)
-SLAVE_RGB = (50, 120, 220)
-GHOST_RGB = (120, 170, 250)
 STOPPED_RGB = (150, 150, 150)
-LINK_OK = (40, 180, 80)
-LINK_LOST = (235, 40, 40)
 LINK_LOST_DIM = (110, 25, 25)
 HAND_RGB = (250, 200, 40)
-ENV_RGB = (90, 90, 90)
-
-# mass layout
-Z_M, Z_S = 0.55, -0.55
-CART = (0.3, 0.25, 0.2)
-RAIL_HALF = 2.6
 # planar2r layout: the bases sit base_x(info) either side of the origin, so the two workspaces touch
 # initial cameras (position, look-at), chosen so the robots fill the canvas between the two panels
 CAMERA_MASS = ((0.35, -3.9, 1.25), (0.35, 0.0, -0.08))
@@ -57,7 +58,7 @@ HAND_ABOVE_CART = 0.4
 
 
 def base_x(info: RigInfo) -> float:
-    return info.l1 + info.l2 + 0.2
+    return arm_base_x(info.l1, info.l2)
 
 
 def camera_arm(info: RigInfo) -> tuple[tuple[float, float, float], tuple[float, float, float]]:

@@ -6,15 +6,14 @@ what it holds every 5 ms and writes it to MCAP (:class:`teleop.shared.log.mcaplo
 JSON Schema per topic, the file locked against a second writer). ``log_time`` is rig time on the
 wall clock, epoch + t, for a message that carries ``t`` once the rig's epoch is known, else when the
 recorder took the message; ``publish_time`` is the sender's wall-clock stamp of the put (its
-attachment, :mod:`teleop.shared.runtime.bus`), or the receipt time for a put without one (:meth:`Recorder.log_time_ns`,
-docs/foxglove.md). It also writes the Foxglove
-topics derived from what it records (``/foxglove/*``,
-:class:`teleop.shared.log.foxglove.LiveDeriver`). Payloads that are
+attachment, :mod:`teleop.shared.runtime.stamps`), or the receipt time for a put without one
+(:meth:`Recorder.log_time_ns`, docs/foxglove.md). It also writes the Foxglove topics derived from
+what it records (``/foxglove/*``, :class:`teleop.shared.log.foxglove.LiveDeriver`). Payloads that are
 not a JSON object are counted and not written (the file's channels promise JSON). The writer flushes
 — closes its chunk and writes it out — every ``flush_s`` (0.5 s): a killed recorder loses at most
 that much, and ``recover`` gets the rest back.
 
-Loss: every put carries its publisher's id and counter (:func:`teleop.shared.runtime.bus.put_counter`), so what a
+Loss: every put carries its publisher's id and counter (:func:`teleop.shared.runtime.stamps.put_counter`), so what a
 publisher put and the recorder never got — a ring that overflowed (Zenoh then drops the oldest,
 silently), a sender's queue that dropped — is a gap between two consecutive counters of that
 publisher, on every topic (:class:`LossCount`). At its stop the recorder writes its account (what it
@@ -56,10 +55,10 @@ from teleop.shared.core.errors import UserError, write_replacing
 from teleop.shared.core.messages import Event, RelayedWave, SiteState, encode
 from teleop.shared.log import foxglove as fx
 from teleop.shared.log.mcaplog import PROFILE, LogWriter, log_writer_of
-from teleop.shared.runtime.bus import ATTACHMENT, ATTACHMENT_RELAYED, COUNTER_MAGIC, put_counter, send_time_ns
 from teleop.shared.runtime.epoch import parse_epoch
 from teleop.shared.runtime.scenario_topic import KEY as SCENARIO_KEY
 from teleop.shared.runtime.scenario_topic import parse_scenario_message
+from teleop.shared.runtime.stamps import ATTACHMENT, ATTACHMENT_RELAYED, COUNTER_MAGIC, put_counter, send_time_ns
 
 __all__ = ["LossCount", "Recorder", "RecoverReport", "recover", "short_topic"]
 
@@ -221,7 +220,7 @@ class Recorder:
         short, kind, fields_decoder, tick = route
         pub_ns: int | None
         if type(attachment) is bytes and (size := len(attachment)) in (_ATT1_SIZE, _ATT2_SIZE):
-            # teleop.shared.runtime.bus's stamp(s) and counter, unpacked at once (send_time_ns and put_counter)
+            # teleop.shared.runtime.stamps: the stamp(s) and counter, unpacked at once (send_time_ns and put_counter)
             if size == _ATT1_SIZE:
                 pub_ns, magic, pub_id, n = ATTACHMENT.unpack(attachment)
             else:

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from teleop.shared.log.mcaplog import iter_json
-from teleop.shared.runtime.bus import free_port
+from teleop.shared.runtime.ports import free_port
 
 REPO = Path(__file__).resolve().parents[1]
 TELEOP = [sys.executable, "-m", "teleop.cli.main"]

@@ -42,8 +42,8 @@ def test_null_relay_forwards_as_it_came(tmp_path: Path, null: bool) -> None:
     import zenoh
 
     from teleop.shared.core.messages import encode
-    from teleop.shared.runtime.bus import free_port
     from teleop.shared.runtime.epoch import Epoch
+    from teleop.shared.runtime.ports import free_port
     from tests.live_util import Proc, rig_name, wait_until
 
     name, ep = rig_name("null"), f"tcp/127.0.0.1:{free_port()}"

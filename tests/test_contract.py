@@ -158,7 +158,7 @@ def test_dashboard_commands_decode_strictly() -> None:
     import viser
 
     from teleop.dashboard.controls import Controls
-    from teleop.shared.runtime.bus import free_port
+    from teleop.shared.runtime.ports import free_port
 
     sent: list[tuple[str, dict[str, Any]]] = []
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)

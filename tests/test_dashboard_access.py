@@ -219,7 +219,8 @@ class PageClient:
         self.send("GuiUpdateMessage", uuid=u, updates={"value": value})
 
     def drag_hand(self, x: float) -> None:
-        from teleop.dashboard.scene import HAND_ABOVE_CART, Z_M
+        from teleop.dashboard.scene import HAND_ABOVE_CART
+        from teleop.shared.core.scene_style import Z_M
 
         wait_until(lambda: "/hand" in self.nodes, 60, "the hand gizmo")
         self.send("TransformControlsDragStartMessage", name="/hand", owner="")
@@ -242,7 +243,7 @@ class Bus:
     """The test's own zenoh session: everything published on ``operator`` and ``channel/set``."""
 
     def __init__(self, router: str, rig: str) -> None:
-        from teleop.shared.runtime.bus import open_session
+        from teleop.shared.runtime.session import open_session
 
         ns = argparse.Namespace(rig=rig, mode="peer", connect=[router], listen=[], zenoh_config=None)
         self.session = open_session(ns)
@@ -282,7 +283,7 @@ class Page:
 
 @pytest.fixture(scope="module")
 def page() -> Iterator[Page]:
-    from teleop.shared.runtime.bus import free_port
+    from teleop.shared.runtime.ports import free_port
 
     tmp = Path(tempfile.mkdtemp(prefix="teleop-access-"))
     scenario = tmp / "scenario.toml"

@@ -115,7 +115,7 @@ class Observer:
     def __init__(self, router: str, rig: str) -> None:
         import argparse
 
-        from teleop.shared.runtime.bus import open_session
+        from teleop.shared.runtime.session import open_session
 
         ns = argparse.Namespace(rig=rig, mode="peer", connect=[router], listen=[], zenoh_config=None)
         self.session = open_session(ns)
@@ -274,7 +274,7 @@ def _dismiss_notifications(page: Any) -> None:
 def bench() -> Iterator[Bench]:
     from playwright.sync_api import sync_playwright
 
-    from teleop.shared.runtime.bus import free_port
+    from teleop.shared.runtime.ports import free_port
 
     tmp = Path(tempfile.mkdtemp(prefix="teleop-dash-"))
     scenario = tmp / "scenario.toml"
@@ -383,7 +383,8 @@ def test_alpha_slider_changes_the_relays_drops(bench: Bench) -> None:
 def _dragging_hand(bench: Bench) -> Iterator[None]:
     """Reset the rig, grab the hand gizmo with the mouse and pull it 0.8 m to +x; held until the block
     ends, then let go."""
-    from teleop.dashboard.scene import HAND_ABOVE_CART, HAND_SCALE, Z_M
+    from teleop.dashboard.scene import HAND_ABOVE_CART, HAND_SCALE
+    from teleop.shared.core.scene_style import Z_M
 
     page, obs = bench.page, bench.obs
     page.get_by_role("button", name="Reset rig").click()

@@ -254,7 +254,7 @@ def test_relays_answer_survives_the_broadcast_that_follows_it() -> None:
     both arrive between two dashboard frames, the answer must still reach the page (it was lost before)."""
     from teleop.dashboard.bus_view import RigView
     from teleop.shared.core.messages import encode
-    from teleop.shared.runtime.bus import free_port
+    from teleop.shared.runtime.ports import free_port
     from tests.live_util import wait_until
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -289,7 +289,7 @@ def test_controls_show_only_their_own_answer() -> None:
     import viser
 
     from teleop.dashboard.controls import Controls
-    from teleop.shared.runtime.bus import free_port
+    from teleop.shared.runtime.ports import free_port
 
     class _Person:  # a GUI event that came from a browser (a mirror update has client None)
         client = object()
@@ -330,7 +330,7 @@ def test_odd_messages_and_silent_sites_do_not_fool_or_stop_the_dashboard() -> No
     from teleop.scenarios import path as scenario_path
     from teleop.shared.core.config import load_scenario
     from teleop.shared.core.messages import encode
-    from teleop.shared.runtime.bus import free_port
+    from teleop.shared.runtime.ports import free_port
     from tests.live_util import wait_until
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -405,7 +405,7 @@ def test_controls_mirror_odd_settings_without_crashing() -> None:
     import viser
 
     from teleop.dashboard.controls import Controls
-    from teleop.shared.runtime.bus import free_port
+    from teleop.shared.runtime.ports import free_port
 
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     try:
@@ -443,7 +443,8 @@ def test_the_page_says_when_the_dashboard_reaches_nobody() -> None:
     from teleop.dashboard.model import RigInfo
     from teleop.scenarios import path as scenario_path
     from teleop.shared.core.config import load_scenario
-    from teleop.shared.runtime.bus import LinkWatch, free_port
+    from teleop.shared.runtime.linkwatch import LinkWatch
+    from teleop.shared.runtime.ports import free_port
     from tests.live_util import wait_until
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"  # nothing listens here yet
@@ -477,7 +478,7 @@ def test_status_figures_name_what_they_measure_with_units() -> None:
     from teleop.scenarios import path as scenario_path
     from teleop.shared.core.config import load_scenario
     from teleop.shared.core.messages import encode
-    from teleop.shared.runtime.bus import free_port
+    from teleop.shared.runtime.ports import free_port
     from tests.live_util import wait_until
 
     assert [_duration(x) for x in (None, 0.25, 42.4, 999.4, 999.6, 1250.0, 26764.0, 512_000.0)] == [
@@ -566,7 +567,7 @@ def test_the_dashboards_puts_declare_json() -> None:
     """What the page sends (``operator``, ``channel/set``) says it is JSON, like every other put on the
     bus, so generic Zenoh tools decode it."""
     from teleop.dashboard.bus_view import RigView
-    from teleop.shared.runtime.bus import free_port
+    from teleop.shared.runtime.ports import free_port
     from tests.live_util import wait_until
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"

@@ -333,7 +333,7 @@ def test_an_existing_output_in_a_read_only_directory_is_refused_first(tmp_path: 
 def test_say_with_stderr_closed(monkeypatch: pytest.MonkeyPatch) -> None:
     import sys
 
-    from teleop.shared.runtime.bus import say
+    from teleop.shared.runtime.events import say
 
     monkeypatch.setattr(sys, "stderr", None)
     say("x", "nowhere to go")  # (started with 2>&-): no AttributeError

@@ -298,7 +298,7 @@ def test_stop_flag_signals() -> None:
     import time
 
     from teleop.cli.main import PARENT_DEATH_SIGNAL
-    from teleop.shared.runtime.bus import StopFlag
+    from teleop.shared.runtime.signals import StopFlag
 
     sigs = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, PARENT_DEATH_SIGNAL)
     saved = {s: signal.getsignal(s) for s in sigs}
@@ -340,8 +340,9 @@ def test_master_joins_the_epoch_most_processes_follow() -> None:
     import threading
     import time
 
-    from teleop.shared.runtime.bus import Bus, free_port
+    from teleop.shared.runtime.bus import Bus
     from teleop.shared.runtime.epoch import EpochService, resolve_master_epoch
+    from teleop.shared.runtime.ports import free_port
 
     now = time.time_ns()
     a, b = Epoch(now - 10**9, 1000.0, 1), Epoch(now - 2 * 10**9, 1000.0, 1)
@@ -464,7 +465,7 @@ def _check_old_packet(ge: Any, seed: int) -> None:
 def test_free_ports_are_never_handed_out_twice() -> None:
     """Ports chosen for processes that have not started yet are still free: the next pick must not
     return one of them again (two listeners on one port; 300 picks from 12000 collide ~98 % of runs)."""
-    from teleop.shared.runtime.bus import _ephemeral_low, free_port
+    from teleop.shared.runtime.ports import _ephemeral_low, free_port
 
     ports = [free_port() for _ in range(300)]
     assert len(set(ports)) == len(ports)
@@ -477,7 +478,7 @@ def test_a_status_line_is_one_write(monkeypatch: pytest.MonkeyPatch) -> None:
     import io
     import sys
 
-    from teleop.shared.runtime.bus import say
+    from teleop.shared.runtime.events import say
 
     writes: list[str] = []
 
@@ -501,7 +502,7 @@ def test_a_status_line_whose_reader_is_gone_does_not_end_the_process(tmp_path: P
     done = tmp_path / "done"
     code = (
         "import sys, time\n"
-        "from teleop.shared.runtime.bus import say\n"
+        "from teleop.shared.runtime.events import say\n"
         "say('slave', 'first')\n"
         "time.sleep(1.0)\n"  # the reader is gone by now
         "for i in range(2000):\n"
@@ -549,7 +550,8 @@ def test_two_claims_at_the_same_instant_leave_exactly_one(hostile: bool) -> None
     import zenoh
 
     from teleop.shared.core.errors import UserError
-    from teleop.shared.runtime.bus import Bus, free_port
+    from teleop.shared.runtime.bus import Bus
+    from teleop.shared.runtime.ports import free_port
 
     ep = f"tcp/127.0.0.1:{free_port()}"
     spoiler = None
@@ -621,7 +623,8 @@ def test_claims_made_after_the_discovery_second_still_leave_exactly_one() -> Non
     import argparse
     import time
 
-    from teleop.shared.runtime.bus import DISCOVERY_S, Bus, free_port
+    from teleop.shared.runtime.bus import DISCOVERY_S, Bus
+    from teleop.shared.runtime.ports import free_port
 
     groups: list[list[Bus]] = []
 
@@ -656,7 +659,7 @@ def test_the_endpoints_a_configuration_connects_to_are_its_modes() -> None:
 
     import zenoh
 
-    from teleop.shared.runtime.bus import connect_endpoints
+    from teleop.shared.runtime.session import connect_endpoints
 
     def conf(mode: str, endpoints: Any) -> zenoh.Config:
         c = zenoh.Config()

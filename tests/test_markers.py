@@ -35,8 +35,8 @@ PRIMITIVES = {
     ("pty", "spawn"),
     ("concurrent.futures", "ProcessPoolExecutor"),
     ("zenoh", "open"),
-    ("teleop.shared.runtime.bus", "open_session"),
-    ("teleop.shared.runtime.bus", "open_watched"),
+    ("teleop.shared.runtime.session", "open_session"),
+    ("teleop.shared.runtime.session", "open_watched"),
     ("teleop.shared.runtime.bus", "Bus"),
     ("teleop.shared.runtime.rig_watch", "watch_alive"),
 }
@@ -314,7 +314,7 @@ def test_the_scan_finds_a_process_started_unmarked() -> None:
             pass
 
         def test_local_import():
-            from teleop.shared.runtime.bus import open_session
+            from teleop.shared.runtime.session import open_session
             open_session(None)
 
         @pytest.mark.live

@@ -159,7 +159,7 @@ def test_the_pages_pulse_inputs_end_at_the_limits() -> None:
     import viser
 
     from teleop.dashboard.controls import Controls
-    from teleop.shared.runtime.bus import free_port
+    from teleop.shared.runtime.ports import free_port
 
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     try:

@@ -25,7 +25,7 @@ from mcap.reader import make_reader
 
 from teleop.recorder.node import Recorder, short_topic
 from teleop.shared.log import foxglove as fx
-from teleop.shared.runtime.bus import COUNTER_MAGIC, put_counter
+from teleop.shared.runtime.stamps import COUNTER_MAGIC, put_counter
 
 RIG = "fp"
 _ATT = struct.Struct("<q4sQQ")  # shared/runtime/bus.py's attachment: send stamp + counter

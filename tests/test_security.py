@@ -28,8 +28,9 @@ import pytest
 import zenoh
 
 from teleop.shared.core.messages import topics
-from teleop.shared.runtime.bus import free_port, make_config
+from teleop.shared.runtime.ports import free_port
 from teleop.shared.runtime.security import ROLES, Bundle, rights, write_bundle
+from teleop.shared.runtime.session import make_config
 from tests.netns_util import router_argv, stop, wait_port
 
 pytestmark = pytest.mark.live
@@ -37,7 +38,7 @@ RIG = "demo"
 
 
 def _config(bundle: Bundle | None, role: str | None, endpoint: str, timeout_ms: int = 5000, **tls: Any) -> zenoh.Config:
-    """A client config as a component builds it (teleop.shared.runtime.bus.make_config over the role's file)."""
+    """A client config as a component builds it (teleop.shared.runtime.session.make_config over the role's file)."""
     args = argparse.Namespace(
         mode="client",
         connect=[endpoint],

@@ -25,7 +25,7 @@ from teleop.analysis import sweep as sw
 from teleop.analysis.sweep_plot import passivity_edges
 from teleop.scenarios import path as scenario_path
 from teleop.shared.core.config import ConfigError, load_scenario
-from teleop.shared.runtime.bus import free_port
+from teleop.shared.runtime.ports import free_port
 from tests.cli_util import ROOT, TELEOP, teleop, teleop_main
 from tests.live_util import Proc
 

@@ -28,6 +28,19 @@ import msgspec
 from teleop.shared.core.config import Scenario
 from teleop.shared.core.messages import TRACKING_TOPIC, Tracking
 from teleop.shared.core.numbers import finite_float
+from teleop.shared.core.scene_style import (
+    CART,
+    ENV_RGB,
+    GHOST_RGB,
+    LINK_LOST,
+    LINK_OK,
+    MASTER_RGB,
+    RAIL_HALF,
+    SLAVE_RGB,
+    Z_M,
+    Z_S,
+    arm_base_x,
+)
 
 __all__ = [
     "LOG_TOPIC",
@@ -54,16 +67,7 @@ SCENE_HZ = 40.0  # scene, transforms and tracking error per second of rig time (
 # foxglove.LogLevel
 INFO, WARNING, ERROR = 2, 3, 4
 
-MASTER_RGB = (235, 140, 40)
-SLAVE_RGB = (50, 120, 220)
-GHOST_RGB = (120, 170, 250)
-ENV_RGB = (90, 90, 90)
 RAIL_RGB = (120, 120, 120)
-LINK_OK = (40, 180, 80)
-LINK_LOST = (235, 40, 40)
-Z_M, Z_S = 0.55, -0.55
-CART = (0.3, 0.25, 0.2)
-RAIL_HALF = 2.6
 GHOST_ALPHA = 0.45
 
 Vec3 = tuple[float, float, float]
@@ -107,8 +111,8 @@ class SceneGeometry:
 
     @property
     def base_x(self) -> float:
-        """planar2r: distance of each arm's base from the origin (dashboard/scene.py ``base_x``)."""
-        return self.l1 + self.l2 + 0.2
+        """planar2r: distance of each arm's base from the origin."""
+        return arm_base_x(self.l1, self.l2)
 
 
 class SlaveView:

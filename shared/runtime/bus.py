@@ -15,42 +15,11 @@ import zenoh
 
 from teleop.shared.core.errors import UserError
 from teleop.shared.core.messages import encode
-from teleop.shared.runtime.events import Events, mute_stream, say  # noqa: F401  TRANSITIONAL
-from teleop.shared.runtime.linkwatch import LINK_WARN_S, LinkWatch  # noqa: F401  TRANSITIONAL
-from teleop.shared.runtime.ports import _ephemeral_low, free_port, reserve_port  # noqa: F401  TRANSITIONAL
-from teleop.shared.runtime.pubsub import EXPRESS, JSON, Publisher, RingQueryable, RingSubscriber  # noqa: F401  TRANSITIONAL
-from teleop.shared.runtime.session import (  # noqa: F401  TRANSITIONAL
-    _RIG_RE,
-    TX_QUEUE_BATCHES,
-    _open,
-    add_zenoh_arguments,
-    check_rig,
-    connect_endpoints,
-    make_config,
-    open_session,
-    open_watched,
-    zenoh_message,
-)
-from teleop.shared.runtime.signals import StopFlag  # noqa: F401  TRANSITIONAL
-from teleop.shared.runtime.stamps import (  # noqa: F401  TRANSITIONAL
-    _ATT1,
-    _ATT2,
-    _COUNTER,
-    _STAMP,
-    _STAMP2,
-    _STAMP_SIZES,
-    ATTACHMENT,
-    ATTACHMENT_RELAYED,
-    COUNTER_MAGIC,
-    _att_bytes,
-    origin_time_ns,
-    put_counter,
-    send_time_ns,
-)
+from teleop.shared.runtime.events import Events
+from teleop.shared.runtime.pubsub import Publisher, RingQueryable, RingSubscriber
+from teleop.shared.runtime.session import check_rig, open_watched
 
 __all__ = ["CLAIM_LOOK_S", "DISCOVERY_S", "UNIQUE_ROLES", "Bus"]
-
-
 
 
 UNIQUE_ROLES = ("master", "slave", "channel")  # one of each per rig (Bus.alive)

@@ -39,7 +39,10 @@ from teleop.shared.core.errors import UserError
 from teleop.shared.core.messages import Epoch as EpochMessage
 from teleop.shared.core.messages import encode
 from teleop.shared.core.numbers import finite_float
-from teleop.shared.runtime.bus import Bus, Events, Publisher, RingQueryable, RingSubscriber, StopFlag, say
+from teleop.shared.runtime.bus import Bus
+from teleop.shared.runtime.events import Events, say
+from teleop.shared.runtime.pubsub import Publisher, RingQueryable, RingSubscriber
+from teleop.shared.runtime.signals import StopFlag
 
 __all__ = [
     "Epoch",

@@ -1,5 +1,5 @@
 """The signal a child of ``teleop up`` gets when ``up`` dies (``teleop.cli.main.die_with_parent`` arms it;
-``teleop.shared.runtime.bus.StopFlag`` turns it into a clean stop)."""
+``teleop.shared.runtime.signals.StopFlag`` turns it into a clean stop)."""
 
 from __future__ import annotations
 

@@ -9,7 +9,7 @@ from typing import Any
 import zenoh
 
 from teleop.shared.core.errors import UserError
-from teleop.shared.runtime.bus import make_config, zenoh_message
+from teleop.shared.runtime.session import make_config, zenoh_message
 
 __all__ = ["watch_alive", "watch_tokens"]
 

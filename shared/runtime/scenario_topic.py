@@ -17,7 +17,8 @@ import msgspec
 import zenoh
 
 from teleop.shared.core.messages import Scenario as ScenarioMessage
-from teleop.shared.runtime.bus import Bus, Publisher, RingQueryable
+from teleop.shared.runtime.bus import Bus
+from teleop.shared.runtime.pubsub import Publisher, RingQueryable
 
 __all__ = ["KEY", "ScenarioQuery", "ScenarioService", "parse_scenario_message", "scenario_message"]
 

@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     for ep in args.listen or ():
         if not ep.startswith("tls/"):
             raise UserError(f"--listen {ep}: the secure router listens on tls/HOST:PORT only")
-    from teleop.shared.runtime.bus import check_rig
+    from teleop.shared.runtime.session import check_rig
 
     for rig in args.rig or ():
         check_rig(rig)  # the access control would cover a rig no process accepts

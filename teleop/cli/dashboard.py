@@ -8,7 +8,7 @@ import argparse
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from teleop.cli.rig_args import PORT, POSITIVE, number
-    from teleop.shared.runtime.bus import add_zenoh_arguments
+    from teleop.shared.runtime.session import add_zenoh_arguments
 
     p.add_argument("--port", type=PORT, default=8080, help="HTTP port of the page (default: 8080)")
     p.add_argument(

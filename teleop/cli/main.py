@@ -46,7 +46,7 @@ _PR_SET_PDEATHSIG = 1
 def die_with_parent() -> bool:
     """A child of ``teleop up`` (``TELEOP_PARENT_PID`` set): have the kernel send
     ``PARENT_DEATH_SIGNAL`` (SIGUSR1) when ``up`` dies, however it dies, so a SIGKILLed
-    ``up`` leaves no rig running (each child then stops cleanly, see ``teleop.shared.runtime.bus.StopFlag``: the
+    ``up`` leaves no rig running (each child then stops cleanly, see ``teleop.shared.runtime.signals.StopFlag``: the
     recorder finishes its file). Linux only; returns whether it was armed."""
     pid = os.environ.pop(PARENT_ENV, None)  # not inherited further
     if not pid or not pid.isdigit():
@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"teleop {args.command if args else ''}: error: {e}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # stdout's reader went away (`teleop inspect LOG | head`): end quietly
-        from teleop.shared.runtime.bus import mute_stream
+        from teleop.shared.runtime.events import mute_stream
 
         mute_stream(sys.stdout)
         return 128 + signal.SIGPIPE  # as a tool killed by SIGPIPE (Python ignores the signal)

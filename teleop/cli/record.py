@@ -28,8 +28,11 @@ from teleop.shared.core.messages import UNSET, RecorderStatus, encode
 
 if TYPE_CHECKING:
     from teleop.recorder.node import Recorder
-    from teleop.shared.runtime.bus import Bus, Events, Publisher, RingSubscriber, StopFlag
+    from teleop.shared.runtime.bus import Bus
+    from teleop.shared.runtime.events import Events
+    from teleop.shared.runtime.pubsub import Publisher, RingSubscriber
     from teleop.shared.runtime.scenario_topic import ScenarioQuery
+    from teleop.shared.runtime.signals import StopFlag
 
 EXIT_LOST = 3  # the recording is finished and readable, but messages put on the bus are not in it
 RING = 1 << 16  # samples held between two takes: ~10 s of a 1 kHz rig
@@ -38,7 +41,7 @@ LOST_EVENT_S = 5.0  # at most one `recorder lost messages` event per this
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from teleop.shared.runtime.bus import add_zenoh_arguments
+    from teleop.shared.runtime.session import add_zenoh_arguments
 
     g = p.add_mutually_exclusive_group()
     g.add_argument("--log", metavar="PATH", help="the MCAP file to write")
@@ -73,7 +76,10 @@ def run(args: argparse.Namespace) -> int:
     from teleop.recorder.node import Recorder
     from teleop.shared.core.errors import UserError
     from teleop.shared.log.mcaplog import LogBusy, log_writer_of
-    from teleop.shared.runtime.bus import Bus, StopFlag, check_rig, say
+    from teleop.shared.runtime.bus import Bus
+    from teleop.shared.runtime.events import say
+    from teleop.shared.runtime.session import check_rig
+    from teleop.shared.runtime.signals import StopFlag
 
     check_rig(args.rig)
     if not 0 < args.flush_s <= 1.0:

@@ -7,7 +7,7 @@ import argparse
 from collections.abc import Callable
 
 from teleop.shared.core.numbers import finite_float
-from teleop.shared.runtime.bus import add_zenoh_arguments
+from teleop.shared.runtime.session import add_zenoh_arguments
 
 
 def number(

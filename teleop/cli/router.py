@@ -13,7 +13,7 @@ import json
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from teleop.shared.runtime.bus import add_zenoh_arguments
+    from teleop.shared.runtime.session import add_zenoh_arguments
 
     p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
     add_zenoh_arguments(p, default_mode="router")
@@ -21,7 +21,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _listening(args: argparse.Namespace) -> list[str]:
     """The endpoints it listens on, from its configuration (the file, then the flags), as opened."""
-    from teleop.shared.runtime.bus import make_config
+    from teleop.shared.runtime.session import make_config
 
     try:
         eps = json.loads(make_config(args).get_json("listen/endpoints"))
@@ -33,7 +33,9 @@ def _listening(args: argparse.Namespace) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from teleop.shared.runtime.bus import StopFlag, open_session, say
+    from teleop.shared.runtime.events import say
+    from teleop.shared.runtime.session import open_session
+    from teleop.shared.runtime.signals import StopFlag
 
     stop = StopFlag()
     session = open_session(args)

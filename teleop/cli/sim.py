@@ -128,7 +128,7 @@ def _run(args: argparse.Namespace, stop: StopRequest) -> int:
     from teleop.shared.core.summary import summarize_sim
     from teleop.shared.log.mcaplog import log_writer_of
     from teleop.shared.log.simlog import write_log
-    from teleop.shared.runtime.bus import check_rig
+    from teleop.shared.runtime.session import check_rig
 
     s, src, prov = _scenario(args)
     start_ns = start_time_ns(args.start_time) if args.start_time or args.log_start_ns is None else args.log_start_ns

@@ -88,7 +88,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def free_endpoint() -> str:
-    from teleop.shared.runtime.bus import free_port
+    from teleop.shared.runtime.ports import free_port
 
     return f"tcp/127.0.0.1:{free_port()}"
 
@@ -133,7 +133,7 @@ def _check_endpoints(args: argparse.Namespace, router_ep: str) -> int:
     zenoh configuration (with --zenoh-config) must load: one line, exit 2, nothing started. Returns
     the router's port."""
     from teleop.shared.core.errors import UserError
-    from teleop.shared.runtime.bus import make_config
+    from teleop.shared.runtime.session import make_config
 
     flag = "--router" if args.router else "--router-listen"
     m = _HOST_PORT.match(_locator(router_ep))
@@ -198,7 +198,9 @@ def run(args: argparse.Namespace) -> int:
     from teleop.scenarios import path as scenario_path
     from teleop.shared.core.config import load_scenario
     from teleop.shared.core.errors import UserError
-    from teleop.shared.runtime.bus import StopFlag, check_rig, say
+    from teleop.shared.runtime.events import say
+    from teleop.shared.runtime.session import check_rig
+    from teleop.shared.runtime.signals import StopFlag
 
     rig = check_rig(args.rig)
     scen = scenario_path(args.scenario)
@@ -225,7 +227,7 @@ def run(args: argparse.Namespace) -> int:
     router_ep = args.router or args.router_listen or free_endpoint()
     router_port = _check_endpoints(args, router_ep)  # and the --zenoh-config file: before anything starts
     if args.router_listen:
-        from teleop.shared.runtime.bus import reserve_port
+        from teleop.shared.runtime.ports import reserve_port
 
         reserve_port(router_port)  # the others' ports must differ
     # The master starts seconds after the others: it listens on a port the kernel picks when it opens
