@@ -57,6 +57,7 @@ from teleop.shared.core.messages import (
 from teleop.shared.runtime.bus import Bus
 from teleop.shared.runtime.epoch import EpochService, EpochWatch, check_not_past, wait_for_epoch
 from teleop.shared.runtime.events import say
+from teleop.shared.runtime.session import BusSettings
 from teleop.shared.runtime.signals import StopFlag
 from teleop.shared.runtime.stamps import send_time_ns
 from teleop.shared.runtime.ticker import Ticker, set_realtime, set_timer_slack
@@ -166,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
     lock = threading.Lock()
     set_timer_slack()
     sched = set_realtime(args.rt_priority)
-    bus = Bus(args, "channel")
+    bus = Bus(BusSettings.of(args), "channel")
     try:
         bus.claim_role()  # before anything is declared: a second relay's channel/set would never answer
         pubs = {d: bus.publisher(name, realtime=True) for d, name in DIRECTIONS.items()}

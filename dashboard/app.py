@@ -340,7 +340,7 @@ def run(args: argparse.Namespace) -> int:
     import viser
 
     from teleop.shared.core.config import load_scenario
-    from teleop.shared.runtime.session import open_watched
+    from teleop.shared.runtime.session import BusSettings, open_watched
     from teleop.shared.runtime.signals import StopFlag
 
     info = None
@@ -352,7 +352,7 @@ def run(args: argparse.Namespace) -> int:
     check_host(args.host)  # viser retries a bad address for ever, deaf to --duration and SIGTERM
     operator_hash = read_operator_hash(args.operator_hash) if getattr(args, "operator_hash", None) else None
     stop = StopFlag()
-    session, link = open_watched(args, "dashboard")
+    session, link = open_watched(BusSettings.of(args), "dashboard")
     server = None
     view = None
     try:

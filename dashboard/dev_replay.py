@@ -24,7 +24,7 @@ from mcap.reader import make_reader
 from teleop.shared.core.config import LossCfg
 from teleop.shared.core.messages import ChannelSettings, Epoch, LossSettings, encode
 from teleop.shared.runtime.pubsub import Publisher
-from teleop.shared.runtime.session import add_zenoh_arguments, open_session
+from teleop.shared.runtime.session import BusSettings, add_zenoh_arguments, open_session
 
 SKIP = ("master/wave", "slave/wave")  # nothing on the dashboard uses them; halves the traffic
 
@@ -115,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     add_zenoh_arguments(p)
     args = p.parse_args(argv)
     signal.signal(signal.SIGTERM, _sigterm)
-    session = open_session(args)
+    session = open_session(BusSettings.of(args))
     tokens = [
         session.liveliness().declare_token(f"teleop/{args.rig}/alive/{role}") for role in ("master", "slave", "channel")
     ]

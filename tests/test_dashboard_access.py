@@ -243,10 +243,10 @@ class Bus:
     """The test's own zenoh session: everything published on ``operator`` and ``channel/set``."""
 
     def __init__(self, router: str, rig: str) -> None:
-        from teleop.shared.runtime.session import open_session
+        from teleop.shared.runtime.session import BusSettings, open_session
 
         ns = argparse.Namespace(rig=rig, mode="peer", connect=[router], listen=[], zenoh_config=None)
-        self.session = open_session(ns)
+        self.session = open_session(BusSettings.of(ns))
         self.lock = threading.Lock()
         self.got: list[tuple[str, dict[str, Any]]] = []
         self.subs = [

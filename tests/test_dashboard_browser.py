@@ -115,10 +115,10 @@ class Observer:
     def __init__(self, router: str, rig: str) -> None:
         import argparse
 
-        from teleop.shared.runtime.session import open_session
+        from teleop.shared.runtime.session import BusSettings, open_session
 
         ns = argparse.Namespace(rig=rig, mode="peer", connect=[router], listen=[], zenoh_config=None)
-        self.session = open_session(ns)
+        self.session = open_session(BusSettings.of(ns))
         self.lock = threading.Lock()
         self.latest: dict[str, dict[str, Any]] = {}
         self.events: list[dict[str, Any]] = []

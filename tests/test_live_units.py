@@ -22,6 +22,7 @@ from teleop.shared.core.messages import RelayedWave, decode_wave, encode
 from teleop.shared.core.sim import simulate
 from teleop.shared.runtime.epoch import Epoch, parse_epoch
 from teleop.shared.runtime.live_site import Receiver
+from teleop.shared.runtime.session import BusSettings
 from tests.live_util import claim_together
 
 REPO = Path(__file__).resolve().parent.parent
@@ -336,7 +337,6 @@ def test_master_joins_the_epoch_most_processes_follow() -> None:
     """Three real sessions serve the rig's epoch, two of them A and one B (a process left over from an
     earlier run): a master that starts takes A. Each answer counts (without NONE consolidation, Zenoh
     hands the asker one of them, and the vote sees a single epoch)."""
-    import argparse
     import threading
     import time
 
@@ -349,7 +349,7 @@ def test_master_joins_the_epoch_most_processes_follow() -> None:
     hub = f"tcp/127.0.0.1:{free_port()}"
 
     def bus(role: str, listen: list[str], connect: list[str]) -> Bus:
-        return Bus(argparse.Namespace(rig="vote", mode="peer", connect=connect, listen=listen), role)
+        return Bus(BusSettings(rig="vote", mode="peer", connect=tuple(connect), listen=tuple(listen)), role)
 
     buses = [bus("hub", [hub], [])] + [bus(f"p{i}", [], [hub]) for i in range(3)]
     services = [EpochService(x, e, announce=False) for x, e in zip(buses[:3], (a, a, b), strict=True)]
@@ -573,7 +573,10 @@ def test_two_claims_at_the_same_instant_leave_exactly_one(hostile: bool) -> None
     def args(**kw: Any) -> argparse.Namespace:
         return argparse.Namespace(rig="claimtest", mode="peer", zenoh_config=None, **kw)
 
-    buses = [Bus(args(listen=[ep], connect=[]), "master"), Bus(args(listen=[], connect=[ep]), "master")]
+    buses = [
+        Bus(BusSettings.of(args(listen=[ep], connect=[])), "master"),
+        Bus(BusSettings.of(args(listen=[], connect=[ep])), "master"),
+    ]
     try:
         outcome = claim_together(buses)
         assert "no answer" not in outcome, outcome
@@ -581,7 +584,7 @@ def test_two_claims_at_the_same_instant_leave_exactly_one(hostile: bool) -> None
         assert len(kept) == 1, outcome
         (lost,) = [o for o in outcome if o != "kept"]
         assert "rig 'claimtest' already has a master" in lost and "\n" not in lost
-        late = Bus(args(listen=[], connect=[ep]), "master")
+        late = Bus(BusSettings.of(args(listen=[], connect=[ep])), "master")
         buses.append(late)
         with pytest.raises(UserError, match="already has a master"):
             late.claim_role()
@@ -635,7 +638,7 @@ def test_claims_made_after_the_discovery_second_still_leave_exactly_one() -> Non
             for i in range(3):
                 ns = argparse.Namespace(rig=f"late{g}", mode="peer", zenoh_config=None, listen=[eps[i]],
                                         connect=eps[:i])  # fmt: skip
-                groups[-1].append(Bus(ns, "master"))
+                groups[-1].append(Bus(BusSettings.of(ns), "master"))
         buses = [b for group in groups for b in group]
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline and not all(len(list(b.session.info.peers_zid())) == 2 for b in buses):

@@ -30,7 +30,7 @@ import zenoh
 from teleop.shared.core.messages import topics
 from teleop.shared.runtime.ports import free_port
 from teleop.shared.runtime.security import ROLES, Bundle, rights, write_bundle
-from teleop.shared.runtime.session import make_config
+from teleop.shared.runtime.session import BusSettings, make_config
 from tests.netns_util import router_argv, stop, wait_port
 
 pytestmark = pytest.mark.live
@@ -46,7 +46,7 @@ def _config(bundle: Bundle | None, role: str | None, endpoint: str, timeout_ms: 
         rig=RIG,
         zenoh_config=str(bundle.client_configs[role]) if bundle and role else None,
     )
-    conf = make_config(args)
+    conf = make_config(BusSettings.of(args))
     conf.insert_json5("connect/timeout_ms", str(timeout_ms))
     for key, value in tls.items():
         conf.insert_json5(key, json.dumps(value))
@@ -396,7 +396,7 @@ def test_two_claims_at_once_over_the_secure_bus_leave_one(secure: tuple[Bundle, 
         conf = str(b.client_configs[role])
         return argparse.Namespace(rig=RIG, mode="client", connect=[r.endpoint], listen=[], zenoh_config=conf)
 
-    buses = [Bus(args(), role), Bus(args(), role)]
+    buses = [Bus(BusSettings.of(args()), role), Bus(BusSettings.of(args()), role)]
     try:
         outcome = claim_together(buses)
         assert "no answer" not in outcome, outcome

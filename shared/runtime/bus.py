@@ -5,7 +5,6 @@ one relay per rig).
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import time
@@ -17,7 +16,7 @@ from teleop.shared.core.errors import UserError
 from teleop.shared.core.messages import encode
 from teleop.shared.runtime.events import Events
 from teleop.shared.runtime.pubsub import Publisher, RingQueryable, RingSubscriber
-from teleop.shared.runtime.session import check_rig, open_watched
+from teleop.shared.runtime.session import BusSettings, check_rig, open_watched
 
 __all__ = ["CLAIM_LOOK_S", "DISCOVERY_S", "UNIQUE_ROLES", "Bus"]
 
@@ -36,10 +35,10 @@ class Bus:
     (docs/library-notes.md: a live callback subscriber keeps the interpreter from exiting unless the
     session closes)."""
 
-    def __init__(self, args: argparse.Namespace, role: str) -> None:
-        self.rig = check_rig(args.rig)
+    def __init__(self, settings: BusSettings, role: str) -> None:
+        self.rig = check_rig(settings.rig)
         self.role = role
-        self.session, self.link = open_watched(args, role)
+        self.session, self.link = open_watched(settings, role)
         self.opened_at = time.monotonic()
         self._claimed = False
         self._claim: zenoh.Queryable[None] | None = None

@@ -40,10 +40,10 @@ one line, exit 2.
 
 from __future__ import annotations
 
-import argparse
 import gc
 import time
 from collections import deque
+from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -57,6 +57,7 @@ from teleop.shared.core.step import receive, site_tick, slave_env_force, stored_
 from teleop.shared.runtime.bus import Bus
 from teleop.shared.runtime.epoch import Epoch, EpochService, check_not_past
 from teleop.shared.runtime.events import Events, say
+from teleop.shared.runtime.session import BusSettings
 from teleop.shared.runtime.signals import StopFlag
 from teleop.shared.runtime.stamps import send_time_ns
 from teleop.shared.runtime.ticker import Ticker, set_realtime, set_timer_slack
@@ -525,16 +526,27 @@ class SiteLoop:
         self.events.emit(self.k * self.dt, "stopped", summary)
 
 
-def run_site(args: argparse.Namespace, site: Site) -> int:
+@dataclass(frozen=True)
+class RunSettings:
+    """How a site process runs (``teleop master|slave`` flags): its bus, SCHED_FIFO priority (0: none),
+    the busy-wait before each deadline (µs), rig time to stop at (None: until stopped), quiet."""
+
+    bus: BusSettings
+    rt_priority: int = 0
+    spin_us: float = 0.0
+    duration_s: float | None = None
+    quiet: bool = False
+
+
+def run_site(run: RunSettings, site: Site) -> int:
     """The process: warm up, open the bus, join the rig's time axis, tick until stopped (0; also when
-    stopped before the rig had an epoch). Uses ``args``' bus flags, ``--rt-priority``, ``--spin-us``,
-    ``--duration`` and ``--quiet``."""
+    stopped before the rig had an epoch)."""
     stop = StopFlag()
-    quiet = bool(getattr(args, "quiet", False))
+    quiet = run.quiet
     site.warm_up()  # before the epoch: the first deadline must not wait for numba
     set_timer_slack()
-    sched = set_realtime(args.rt_priority)
-    bus = Bus(args, site.role)
+    sched = set_realtime(run.rt_priority)
+    bus = Bus(run.bus, site.role)
     try:
         loop = SiteLoop(site, bus, quiet)
         if not quiet:
@@ -543,7 +555,7 @@ def run_site(args: argparse.Namespace, site: Site) -> int:
         service = site.join(bus, stop, loop.events, quiet)
         if service is None:
             return 0
-        loop.start(service, args.spin_us, args.duration, sched)
+        loop.start(service, run.spin_us, run.duration_s, sched)
         loop.wait_for_start(stop)
         gc.collect()
         gc.freeze()  # everything allocated so far is permanent: collections stay short

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import argparse
 from collections.abc import Callable
 from typing import Any
 
 import zenoh
 
 from teleop.shared.core.errors import UserError
-from teleop.shared.runtime.session import make_config, zenoh_message
+from teleop.shared.runtime.session import BusSettings, make_config, zenoh_message
 
 __all__ = ["watch_alive", "watch_tokens"]
 
@@ -28,9 +27,10 @@ def watch_tokens(session: zenoh.Session, key: str, changed: Callable[[str, bool]
 def watch_alive(router_ep: str, rig: str, zenoh_config: str | None) -> tuple[Any, set[str]]:
     """A client session to ``router_ep`` and the set of roles whose token ``teleop/<rig>/alive/<role>``
     exists, kept current by a liveliness subscriber (with history). Close the session when done."""
-    ns = argparse.Namespace(mode="client", connect=[router_ep], listen=[], zenoh_config=zenoh_config)
     try:
-        session = zenoh.open(make_config(ns))
+        session = zenoh.open(
+            make_config(BusSettings(rig=rig, mode="client", connect=(router_ep,), zenoh_config=zenoh_config))
+        )
     except zenoh.ZError as e:
         raise UserError(f"cannot reach the router {router_ep}: {zenoh_message(e)}") from None
     alive: set[str] = set()

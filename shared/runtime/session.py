@@ -10,7 +10,9 @@ from __future__ import annotations
 import argparse
 import json
 import re
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
@@ -66,15 +68,40 @@ def add_zenoh_arguments(p: argparse.ArgumentParser, default_mode: str = "peer") 
     )
 
 
+@dataclass(frozen=True)
+class BusSettings:
+    """Where a process's session goes (the bus flags of :func:`add_zenoh_arguments`, typed): the rig
+    (key prefix ``teleop/<rig>/``), the Zenoh mode, endpoints to connect to and listen on, and a
+    Zenoh configuration file to start from."""
+
+    rig: str = "demo"
+    mode: str = "peer"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    zenoh_config: str | None = None
+
+    @staticmethod
+    def of(flags: Any) -> BusSettings:
+        """From parsed bus flags (the ``argparse.Namespace`` of :func:`add_zenoh_arguments`; absent
+        ones take the defaults)."""
+        return BusSettings(
+            rig=getattr(flags, "rig", "demo"),
+            mode=getattr(flags, "mode", "peer"),
+            connect=tuple(getattr(flags, "connect", None) or ()),
+            listen=tuple(getattr(flags, "listen", None) or ()),
+            zenoh_config=getattr(flags, "zenoh_config", None),
+        )
+
+
 def check_rig(rig: str) -> str:
     if not _RIG_RE.match(rig):
         raise UserError(f"--rig {rig!r}: use letters, digits, '_' and '-' only (it is one key chunk)")
     return rig
 
 
-def make_config(args: argparse.Namespace) -> zenoh.Config:
+def make_config(bus: BusSettings) -> zenoh.Config:
     """The session configuration: the file (if any), then mode, endpoints, multicast off."""
-    path = getattr(args, "zenoh_config", None)
+    path = bus.zenoh_config
     if path:
         if not Path(path).is_file():
             raise UserError(f"--zenoh-config {path}: no such file")
@@ -85,12 +112,12 @@ def make_config(args: argparse.Namespace) -> zenoh.Config:
     else:
         conf = zenoh.Config()
     try:
-        conf.insert_json5("mode", json.dumps(args.mode))
+        conf.insert_json5("mode", json.dumps(bus.mode))
         conf.insert_json5("scouting/multicast/enabled", "false")
-        if args.connect:
-            conf.insert_json5("connect/endpoints", json.dumps(list(args.connect)))
-        if args.listen:
-            conf.insert_json5("listen/endpoints", json.dumps(list(args.listen)))
+        if bus.connect:
+            conf.insert_json5("connect/endpoints", json.dumps(list(bus.connect)))
+        if bus.listen:
+            conf.insert_json5("listen/endpoints", json.dumps(list(bus.listen)))
         # Zenoh queues 2 batches per priority and link; an express (unbatched) 1 kHz stream on a busy
         # machine overflows that and DROP discards packets. Deeper queues, unless the file says otherwise.
         for prio in ("real_time", "data"):
@@ -112,16 +139,16 @@ def zenoh_message(e: BaseException) -> str:
     return " ".join(text.split())  # one line: the JSON5 parser's message spans several
 
 
-def open_session(args: argparse.Namespace) -> zenoh.Session:
-    """Open the session described by the bus flags; a bad endpoint or a taken port is a one-line error."""
-    check_rig(args.rig)
-    return _open(make_config(args))
+def open_session(bus: BusSettings) -> zenoh.Session:
+    """Open the session ``bus`` describes; a bad endpoint or a taken port is a one-line error."""
+    check_rig(bus.rig)
+    return _open(make_config(bus))
 
 
-def open_watched(args: argparse.Namespace, role: str) -> tuple[zenoh.Session, LinkWatch]:
+def open_watched(bus: BusSettings, role: str) -> tuple[zenoh.Session, LinkWatch]:
     """``open_session``, plus the :class:`LinkWatch` for the endpoints its configuration connects to."""
-    check_rig(args.rig)
-    conf = make_config(args)
+    check_rig(bus.rig)
+    conf = make_config(bus)
     session = _open(conf)
     return session, LinkWatch(session, role, connect_endpoints(conf))
 

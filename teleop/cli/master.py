@@ -13,8 +13,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """The site loop over the master's role (:class:`teleop.master_site.site.MasterSite`)."""
+    from teleop.cli.rig_args import run_settings
     from teleop.master_site.site import MasterSite
     from teleop.shared.runtime.live_site import load_live_scenario, run_site
 
     s = load_live_scenario(args.scenario, list(args.set))
-    return run_site(args, MasterSite(s, str(args.scenario), list(args.set), args.start_delay))
+    return run_site(run_settings(args), MasterSite(s, str(args.scenario), list(args.set), args.start_delay))

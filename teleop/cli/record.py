@@ -78,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
     from teleop.shared.log.mcaplog import LogBusy, log_writer_of
     from teleop.shared.runtime.bus import Bus
     from teleop.shared.runtime.events import say
-    from teleop.shared.runtime.session import check_rig
+    from teleop.shared.runtime.session import BusSettings, check_rig
     from teleop.shared.runtime.signals import StopFlag
 
     check_rig(args.rig)
@@ -93,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     if busy is not None:  # before the bus too: one line, the file untouched
         raise UserError(f"{path}: is being written by {busy}; refusing to write it too")
     stop = StopFlag()
-    bus = Bus(args, "recorder")  # first: a bus that cannot open must not cost an existing file
+    bus = Bus(BusSettings.of(args), "recorder")  # first: a bus that cannot open must not cost an existing file
     try:
         rec = Recorder(
             path,

@@ -5,9 +5,13 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from teleop.shared.core.numbers import finite_float
 from teleop.shared.runtime.session import add_zenoh_arguments
+
+if TYPE_CHECKING:
+    from teleop.shared.runtime.live_site import RunSettings
 
 
 def number(
@@ -95,3 +99,17 @@ def add_relay_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=POSITIVE, metavar="S", help="stop by itself at rig time S")
     add_process_arguments(p, "the relay")
     add_zenoh_arguments(p)
+
+
+def run_settings(args: argparse.Namespace) -> RunSettings:
+    """A site's run settings from its flags (:func:`add_site_arguments`)."""
+    from teleop.shared.runtime.live_site import RunSettings
+    from teleop.shared.runtime.session import BusSettings
+
+    return RunSettings(
+        bus=BusSettings.of(args),
+        rt_priority=args.rt_priority,
+        spin_us=args.spin_us,
+        duration_s=args.duration,
+        quiet=bool(getattr(args, "quiet", False)),
+    )

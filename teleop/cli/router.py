@@ -21,10 +21,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _listening(args: argparse.Namespace) -> list[str]:
     """The endpoints it listens on, from its configuration (the file, then the flags), as opened."""
-    from teleop.shared.runtime.session import make_config
+    from teleop.shared.runtime.session import BusSettings, make_config
 
     try:
-        eps = json.loads(make_config(args).get_json("listen/endpoints"))
+        eps = json.loads(make_config(BusSettings.of(args)).get_json("listen/endpoints"))
     except Exception:
         return []
     if isinstance(eps, dict):  # per-mode form: {"router": [...], ...}
@@ -34,11 +34,11 @@ def _listening(args: argparse.Namespace) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     from teleop.shared.runtime.events import say
-    from teleop.shared.runtime.session import open_session
+    from teleop.shared.runtime.session import BusSettings, open_session
     from teleop.shared.runtime.signals import StopFlag
 
     stop = StopFlag()
-    session = open_session(args)
+    session = open_session(BusSettings.of(args))
     try:
         if not args.quiet:
             where = ", ".join(_listening(args)) or "zenoh's default endpoint (tcp/[::]:7447)"

@@ -13,7 +13,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """The site loop over the slave's role (:class:`teleop.slave_site.site.SlaveSite`)."""
+    from teleop.cli.rig_args import run_settings
     from teleop.shared.runtime.live_site import load_live_scenario, run_site
     from teleop.slave_site.site import SlaveSite
 
-    return run_site(args, SlaveSite(load_live_scenario(args.scenario, list(args.set))))
+    return run_site(run_settings(args), SlaveSite(load_live_scenario(args.scenario, list(args.set))))

@@ -133,13 +133,13 @@ def _check_endpoints(args: argparse.Namespace, router_ep: str) -> int:
     zenoh configuration (with --zenoh-config) must load: one line, exit 2, nothing started. Returns
     the router's port."""
     from teleop.shared.core.errors import UserError
-    from teleop.shared.runtime.session import make_config
+    from teleop.shared.runtime.session import BusSettings, make_config
 
     flag = "--router" if args.router else "--router-listen"
     m = _HOST_PORT.match(_locator(router_ep))
     if not m or not 0 < int(m.group(3)) < 65536:
         raise UserError(f"{flag} {router_ep!r}: expected <protocol>/<host>:<port>, e.g. tcp/127.0.0.1:7447")
-    make_config(argparse.Namespace(mode="client", connect=[router_ep], listen=[], zenoh_config=args.zenoh_config))
+    make_config(BusSettings(mode="client", connect=(router_ep,), zenoh_config=args.zenoh_config))
     if args.router_listen and not args.router and _locator(router_ep).split("/", 1)[0] in ("tcp", "tls"):
         _check_port_free(router_ep, m.group(1).strip("[]"), int(m.group(3)))
     return int(m.group(3))
