@@ -26,10 +26,10 @@ with the parser's reason and the old settings stay. Every accepted or rejected c
 
 from __future__ import annotations
 
-import argparse
 import copy
+import functools
 import threading
-from dataclasses import asdict, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -55,14 +55,14 @@ from teleop.shared.core.messages import (
     max_payload_bytes,
 )
 from teleop.shared.runtime.bus import Bus
-from teleop.shared.runtime.epoch import EpochService, EpochWatch, check_not_past, wait_for_epoch
+from teleop.shared.runtime.epoch import Epoch, EpochService, EpochWatch, check_not_past, wait_for_epoch
 from teleop.shared.runtime.events import say
 from teleop.shared.runtime.session import BusSettings
 from teleop.shared.runtime.signals import StopFlag
 from teleop.shared.runtime.stamps import send_time_ns
 from teleop.shared.runtime.ticker import Ticker, set_realtime, set_timer_slack
 
-__all__ = ["SETTABLE", "Settings", "run"]
+__all__ = ["SETTABLE", "RelayNode", "RelayRun", "Settings", "run"]
 
 SETTABLE = {f.name for f in fields(LossCfg)} | {"delay_s", "jitter_s"}
 _SOURCES = {TO_SLAVE: "master/wave", TO_MASTER: "slave/wave"}
@@ -152,166 +152,227 @@ class _Invalid:
         self.why = why
 
 
-def run(args: argparse.Namespace) -> int:
-    from teleop.scenarios import path as scenario_path
+@dataclass(frozen=True)
+class RelayRun:
+    """How the relay process runs (``teleop channel`` flags): the scenario (a shipped name or a file)
+    and its ``--set`` overrides, its bus, SCHED_FIFO priority (0: none), the rig time to stop at (None:
+    until stopped), quiet."""
 
-    path = scenario_path(args.scenario)
-    settings = Settings(apply_overrides(load_raw(path), list(args.set)), str(Path(path).resolve().parent))
-    s = settings.scenario
-    stop = StopFlag()
-    quiet = bool(args.quiet)
-    n = s.n_joints
-    dt = s.run.dt_s
-    core = RelayCore(s.channel, s.run.seed, s.run.rate_hz, n, late_after_s=s.live.watchdog_ms / 1000.0)
-    _warm_up(s)
-    lock = threading.Lock()
-    set_timer_slack()
-    sched = set_realtime(args.rt_priority)
-    bus = Bus(BusSettings.of(args), "channel")
-    try:
+    scenario: str
+    overrides: tuple[str, ...] = ()
+    bus: BusSettings = field(default_factory=BusSettings)
+    rt_priority: int = 0
+    duration_s: float | None = None
+    quiet: bool = False
+
+
+class RelayNode:
+    """The relay process: what its Zenoh callback (packets in; due ones out at once) and its own loop
+    (held packets at their release tick, stats, settings, operator resets, the epoch) share, under
+    ``lock``."""
+
+    def __init__(self, run: RelayRun) -> None:
+        from teleop.scenarios import path as scenario_path
+
+        path = scenario_path(run.scenario)
+        self.run_cfg = run
+        self.settings = Settings(apply_overrides(load_raw(path), list(run.overrides)), str(Path(path).resolve().parent))
+        s = self.scenario = self.settings.scenario
+        self.dt = s.run.dt_s
+        self.core = RelayCore(
+            s.channel, s.run.seed, s.run.rate_hz, s.n_joints, late_after_s=s.live.watchdog_ms / 1000.0
+        )
+        self.lock = threading.Lock()
+        # The loop sleeps until the next tick it has work for; a callback that holds a packet due
+        # before that tick wakes it (delay, jitter, or a sender whose clock runs ahead of ours).
+        self.woken = threading.Event()
+        self.wake_before = 0
+        self.stats_every = max(1, round(s.run.rate_hz / s.live.stats_hz))
+        self.settings_every = max(1, round(s.run.rate_hz))
+        self.op_max_bytes = max_payload_bytes(s.master.robot.n_task)
+        self.reported_bad = 0
+        self.reported_late = 0
+        self.last_settings = -1
+
+    def open(self, bus: Bus, sched: str) -> None:
+        """Claim the role, declare what the relay publishes and reads, say it is ready."""
+        s = self.scenario
+        self.bus = bus
         bus.claim_role()  # before anything is declared: a second relay's channel/set would never answer
-        pubs = {d: bus.publisher(name, realtime=True) for d, name in DIRECTIONS.items()}
-        stats_pub = bus.publisher("channel/stats")
-        settings_pub = bus.publisher("channel/settings")
-        set_sub = bus.ring("channel/set", 16)
-        set_q = bus.queryable("channel/set", 16)
-        op_sub = bus.ring("operator", 16)
-        events = bus.events(quiet=quiet)
+        self.pubs = {d: bus.publisher(name, realtime=True) for d, name in DIRECTIONS.items()}
+        self.stats_pub = bus.publisher("channel/stats")
+        self.settings_pub = bus.publisher("channel/settings")
+        self.set_sub = bus.ring("channel/set", 16)
+        self.set_q = bus.queryable("channel/set", 16)
+        self.op_sub = bus.ring("operator", 16)
+        self.events = bus.events(quiet=self.run_cfg.quiet)
+        self.direction_of = {bus.key(name): d for d, name in _SOURCES.items()}
         bus.alive()
-        if not quiet:
+        if not self.run_cfg.quiet:
             say(
                 "channel",
                 f"ready: rig {bus.rig!r}, {s.run.rate_hz:g} Hz, loss {s.channel.loss.model}/"
                 f"{s.channel.loss.apply}, delay {s.channel.delay_s:g} s, {sched}",
             )
-        epoch = wait_for_epoch(bus, stop, s.run.rate_hz, n, "channel", events=events)
-        if epoch is None:
-            return 0
-        service = EpochService(bus, epoch, announce=False)
-        watch = EpochWatch(bus, epoch)
-        clock = {"ticker": Ticker(epoch.epoch_ns, s.run.rate_hz, spin_us=0.0)}
-        # The loop sleeps until the next tick it has work for; a callback that holds a packet due
-        # before that tick wakes it (delay, jitter, or a sender whose clock runs ahead of ours).
-        woken = threading.Event()
-        wake_before = [0]
 
-        def on_wave(direction: int) -> Any:
-            pub_for = pubs
-
-            def callback(sample: Any) -> None:
-                origin = send_time_ns(sample.attachment) or 0
-                tick = clock["ticker"].current_tick()
-                with lock:  # the payload is measured before it is copied out of Zenoh (check_wave)
-                    for d, payload, t0 in core.receive(direction, sample.payload, tick, origin):
-                        pub_for[d].put(payload, t0 or None)
-                    if core.heap and core.heap[0].release < wake_before[0]:
-                        woken.set()  # held, and due before the loop would wake: wake it
-
-            return callback
-
+    def start(self, epoch: Epoch, sched: str) -> int:
+        """Serve the epoch, take packets from now on; returns the first tick."""
+        bus, s = self.bus, self.scenario
+        self.service = EpochService(bus, epoch, announce=False)
+        self.watch = EpochWatch(bus, epoch)
+        self.ticker = Ticker(epoch.epoch_ns, s.run.rate_hz, spin_us=0.0)
+        self.core.prepare(self.ticker.current_tick())  # before the first packet, not in its callback
         # One subscriber for both sites' waves: zenoh-python gives each callback subscriber its own
         # Python thread, and two of them arriving together fought over the interpreter lock (measured:
         # relay CPU 42–49 % → 35–38 %, one-way p50 and p99 lower, docs/live.md).
-        by_key = {bus.key(name): on_wave(d) for d, name in _SOURCES.items()}
+        bus.subscribe("*/wave", self.on_wave)
+        k = self.ticker.first_tick()
+        check_not_past(self.run_cfg.duration_s, k * self.dt, bus.rig)
+        self.events.emit(k * self.dt, "started", {"tick": k, "epoch_ns": epoch.epoch_ns, "scheduling": sched})
+        return k
 
-        def on_any_wave(sample: Any) -> None:
-            cb = by_key.get(str(sample.key_expr))
-            if cb is not None:  # some other */wave key: not ours
-                cb(sample)
+    def on_wave(self, sample: Any) -> None:
+        """A site's wave (Zenoh's thread): through the loss stage; what is due goes out now."""
+        direction = self.direction_of.get(str(sample.key_expr))
+        if direction is None:  # some other */wave key: not ours
+            return
+        origin = send_time_ns(sample.attachment) or 0
+        tick = self.ticker.current_tick()
+        with self.lock:  # the payload is measured before it is copied out of Zenoh (check_wave)
+            for d, payload, t0 in self.core.receive(direction, sample.payload, tick, origin):
+                self.pubs[d].put(payload, t0 or None)
+            if self.core.heap and self.core.heap[0].release < self.wake_before:
+                self.woken.set()  # held, and due before the loop would wake: wake it
 
-        core.prepare(clock["ticker"].current_tick())  # before the first packet, not in its callback
-        bus.subscribe("*/wave", on_any_wave)
-        ticker = clock["ticker"]
-        k = ticker.first_tick()
-        check_not_past(args.duration, k * dt, bus.rig)
-        events.emit(k * dt, "started", {"tick": k, "epoch_ns": epoch.epoch_ns, "scheduling": sched})
-        stats_every = max(1, round(s.run.rate_hz / s.live.stats_hz))
-        settings_every = max(1, round(s.run.rate_hz))
-        reported_bad = 0
-        op_max_bytes = max_payload_bytes(s.master.robot.n_task)
-        reported_late = 0
-        last_settings = -1
+    def _sleep_until_housekeeping(self, k: int, stop: StopFlag) -> int:
+        """Wake only when needed: at the start of each tick that has a held packet due (none without
+        delay), releasing it, and every ``stats_every`` ticks, half a tick after the tick start (away
+        from when the sites' packets arrive and their callbacks need the interpreter), for the rest.
+        Returns that housekeeping tick (≥ k)."""
+        core, ticker = self.core, self.ticker
+        h = -(-k // self.stats_every) * self.stats_every
         while not stop:
-            # Wake only when needed: at the start of each tick that has a held packet due (none
-            # without delay), and every stats_every ticks, half a tick after the tick start (away from
-            # when the sites' packets arrive and their callbacks need the interpreter), for the rest.
-            h = -(-k // stats_every) * stats_every  # the next housekeeping tick, ≥ k
-            while not stop:
+            with self.lock:
+                nxt = core.heap[0].release if core.heap and core.heap[0].release <= h else None
+                self.wake_before = h + 1 if nxt is None else nxt
+                self.woken.clear()
+            if nxt is None:
+                if ticker.sleep_until(h, self.woken, stop, phase=0.5):
+                    break
+                continue  # a packet due before h came in
+            if ticker.sleep_until(nxt, self.woken, stop):
+                with self.lock:
+                    for d, payload, t0 in core.due(max(nxt, ticker.current_tick())):
+                        self.pubs[d].put(payload, t0 or None)
+        return h
+
+    def _housekeeping(self, h: int) -> Epoch | None:
+        """Tick ``h``'s work besides packets: due packets, stats, settings requests and broadcast,
+        operator resets, the epoch (a new one to re-base on, or None), the counters' events."""
+        core, lock, events, t = self.core, self.lock, self.events, h * self.dt
+        with lock:
+            for d, payload, t0 in core.due(h):
+                self.pubs[d].put(payload, t0 or None)
+            stats = core.stats(t)
+        core.prefetch(lock)
+        self.bus.check_links(t)
+        self.stats_pub.put(encode(stats))
+        # Settings, operator, epoch: between packets, applied from the next one on.
+        for smp in self.set_sub.drain():
+            self._apply(_decode_payload(smp.payload, SETTINGS_MAX_BYTES), t)
+
+        self.set_q.serve(functools.partial(self._answer, t=t))
+        if h // self.settings_every != self.last_settings:
+            self.last_settings = h // self.settings_every
+            self.settings_pub.put(encode(self.settings.message(t, True, "", None)))
+        for smp in self.op_sub.drain():
+            d_ = _decode_payload(smp.payload, self.op_max_bytes)
+            if isinstance(d_, dict) and d_.get("kind") == "reset":
                 with lock:
-                    nxt = core.heap[0].release if core.heap and core.heap[0].release <= h else None
-                    wake_before[0] = h + 1 if nxt is None else nxt
-                    woken.clear()
-                if nxt is None:
-                    if ticker.sleep_until(h, woken, stop, phase=0.5):
-                        break
-                    continue  # a packet due before h came in
-                if ticker.sleep_until(nxt, woken, stop):
-                    with lock:
-                        for d, payload, t0 in core.due(max(nxt, ticker.current_tick())):
-                            pubs[d].put(payload, t0 or None)
+                    core.reset_ledger()
+                events.emit(t, "ledger reset", None)
+        self.service.poll()
+        new_epoch = self.watch.poll()
+        if new_epoch is not None:
+            return new_epoch
+        if core.late != self.reported_late and events.rate_limited(t, "late packets", {"count": core.late}):
+            self.reported_late = core.late
+        bad = core.bad + self.watch.bad
+        if bad != self.reported_bad and events.rate_limited(t, "bad packets", {"count": bad, "reason": core.last_bad}):
+            self.reported_bad = bad
+        return None
+
+    def _answer(self, query: Any, t: float) -> bytes:
+        """The reply to a ``channel/set`` query: the settings after its request (in its payload)."""
+        pl = query.payload
+        return encode(self._apply(_decode_payload(pl, SETTINGS_MAX_BYTES) if pl is not None else None, t))
+
+    def _apply(self, d: Any, t: float) -> ChannelSettings:
+        return _apply(self.settings, self.core, self.lock, d, t, self.settings_pub, self.events)
+
+    def _rebase(self, t: float, epoch: Epoch) -> int:
+        """A new epoch (the master restarted): serve it, restart the channel; returns the first tick."""
+        self.events.emit(t, "epoch changed", {"epoch_ns": epoch.epoch_ns})
+        self.service.set_epoch(epoch)
+        with self.lock:
+            self.core.restart()
+            self.ticker = Ticker(epoch.epoch_ns, self.scenario.run.rate_hz, spin_us=0.0)
+        return self.ticker.first_tick()
+
+    def loop(self, k: int, stop: StopFlag) -> None:
+        """From tick ``k`` until stopped or the duration is reached."""
+        duration = self.run_cfg.duration_s
+        while not stop:
+            h = self._sleep_until_housekeeping(k, stop)
             if stop:
                 break
-            t = h * dt
-            if args.duration is not None and t >= args.duration:
+            t = h * self.dt
+            if duration is not None and t >= duration:
                 break
-            with lock:
-                for d, payload, t0 in core.due(h):
-                    pubs[d].put(payload, t0 or None)
-                stats = core.stats(t)
-            core.prefetch(lock)
-            bus.check_links(t)
-            stats_pub.put(encode(stats))
-            # Settings, operator, epoch: between packets, applied from the next one on.
-            for smp in set_sub.drain():
-                _apply(settings, core, lock, _decode_payload(smp.payload, SETTINGS_MAX_BYTES), t, settings_pub, events)
-
-            def answer(query: Any, t: float = t) -> bytes:
-                pl = query.payload
-                d = _decode_payload(pl, SETTINGS_MAX_BYTES) if pl is not None else None
-                return encode(_apply(settings, core, lock, d, t, settings_pub, events))
-
-            set_q.serve(answer)
-            if h // settings_every != last_settings:
-                last_settings = h // settings_every
-                settings_pub.put(encode(settings.message(t, True, "", None)))
-            for smp in op_sub.drain():
-                d_ = _decode_payload(smp.payload, op_max_bytes)
-                if isinstance(d_, dict) and d_.get("kind") == "reset":
-                    with lock:
-                        core.reset_ledger()
-                    events.emit(t, "ledger reset", None)
-            service.poll()
-            new_epoch = watch.poll()
+            new_epoch = self._housekeeping(h)
             if new_epoch is not None:
-                events.emit(t, "epoch changed", {"epoch_ns": new_epoch.epoch_ns})
-                service.set_epoch(new_epoch)
-                with lock:
-                    core.restart()
-                    clock["ticker"] = ticker = Ticker(new_epoch.epoch_ns, s.run.rate_hz, spin_us=0.0)
-                k = ticker.first_tick()
+                k = self._rebase(t, new_epoch)
                 continue
-            if core.late != reported_late and events.rate_limited(t, "late packets", {"count": core.late}):
-                reported_late = core.late
-            if core.bad + watch.bad != reported_bad and events.rate_limited(
-                t, "bad packets", {"count": core.bad + watch.bad, "reason": core.last_bad}
-            ):
-                reported_bad = core.bad + watch.bad
-            k = max(h + 1, ticker.current_tick())  # a relay that fell behind just carries on
-        with lock:
+            k = max(h + 1, self.ticker.current_tick())  # a relay that fell behind just carries on
+
+    def stopped(self) -> None:
+        """The last stats (a log's then hold the run's totals) and the ``stopped`` event."""
+        core = self.core
+        with self.lock:
             core.settle()
-            final = core.stats(ticker.current_tick() * dt)
+            t = self.ticker.current_tick() * self.dt
+            final = core.stats(t)
             summary = {
                 "delivered": core.delivered,
                 "dropped": core.dropped,
                 "lost": core.lost,
-                "bad": core.bad + watch.bad,
+                "bad": core.bad + self.watch.bad,
                 "stale": core.stale,
                 "late": core.late,
                 "in_flight": len(core.heap),
                 "energy": core.energy,
             }
-        stats_pub.put(encode(final))  # a log's last stats then hold the run's totals
-        events.emit(ticker.current_tick() * dt, "stopped", summary)
+        self.stats_pub.put(encode(final))
+        self.events.emit(t, "stopped", summary)
+
+
+def run(run: RelayRun) -> int:
+    """The relay process: warm up, open the bus, wait for the rig's epoch, relay until stopped (0)."""
+    node = RelayNode(run)
+    s = node.scenario
+    stop = StopFlag()
+    _warm_up(s)
+    set_timer_slack()
+    sched = set_realtime(run.rt_priority)
+    bus = Bus(run.bus, "channel")
+    try:
+        node.open(bus, sched)
+        epoch = wait_for_epoch(bus, stop, s.run.rate_hz, s.n_joints, "channel", events=node.events)
+        if epoch is None:
+            return 0
+        k = node.start(epoch, sched)
+        node.loop(k, stop)
+        node.stopped()
         return 0
     finally:
         bus.close()

@@ -152,3 +152,21 @@ def test_the_loop_module_keeps_its_public_names() -> None:
     """What the rest of the package imports from the loop's module."""
     for name in ("Receiver", "Site", "SiteLoop", "SiteModel", "load_live_scenario", "run_site"):
         assert name in live_site.__all__ and hasattr(live_site, name), name
+
+
+def test_the_relay_node_keeps_its_state_on_the_object() -> None:
+    """channel/node.py: the relay's state lives on RelayNode, not in closure cells of a long function
+    (no function defined inside another one)."""
+    import ast
+    from pathlib import Path
+
+    tree = ast.parse((Path(__file__).resolve().parents[1] / "channel" / "node.py").read_text())
+    nested = [
+        f"{outer.name} line {inner.lineno}"
+        for outer in ast.walk(tree)
+        if isinstance(outer, ast.FunctionDef | ast.AsyncFunctionDef)
+        for inner in ast.walk(outer)
+        if inner is not outer and isinstance(inner, ast.FunctionDef | ast.AsyncFunctionDef | ast.Lambda)
+    ]
+    assert nested == []
+    assert any(isinstance(n, ast.ClassDef) and n.name == "RelayNode" for n in tree.body)

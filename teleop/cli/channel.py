@@ -12,6 +12,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from teleop.channel.node import RelayRun
     from teleop.channel.node import run as run_channel
+    from teleop.shared.runtime.session import BusSettings
 
-    return run_channel(args)
+    return run_channel(
+        RelayRun(
+            scenario=str(args.scenario),
+            overrides=tuple(args.set),
+            bus=BusSettings.of(args),
+            rt_priority=args.rt_priority,
+            duration_s=args.duration,
+            quiet=bool(args.quiet),
+        )
+    )
