@@ -6,8 +6,13 @@ Measured on the shipped scenario ``paper_loss2`` (1 kHz, 1-DOF ``mass``, ``--dur
 the same scenario with the ``planar2r`` robot; each number is the median of ``--repeats`` runs, with
 min and max:
 
-- steps/s without logging: ``simulate()`` end to end, and the compiled closed loop alone (``sim._loop``,
+- steps/s without logging: ``simulate()`` end to end, and the compiled closed loop alone (the kernel
+  ``simulate`` runs: ``kernels.loop_mass`` / ``kernels.loop_2r``, or ``sim._loop`` in older trees;
   timed by wrapping it; its arguments are the runtime arrays ``simulate`` passes);
+- the floor (``bench/sim_floor.py``: a plain compiled loop of the same 1-DOF law, RK4, pulse loss, no
+  allocation) on the same scenario in the same repeat, and the simulator's speed as a ratio to it;
+- batch simulation (``batch.simulate_many``): 64 1-DOF scenarios that differ in loss rate and b, in one
+  call, serial and on all cores, in scenario-steps/s (skipped in trees without it);
 - 1-DOF with the full log: simulate, encode (``simlog.encode_log``), write (``mcaplog.write_bulk``),
   their sum, and steps/s of the whole;
 - the per-message reference writer (``simlog.write_log_stream``, mcap's ``Writer.add_message`` for
@@ -50,16 +55,29 @@ REPO = HERE.parent
 RESULTS = HERE / "results"
 SCENARIO = REPO / "teleop" / "scenarios" / "paper_loss2.toml"
 PLANAR2R = ['robot.model="planar2r"', "robot.gravity=9.81", "master.q0=[0.3, 0.6]", "slave.q0=[0.5, 0.9]"]
-TARGETS = {"mass_nolog.steps_per_s": (">=", 300_000.0), "mass_log.total_s": ("<", 5.0)}
+TARGETS = {
+    "mass_nolog.steps_per_s": (">=", 2_000_000.0),
+    "mass_nolog.vs_floor": (">=", 1.0 / 7.0),
+    "planar2r_nolog.steps_per_s": (">=", 500_000.0),
+    "batch.scenario_steps_per_s": (">=", 20_000_000.0),
+    "mass_log.total_s": ("<", 5.0),
+}
+BATCH_SCENARIOS = 64
 
 # name → (unit, what, higher is better)
 METRICS: dict[str, tuple[str, str, bool]] = {
     "mass_nolog.steps_per_s": ("steps/s", "1-DOF, simulate(), no log", True),
     "mass_nolog.loop_steps_per_s": ("steps/s", "1-DOF, compiled loop alone", True),
     "mass_nolog.loop_us_per_tick": ("µs", "1-DOF, compiled loop per tick", False),
+    "mass_nolog.floor_steps_per_s": ("steps/s", "1-DOF, the floor: a plain compiled loop (sim_floor.py)", True),
+    "mass_nolog.vs_floor": ("ratio", "1-DOF, simulate() / the floor, same repeat", True),
+    "mass_nolog.loop_vs_floor": ("ratio", "1-DOF, compiled loop alone / the floor, same repeat", True),
     "planar2r_nolog.steps_per_s": ("steps/s", "planar2r, simulate(), no log", True),
     "planar2r_nolog.loop_steps_per_s": ("steps/s", "planar2r, compiled loop alone", True),
     "planar2r_nolog.loop_us_per_tick": ("µs", "planar2r, compiled loop per tick", False),
+    "batch.scenario_steps_per_s": ("steps/s", f"batch of {BATCH_SCENARIOS} 1-DOF scenarios, all cores", True),
+    "batch_serial.scenario_steps_per_s": ("steps/s", f"batch of {BATCH_SCENARIOS} 1-DOF scenarios, one core", True),
+    "batch.vs_floor": ("ratio", "batch, all cores / the floor (one core), same repeat", True),
     "mass_log.simulate_s": ("s", "1-DOF + full log: simulate", False),
     "mass_log.encode_s": ("s", "1-DOF + full log: encode payloads", False),
     "mass_log.write_s": ("s", "1-DOF + full log: write MCAP", False),
@@ -135,20 +153,49 @@ def _describe(samples: list[float]) -> dict[str, Any]:
 
 
 def _timed_loop(sim: Any) -> list[tuple[float, float]]:
-    """Wrap sim._loop (looked up by simulate() at call time) to time the compiled loop alone (one
-    record per call)."""
+    """Wrap the compiled loops simulate() looks up at call time (``sim._loop``, and the kernels of
+    ``kernels`` where the tree has them) to time the compiled loop alone (one record per call)."""
     record: list[tuple[float, float]] = []
-    inner = getattr(sim._loop, "__wrapped_by_bench__", sim._loop)
+    with contextlib.suppress(ImportError):  # before the wrapping: it binds the kernels themselves
+        importlib.import_module("teleop.shared.core.batch")
+    targets: list[tuple[Any, str]] = [(sim, "_loop")]
+    try:
+        kernels = importlib.import_module("teleop.shared.core.kernels")
+        targets += [(kernels, "loop_mass"), (kernels, "loop_2r")]
+    except ImportError:
+        pass
+    for mod, name in targets:
+        fn = getattr(mod, name)
+        inner = getattr(fn, "__wrapped_by_bench__", fn)
 
-    def timed(*args: Any) -> Any:
-        t0, c0 = time.perf_counter(), time.thread_time()
-        out = inner(*args)
-        record.append((time.perf_counter() - t0, time.thread_time() - c0))
-        return out
+        def timed(*args: Any, inner: Any = inner) -> Any:
+            t0, c0 = time.perf_counter(), time.thread_time()
+            out = inner(*args)
+            record.append((time.perf_counter() - t0, time.thread_time() - c0))
+            return out
 
-    timed.__wrapped_by_bench__ = inner  # type: ignore[attr-defined]
-    sim._loop = timed
+        timed.__wrapped_by_bench__ = inner  # type: ignore[attr-defined]
+        setattr(mod, name, timed)
     return record
+
+
+def _batch(duration_s: float, parallel: bool) -> float | None:
+    """Scenario-steps/s of ``batch.simulate_many`` over BATCH_SCENARIOS 1-DOF scenarios that differ in
+    loss rate and b (None in a tree without it)."""
+    try:
+        batch = importlib.import_module("teleop.shared.core.batch")
+    except ImportError:
+        return None
+    from teleop.shared.core.config import load_scenario
+
+    scenarios = [
+        load_scenario(SCENARIO, [f"run.duration_s={duration_s}", f"channel.loss.rate={0.005 + 0.0005 * i:.5f}",
+                                 f"control.b={1.0 + 0.01 * i:.3f}"])
+        for i in range(BATCH_SCENARIOS)
+    ]  # fmt: skip
+    t0 = time.perf_counter()
+    batch.simulate_many(scenarios, parallel=parallel)
+    return sum(s.run.n_ticks for s in scenarios) / (time.perf_counter() - t0)
 
 
 def measure_once(duration_s: float, tmp: Path, stream: bool, cli: bool) -> dict[str, float]:
@@ -171,6 +218,21 @@ def measure_once(duration_s: float, tmp: Path, stream: bool, cli: bool) -> dict[
         loop_s = sum(wall_s for wall_s, _cpu_s in record)  # simulate() calls it once per slice of ticks
         out[f"{key}.loop_steps_per_s"] = n / loop_s
         out[f"{key}.loop_us_per_tick"] = loop_s / n * 1e6
+    # The floor on the 1-DOF scenario, in this repeat: the ratios compare runs under the same load.
+    if str(HERE) not in sys.path:  # sim_floor.py sits beside this script (also when it is imported)
+        sys.path.insert(0, str(HERE))
+    from sim_floor import floor_steps_per_s
+
+    floor = floor_steps_per_s(load_scenario(SCENARIO, base))
+    out["mass_nolog.floor_steps_per_s"] = floor
+    out["mass_nolog.vs_floor"] = out["mass_nolog.steps_per_s"] / floor
+    out["mass_nolog.loop_vs_floor"] = out["mass_nolog.loop_steps_per_s"] / floor
+    for key, parallel in (("batch", True), ("batch_serial", False)):
+        rate = _batch(duration_s, parallel)
+        if rate is not None:
+            out[f"{key}.scenario_steps_per_s"] = rate
+    if "batch.scenario_steps_per_s" in out:
+        out["batch.vs_floor"] = out["batch.scenario_steps_per_s"] / floor
 
     s = load_scenario(SCENARIO, base)
     path = tmp / "bench.mcap"
@@ -321,6 +383,8 @@ def _fmt(v: float, unit: str) -> str:
         return f"{v:,.0f}"
     if unit == "msgs":
         return f"{v:,.0f}"
+    if unit == "ratio":
+        return f"{v:.3f}"
     return f"{v:.3g}" if abs(v) < 10 else f"{v:,.1f}"
 
 

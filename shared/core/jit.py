@@ -18,10 +18,22 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar, cast
 
+__all__ = [
+    "JIT_ENABLED",
+    "JIT_MODULES",
+    "cache_key",
+    "njit",
+    "njit_inline",
+    "njit_parallel",
+    "on_threads",
+    "prange",
+    "typed_list",
+]
+
 F = TypeVar("F", bound=Callable[..., Any])
 
 # Every module with @njit functions (they call each other, so one cache generation for all).
-JIT_MODULES = ("jit.py", "wave.py", "robots.py", "step.py", "sim.py")
+JIT_MODULES = ("jit.py", "wave.py", "robots.py", "step.py", "kernels.py", "sim.py", "batch.py")
 
 
 def cache_key() -> str:
@@ -41,14 +53,62 @@ def _set_cache_dir() -> None:
     os.environ["NUMBA_CACHE_DIR"] = str(Path(base) / cache_key())
 
 
-if os.environ.get("TELEOP_NO_JIT") == "1":
+# False under TELEOP_NO_JIT=1: everything runs as plain Python.
+JIT_ENABLED = os.environ.get("TELEOP_NO_JIT") != "1"
+
+if not JIT_ENABLED:
 
     def njit(fn: F) -> F:
         return fn
 
+    def njit_inline(fn: F) -> F:
+        return fn
+
+    def njit_parallel(fn: F) -> F:
+        return fn
+
+    prange = range
+
+    def typed_list(items: list[Any]) -> Any:
+        return list(items)
+
+    def on_threads(threads: int | None, fn: Callable[..., Any], *args: Any) -> Any:
+        return fn(*args)
+
 else:
     _set_cache_dir()  # before numba reads its configuration
     from numba import njit as _njit
+    from numba import prange as prange  # re-exported: the compiled code's parallel range
 
     def njit(fn: F) -> F:
         return cast(F, _njit(cache=True, nogil=True)(fn))
+
+    def njit_inline(fn: F) -> F:
+        """A helper that numba inlines into each compiled caller (its IR, before type inference): a
+        call to a separate compiled function passes every array argument with reference counting,
+        which costs more than a small helper's own work."""
+        return cast(F, _njit(cache=True, nogil=True, inline="always")(fn))
+
+    def njit_parallel(fn: F) -> F:
+        """A function whose ``prange`` loops run on numba's thread pool."""
+        return cast(F, _njit(cache=True, nogil=True, parallel=True)(fn))
+
+    def typed_list(items: list[Any]) -> Any:
+        """``items`` (arrays of one type) as a list compiled code can index, without copying them."""
+        from numba.typed import List
+
+        out = List()
+        for x in items:
+            out.append(x)
+        return out
+
+    def on_threads(threads: int | None, fn: Callable[..., Any], *args: Any) -> Any:
+        """``fn(*args)`` with numba's thread pool limited to ``threads`` (None: all of it)."""
+        import numba
+
+        before = numba.get_num_threads()
+        numba.set_num_threads(max(1, min(threads or before, numba.config.NUMBA_NUM_THREADS)))  # type: ignore[attr-defined]
+        try:
+            return fn(*args)
+        finally:
+            numba.set_num_threads(before)

@@ -12,6 +12,7 @@ which is where numba runs Python code that a KeyboardInterrupt breaks, crashing 
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -20,16 +21,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from teleop.shared.core import robots
-from teleop.shared.core.config import Scenario
+from teleop.shared.core import kernels, robots
+from teleop.shared.core.config import PERIODIC_FORMS, Scenario
 from teleop.shared.core.energy import generated_energy, wave_energy
 from teleop.shared.core.forces import OperatorForce
-from teleop.shared.core.jit import njit
+from teleop.shared.core.jit import JIT_ENABLED, njit, njit_inline
 from teleop.shared.core.link import arrival_ticks, fifo, new_packet_per_tick
 from teleop.shared.core.loss import TO_MASTER, TO_SLAVE, LossStage
 from teleop.shared.core.step import ENV_FREE, environment_params, receive, site_tick, slave_env_force, stored_energy
 
-__all__ = ["ChannelTrace", "Interrupted", "SimResult", "simulate"]
+__all__ = ["ChannelTrace", "Interrupted", "SimResult", "simulate", "simulate_reference"]
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
@@ -140,7 +141,9 @@ def _loop(
     st_m: F64,
     st_s: F64,
 ) -> None:
-    """Ticks [lo, hi) of the closed loop, written into the per-tick arrays (rows lo..hi − 1). The
+    """Ticks [lo, hi) of the closed loop, written into the per-tick arrays (rows lo..hi − 1): the
+    generic reference, for any n, built from the functions the live sites call. :func:`simulate` runs
+    the specialised kernels of :mod:`teleop.shared.core.kernels` instead, which give the same bits. The
     receivers read packets made at earlier ticks from ``u_m`` and ``v_s``. The state carried from one
     call to the next: ``xs`` = (q_m, q̇_m, q_s, q̇_s, held wave at the master, at the slave), ``ks`` =
     (held seq at the master, at the slave, ticks since a new packet at the master, at the slave)."""
@@ -231,6 +234,21 @@ def channel_trace(s: Scenario, direction: int) -> ChannelTrace:
     return ChannelTrace(factor=factor, level=level, delivered=delivered, arrive=arrive, new_at=new_at)
 
 
+def same_both_ways(s: Scenario) -> bool:
+    """Whether both directions of the channel make the same decisions for every packet: no draw is
+    involved (no loss or a periodic form, applied by scaling) and no jitter (the delay is the same
+    constant). One :func:`channel_trace` then serves both."""
+    ch = s.channel
+    return ch.loss.apply == "scale" and ch.loss.model in ("none", *PERIODIC_FORMS) and ch.jitter_s == 0.0
+
+
+def _frozen(tr: ChannelTrace) -> ChannelTrace:
+    """``tr`` with its arrays read-only (one trace held for both directions)."""
+    for a in (tr.factor, tr.level, tr.delivered, tr.arrive, tr.new_at):
+        a.setflags(write=False)
+    return tr
+
+
 def watchdog_ticks(s: Scenario) -> int:
     """The live watchdog in ticks: the peer is gone at the tick that has seen no new packet for this
     many ticks (the live site measures ``watchdog_ms`` from the newest packet's arrival, about one
@@ -256,11 +274,128 @@ def _ledger(n_ticks: int, dt: float, sent: F64, tr: ChannelTrace) -> tuple[F64, 
     return e_in, e_out, gen, n_del, n_drop, n_lost
 
 
+@njit_inline
+def _wave_energy_row(w: F64, k: int, scale: float, h: float) -> float:
+    """h · |scale · w[k]|² (:func:`teleop.shared.core.energy.wave_energy` of one packet, the sum over
+    the joints in numpy's order)."""
+    x = scale * w[k, 0]
+    acc = x * x
+    for i in range(1, w.shape[1]):
+        x = scale * w[k, i]
+        acc += x * x
+    return h * acc
+
+
+@njit
+def _ring_size(arrive: I64, delivered: NDArray[np.bool_]) -> int:
+    """The length of the rings of :func:`_ledgers`: a power of two (indexed by a mask) above the most
+    ticks between a released packet's making and its release (a packet books at a tick ≥ its own)."""
+    n_ticks = arrive.shape[0]
+    most = 0
+    for k in range(n_ticks):
+        if delivered[k] and arrive[k] - 1 < n_ticks:
+            most = max(most, min(max(arrive[k] - 1, 0), n_ticks - 1) - k)
+    size = 1
+    while size <= most:
+        size *= 2
+    return size
+
+
+@njit
+def _ledgers(
+    dt: float, u_m: F64, v_s: F64, u_s: F64, v_m: F64, f_ms: F64, arr_ms: I64, del_ms: NDArray[np.bool_],
+    f_sm: F64, arr_sm: I64, del_sm: NDArray[np.bool_], energy: F64, generated: F64, ports: F64, delivered: I64,
+    dropped: I64, lost: I64,
+) -> None:  # fmt: skip
+    """The channel ledger and the port energy of :func:`simulate`, compiled: the same sums as
+    :func:`_ledger` and the cumulative sums after it, in the same order (so the same bits), in one
+    pass over the ticks. Writes the per-tick running totals into the last six arrays.
+
+    A packet is booked at its release tick, never before the tick it was made, so at tick j every
+    packet released at j has been booked once packet j is: the per-tick bins are rings just longer than
+    the channel's largest delay, not arrays of the run's length (whose fresh pages cost more than the
+    ledger itself)."""
+    n = u_m.shape[0]
+    h = 0.5 * dt
+    r_ms, r_sm = _ring_size(arr_ms, del_ms), _ring_size(arr_sm, del_sm)
+    out_ms, gen_ms, out_sm, gen_sm = np.zeros(r_ms), np.zeros(r_ms), np.zeros(r_sm), np.zeros(r_sm)
+    del_n_ms, del_n_sm = np.zeros(r_ms, dtype=np.int64), np.zeros(r_sm, dtype=np.int64)
+    e = g = w = 0.0
+    n_del = n_drop = n_lost = 0
+    for j in range(n):
+        # Book packet j of each direction at its release tick arrive − 1 (as _ledger does): its
+        # energy out, what its factor generated (max(0, L² − 1)·e_in, NaN-propagating like
+        # np.maximum; adding 0·e_in for a finite e_in changes no bin, all are ≥ +0.0), one delivery.
+        # Written out twice, not in a helper or over a tuple of the arrays: those cost 10× the work.
+        if del_ms[j] and arr_ms[j] - 1 < n:
+            at = min(max(arr_ms[j] - 1, 0), n - 1) & (r_ms - 1)
+            f = f_ms[j]
+            out_ms[at] += _wave_energy_row(u_m, j, f, h)
+            gl = f * f - 1.0
+            e_in = _wave_energy_row(u_m, j, 1.0, h)
+            if gl > 0.0 or math.isnan(gl):
+                gen_ms[at] += gl * e_in
+            elif not math.isfinite(e_in):
+                gen_ms[at] += 0.0 * e_in
+            del_n_ms[at] += 1
+        if del_sm[j] and arr_sm[j] - 1 < n:
+            at = min(max(arr_sm[j] - 1, 0), n - 1) & (r_sm - 1)
+            f = f_sm[j]
+            out_sm[at] += _wave_energy_row(v_s, j, f, h)
+            gl = f * f - 1.0
+            e_in = _wave_energy_row(v_s, j, 1.0, h)
+            if gl > 0.0 or math.isnan(gl):
+                gen_sm[at] += gl * e_in
+            elif not math.isfinite(e_in):
+                gen_sm[at] += 0.0 * e_in
+            del_n_sm[at] += 1
+        a, b = j & (r_ms - 1), j & (r_sm - 1)
+        de = _wave_energy_row(u_m, j, 1.0, h) + _wave_energy_row(v_s, j, 1.0, h) - out_ms[a] - out_sm[b]
+        dg = gen_ms[a] + gen_sm[b]
+        dw = (
+            _wave_energy_row(u_m, j, 1.0, h)
+            + _wave_energy_row(v_s, j, 1.0, h)
+            - _wave_energy_row(u_s, j, 1.0, h)
+            - _wave_energy_row(v_m, j, 1.0, h)
+        )
+        if j == 0:  # numpy's cumsum starts from the first term, not from 0.0 + it
+            e, g, w = de, dg, dw
+        else:
+            e, g, w = e + de, g + dg, w + dw
+        energy[j], generated[j], ports[j] = e, g, w
+        n_del += del_n_ms[a] + del_n_sm[b]
+        n_drop += (not del_ms[j]) + (not del_sm[j])
+        n_lost += ((not del_ms[j]) or f_ms[j] == 0.0) + ((not del_sm[j]) or f_sm[j] == 0.0)
+        delivered[j], dropped[j], lost[j] = n_del, n_drop, n_lost
+        out_ms[a] = gen_ms[a] = out_sm[b] = gen_sm[b] = 0.0  # the bins of tick j are done: reuse them
+        del_n_ms[a] = del_n_sm[b] = 0
+
+
 def _binsum(index: I64, weights: F64, n: int) -> F64:
     """Σ of ``weights`` per tick ``index`` (length n)."""
     out: F64 = np.zeros(n)
     np.add.at(out, index, weights)
     return out
+
+
+def loop_kernel(pm: F64, ps: F64, reference: bool = False) -> Callable[..., None]:
+    """The compiled closed loop for these robots: :func:`teleop.shared.core.kernels.loop_mass` or
+    :func:`teleop.shared.core.kernels.loop_2r` (looked up at call time, so a benchmark can wrap them),
+    or the generic :func:`_loop` (``reference``, another model, or uncompiled: under
+    ``TELEOP_NO_JIT=1`` the kernels gain nothing, and debugging and coverage see the functions the live
+    sites call). All take the same arguments."""
+    reference = reference or not JIT_ENABLED
+    if not reference and pm[0] == ps[0] == robots.MASS:
+        return kernels.loop_mass
+    if not reference and pm[0] == ps[0] == robots.PLANAR2R:
+        return kernels.loop_2r
+    return _loop
+
+
+def simulate_reference(s: Scenario, live_rules: bool = False, operator_force: F64 | None = None) -> SimResult:
+    """:func:`simulate` through the generic loop :func:`_loop` (the functions the live sites call) in
+    place of the specialised kernels: the reference the kernels are checked against, bit for bit."""
+    return _simulate(s, live_rules, None, None, operator_force, reference=True)
 
 
 def simulate(
@@ -284,8 +419,25 @@ def simulate(
     nothing in the result. ``progress``: called at the same points with the ticks done so far.
 
     ``operator_force``: F_h of every tick, (n_ticks, m), in place of the scenario's ``[operator]``
-    (``teleop replay`` drives the master with the force a recorded run applied); used as given."""
+    (``teleop replay`` drives the master with the force a recorded run applied); used as given.
+
+    The closed loop runs in the kernel :func:`loop_kernel` picks (the specialised one of the model);
+    :func:`simulate_reference` runs the generic one, with the same results."""
+    return _simulate(s, live_rules, stop, progress, operator_force, reference=False)
+
+
+def _simulate(
+    s: Scenario,
+    live_rules: bool,
+    stop: Callable[[], bool] | None,
+    progress: Callable[[int], None] | None,
+    operator_force: F64 | None,
+    reference: bool,
+) -> SimResult:
+    """:func:`simulate`, through the generic loop and numpy's ledger if ``reference`` (and always when
+    uncompiled, see :func:`loop_kernel`)."""
     wall0 = time.perf_counter()
+    reference = reference or not JIT_ENABLED
     dt = s.run.dt_s
     n_ticks = s.run.n_ticks
 
@@ -308,8 +460,11 @@ def simulate(
     check(0)
     env_kind, env_p = environment_params(s.environment)
     added = s.environment.mass if s.environment.kind == "msd" else 0.0
-    ms = channel_trace(s, TO_SLAVE)
-    sm = channel_trace(s, TO_MASTER)
+    if not reference and same_both_ways(s):
+        ms = sm = _frozen(channel_trace(s, TO_SLAVE))
+    else:
+        ms = channel_trace(s, TO_SLAVE)
+        sm = channel_trace(s, TO_MASTER)
     check(0)
     c = s.control
     n, m = len(s.master.q0), f_h.shape[1]
@@ -324,20 +479,30 @@ def simulate(
     hold = s.channel.on_missing == "hold"
     grace = s.live.grace_ticks if live_rules else 0
     watchdog = watchdog_ticks(s) if live_rules else 0
+    loop = loop_kernel(pm, ps, reference)
     for lo in range(0, n_ticks, LOOP_SLICE_TICKS):
         hi = min(lo + LOOP_SLICE_TICKS, n_ticks)
-        _loop(
+        loop(
             pm, ps, c.lam, c.b, c.k_m, c.k_s, dt, f_h_c, env_kind, env_p, added,
             ms.factor, ms.new_at, sm.factor, sm.new_at, hold, grace, watchdog, lo, hi, xs, ks,
             q_m, qd_m, r_m, tau_m, u_m, v_m, seq_m, q_s, qd_s, r_s, tau_s, v_s, u_s, seq_s, f_e, st_m, st_s,
         )  # fmt: skip
         check(hi)
     with np.errstate(over="ignore", invalid="ignore"):  # a diverged run: NaN, said by its summary
-        a = _ledger(n_ticks, dt, u_m, ms)
-        b_ = _ledger(n_ticks, dt, v_s, sm)
-        energy = np.cumsum(a[0] + b_[0] - a[1] - b_[1])
-        generated = np.cumsum(a[2] + b_[2])
-        ports = np.cumsum(wave_energy(u_m, dt) + wave_energy(v_s, dt) - wave_energy(u_s, dt) - wave_energy(v_m, dt))
+        if reference:
+            a = _ledger(n_ticks, dt, u_m, ms)
+            b_ = _ledger(n_ticks, dt, v_s, sm)
+            energy = np.cumsum(a[0] + b_[0] - a[1] - b_[1])
+            generated = np.cumsum(a[2] + b_[2])
+            ports = np.cumsum(wave_energy(u_m, dt) + wave_energy(v_s, dt) - wave_energy(u_s, dt) - wave_energy(v_m, dt))
+            delivered, dropped, lost = np.cumsum(a[3] + b_[3]), np.cumsum(a[4] + b_[4]), np.cumsum(a[5] + b_[5])
+        else:
+            energy, generated, ports = np.empty(n_ticks), np.empty(n_ticks), np.empty(n_ticks)
+            delivered, dropped, lost = (np.empty(n_ticks, dtype=np.int64) for _ in range(3))
+            _ledgers(
+                dt, u_m, v_s, u_s, v_m, ms.factor, ms.arrive, ms.delivered, sm.factor, sm.arrive, sm.delivered,
+                energy, generated, ports, delivered, dropped, lost,
+            )  # fmt: skip
         x_m = _task(pm, q_m, lambda: check(n_ticks))
         x_s = _task(ps, q_s, lambda: check(n_ticks))
     return SimResult(
@@ -368,9 +533,9 @@ def simulate(
         energy=energy,
         generated=generated,
         energy_ports=ports,
-        delivered=np.cumsum(a[3] + b_[3]),
-        dropped=np.cumsum(a[4] + b_[4]),
-        lost=np.cumsum(a[5] + b_[5]),
+        delivered=delivered,
+        dropped=dropped,
+        lost=lost,
         wall_s=time.perf_counter() - wall0,
         live_rules=live_rules,
     )

@@ -3,9 +3,10 @@ resume and the output table.
 
 A sweep is a list of *points*; a point is a set of ``--set`` overrides on one scenario. Every point is
 validated by the scenario parser before anything runs, simulated with :func:`teleop.shared.core.sim.simulate`
-and reduced to one row of metrics (``docs/sweep.md`` defines each with its formula). The numbers of
-:func:`teleop.shared.core.summary.summarize_sim` are those ``teleop sim`` prints; the metrics it lacks (error
-after settling, settling time, force tracking) are the pure functions below.
+(the local backend runs a chunk's points together through :func:`teleop.shared.core.batch.simulate_many`,
+which gives the same numbers) and reduced to one row of metrics (``docs/sweep.md`` defines each with its
+formula). The numbers of :func:`teleop.shared.core.summary.summarize_sim` are those ``teleop sim`` prints;
+the metrics it lacks (error after settling, settling time, force tracking) are the pure functions below.
 
 Points run in chunks, in a local process pool or on a Dask cluster; each finished chunk is written
 atomically as one Parquet part file in the output directory, so an interrupted sweep keeps its
@@ -34,7 +35,9 @@ from numpy.typing import NDArray
 from teleop.shared.core.config import ConfigError, Scenario, apply_overrides, parse_scenario
 
 if TYPE_CHECKING:
+    from teleop.shared.core.batch import PointResult
     from teleop.shared.core.sim import SimResult
+    from teleop.shared.core.summary import Summary
 
 __all__ = [
     "HARD_MAX_POINTS",
@@ -49,6 +52,7 @@ __all__ = [
     "grid_points",
     "input_end_s",
     "lhs_points",
+    "metrics_row",
     "parse_axis",
     "point_metrics",
     "run_chunk",
@@ -554,6 +558,24 @@ def point_metrics(res: SimResult, settle_after_s: float, settle_band: float) -> 
     settled_rms, settled_max = window_error(res.t, err, t_in + settle_after_s)
     contact = res.scenario.environment.kind != "free"
     f_rms, f_max, f_frac = force_tracking(res.f_h, res.f_e) if contact else (math.nan, math.nan, 0.0)
+    settling = settling_time_s(res.t, err, t_in, settle_band)
+    return _row(summ, t_in, settled_rms, settled_max, settling, f_rms, f_max, f_frac)
+
+
+def metrics_row(p: PointResult) -> dict[str, Any]:
+    """The row of one run of :func:`teleop.shared.core.batch.simulate_many` (the same numbers as
+    :func:`point_metrics` of the same run)."""
+    return _row(
+        p.summary, p.input_end_s, p.settled_rms_error, p.settled_max_error, p.settling_time_s, p.force_rms_error,
+        p.force_max_error, p.contact_fraction,
+    )  # fmt: skip
+
+
+def _row(
+    summ: Summary, t_in: float, settled_rms: float, settled_max: float, settling: float, f_rms: float,
+    f_max: float, f_frac: float,
+) -> dict[str, Any]:  # fmt: skip
+    """The metrics of :data:`METRICS`, in its order, from the summary and the further metrics."""
     text = summ.verdict()
     verdict = _VERDICT_CLASS.get(text.split(" ", 1)[0], "unknown")
     row = {
@@ -564,7 +586,7 @@ def point_metrics(res: SimResult, settle_after_s: float, settle_band: float) -> 
         "final_error": summ.final_error,
         "settled_rms_error": settled_rms,
         "settled_max_error": settled_max,
-        "settling_time_s": settling_time_s(res.t, err, t_in, settle_band),
+        "settling_time_s": settling,
         "input_end_s": t_in,
         "force_rms_error": f_rms,
         "force_max_error": f_max,
@@ -590,10 +612,16 @@ def point_metrics(res: SimResult, settle_after_s: float, settle_band: float) -> 
 # ---------------------------------------------------------------- running one chunk (in a worker)
 
 
-def run_chunk(spec: SweepSpec, points: Sequence[Point], stop: Callable[[], bool] | None = None) -> list[dict[str, Any]]:
+def run_chunk(
+    spec: SweepSpec, points: Sequence[Point], stop: Callable[[], bool] | None = None, batch: bool = False
+) -> list[dict[str, Any]]:
     """Simulate the points of one chunk and return their rows (``stop``: checked between points; the
     rows done so far are returned). Runs in a worker process (local pool or Dask): importable by
-    name, arguments picklable."""
+    name, arguments picklable. ``batch`` (the local backend): the points of equal length, rate and
+    model run together in one compiled call (:func:`teleop.shared.core.batch.simulate_many`, the same
+    numbers), ``stop`` checked between such groups."""
+    if batch:
+        return _run_chunk_batch(spec, points, stop)
     from teleop.shared.core.sim import simulate
 
     rows = []
@@ -602,12 +630,37 @@ def run_chunk(spec: SweepSpec, points: Sequence[Point], stop: Callable[[], bool]
             break
         s = spec.load(p.overrides)
         res = simulate(s, live_rules=spec.live_rules)
-        row: dict[str, Any] = {"point": p.index}
-        row |= {k: column_value(v) for k, v in p.values.items()}
-        row |= {"overrides": list(p.overrides), "seed": s.run.seed}
-        row |= point_metrics(res, spec.settle_after_s, spec.settle_band)
-        rows.append(row)
+        rows.append(_point_row(p, s, point_metrics(res, spec.settle_after_s, spec.settle_band)))
     return rows
+
+
+def _point_row(p: Point, s: Scenario, metrics: dict[str, Any]) -> dict[str, Any]:
+    """A point's row: its index, swept values, overrides and seed, then its metrics."""
+    row: dict[str, Any] = {"point": p.index}
+    row |= {k: column_value(v) for k, v in p.values.items()}
+    row |= {"overrides": list(p.overrides), "seed": s.run.seed}
+    row |= metrics
+    return row
+
+
+def _run_chunk_batch(spec: SweepSpec, points: Sequence[Point], stop: Callable[[], bool] | None) -> list[dict[str, Any]]:
+    """:func:`run_chunk` with ``batch``: the rows in point order."""
+    from teleop.shared.core.batch import simulate_many
+
+    loaded = [spec.load(p.overrides) for p in points]
+    groups: dict[tuple[Any, ...], list[int]] = {}
+    for i, s in enumerate(loaded):
+        key = (s.run.n_ticks, s.run.dt_s, s.master.robot.model, s.slave.robot.model)
+        groups.setdefault(key, []).append(i)
+    rows: dict[int, dict[str, Any]] = {}
+    for idx in groups.values():
+        if stop is not None and stop():
+            break
+        results = simulate_many([loaded[i] for i in idx], live_rules=spec.live_rules,
+                                settle_after_s=spec.settle_after_s, settle_band=spec.settle_band)  # fmt: skip
+        for i, r in zip(idx, results, strict=True):
+            rows[i] = _point_row(points[i], loaded[i], metrics_row(r))
+    return [rows[i] for i in sorted(rows)]
 
 
 # ---------------------------------------------------------------- output directory
@@ -777,7 +830,7 @@ def run_local(spec: SweepSpec, chunks: list[list[Point]], jobs: int, on_rows: On
     ``jobs`` = 1 runs in this process. Returns False if stopped before every chunk had run."""
     if jobs <= 1:
         for c in chunks:
-            rows = run_chunk(spec, c, stop)
+            rows = run_chunk(spec, c, stop, batch=True)
             if rows:
                 on_rows(rows)
             if stop():
@@ -792,7 +845,7 @@ def run_local(spec: SweepSpec, chunks: list[list[Point]], jobs: int, on_rows: On
         initializer=_worker_init,
         initargs=(os.getpid(),),
     )
-    pending: set[Future[list[dict[str, Any]]]] = {ex.submit(run_chunk, spec, c) for c in chunks}
+    pending: set[Future[list[dict[str, Any]]]] = {ex.submit(run_chunk, spec, c, None, True) for c in chunks}
     cancelled = False
     try:
         while pending:

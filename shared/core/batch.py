@@ -1,0 +1,535 @@
+"""Batch simulation: many scenarios that differ only in numbers, in one compiled call (optionally on
+all cores), reduced to the metrics of a sweep point.
+
+:func:`simulate_many` takes scenarios of the same length, rate and robot model (b, λ, K, masses, loss
+rate, period, delay, environment, operator, seeds may all differ). Python prepares the channel's
+per-packet decisions (:func:`teleop.shared.core.sim.channel_trace`) and the operator's force once for
+each distinct setting; the compiled call then runs every scenario through the simulator's own kernel
+(:func:`teleop.shared.core.sim.loop_kernel`: the same bits as :func:`teleop.shared.core.sim.simulate`)
+and its ledger, and reduces the run in place to the numbers ``teleop sweep`` keeps
+(``teleop/analysis/sweep.py:point_metrics``): :func:`teleop.shared.core.summary.summarize_sim` and
+the window, settling and force metrics. The reductions repeat numpy's (its pairwise summation
+included), so each number equals the one computed from :func:`teleop.shared.core.sim.simulate`'s
+arrays (``tests/test_sim_kernels.py``). The per-tick arrays live only in work buffers, one set per
+thread, reused from scenario to scenario.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from teleop.shared.core import robots
+from teleop.shared.core.config import Scenario
+from teleop.shared.core.forces import OperatorForce
+from teleop.shared.core.jit import njit, njit_inline, njit_parallel, on_threads, prange, typed_list
+from teleop.shared.core.kernels import loop_2r, loop_mass
+from teleop.shared.core.link import arrival_ticks
+from teleop.shared.core.loss import TO_MASTER, TO_SLAVE, LossStage
+from teleop.shared.core.sim import ChannelTrace, _ledgers, channel_trace, same_both_ways, watchdog_ticks
+from teleop.shared.core.step import ENV_FREE, environment_params
+from teleop.shared.core.summary import Summary
+
+__all__ = ["PointResult", "simulate_many"]
+
+F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
+B8 = NDArray[np.bool_]
+
+# Columns of the compiled call's result, one row per scenario.
+_COLUMNS = (
+    "rms_error", "max_error", "final_error", "energy_min", "energy_final", "generated", "delivered", "dropped",
+    "lost", "diverged_t", "input_end_s", "settled_rms_error", "settled_max_error", "settling_time_s",
+    "force_rms_error", "force_max_error", "contact_fraction",
+)  # fmt: skip
+_N_COLUMNS = len(_COLUMNS)
+
+
+@dataclass(frozen=True)
+class PointResult:
+    """One scenario of :func:`simulate_many`: its summary (what ``teleop sim`` prints) and the
+    sweep's further metrics (``docs/sweep.md``)."""
+
+    summary: Summary
+    input_end_s: float
+    settled_rms_error: float
+    settled_max_error: float
+    settling_time_s: float
+    force_rms_error: float
+    force_max_error: float
+    contact_fraction: float
+
+
+# ---------------------------------------------------------------- numpy's reductions, compiled
+
+
+@njit_inline
+def _pairwise_block(a: F64, lo: int, n: int) -> float:
+    """numpy's ``pairwise_sum`` of a[lo : lo + n] for n ≤ 128: sequential below 8, else 8
+    accumulators and then the remainder."""
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[lo + i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - (n % 8):
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit
+def _pairwise(a: F64, lo: int, n: int) -> float:
+    """Σ a[lo : lo + n] as numpy adds a contiguous float64 array (``pairwise_sum`` in its
+    loops_utils: blocks up to 128 elements, above that the sum of two halves, the first a multiple of
+    8 long). Its recursion is run on an explicit stack (numba's cache cannot hold a recursive
+    function)."""
+    if n <= 128:
+        return _pairwise_block(a, lo, n)
+    st_lo = np.empty(64, dtype=np.int64)
+    st_n = np.empty(64, dtype=np.int64)
+    st_state = np.empty(64, dtype=np.int64)  # 0: start, 1: left half summed, 2: both
+    st_left = np.empty(64)
+    st_lo[0], st_n[0], st_state[0] = lo, n, 0
+    sp = 1
+    val = 0.0
+    while sp > 0:
+        top = sp - 1
+        m = st_n[top]
+        if m <= 128 or st_state[top] == 2:
+            val = _pairwise_block(a, st_lo[top], m) if m <= 128 else st_left[top] + val
+            sp -= 1
+            if sp > 0:  # hand the value to the parent
+                parent = sp - 1
+                if st_state[parent] == 0:
+                    st_left[parent] = val
+                    st_state[parent] = 1
+                else:
+                    st_state[parent] = 2
+            continue
+        n2 = m // 2
+        n2 -= n2 % 8
+        if st_state[top] == 0:  # the left half first
+            st_lo[sp], st_n[sp], st_state[sp] = st_lo[top], n2, 0
+        else:  # then the right half
+            st_lo[sp], st_n[sp], st_state[sp] = st_lo[top] + n2, m - n2, 0
+        sp += 1
+    return val
+
+
+@njit_inline
+def _np_sum(a: F64, lo: int, n: int) -> float:
+    """``np.sum(a[lo : lo + n])`` (the identity, then the pairwise sum)."""
+    return 0.0 + _pairwise(a, lo, n)
+
+
+@njit_inline
+def _np_max(a: F64, lo: int, hi: int) -> float:
+    """``a[lo:hi].max()``: NaN if any element is NaN."""
+    m = a[lo]
+    for j in range(lo + 1, hi):
+        x = a[j]
+        if math.isnan(m):
+            break
+        if x > m or math.isnan(x):
+            m = x
+    return m
+
+
+@njit_inline
+def _np_min(a: F64) -> float:
+    """``a.min()``: NaN if any element is NaN."""
+    m = a[0]
+    for j in range(1, a.shape[0]):
+        x = a[j]
+        if math.isnan(m):
+            break
+        if x < m or math.isnan(x):
+            m = x
+    return m
+
+
+@njit_inline
+def _row_norm(a: F64, b: F64, j: int) -> float:
+    """|a[j] − b[j]| as ``np.linalg.norm(a − b, axis=-1)`` computes it."""
+    d = a[j, 0] - b[j, 0]
+    s = d * d
+    for i in range(1, a.shape[1]):
+        d = a[j, i] - b[j, i]
+        s += d * d
+    return math.sqrt(s)
+
+
+# ---------------------------------------------------------------- one scenario's metrics
+
+
+@njit
+def _metrics(
+    dt: float, q_m: F64, qd_m: F64, q_s: F64, qd_s: F64, f_h: F64, f_e: F64, energy: F64, generated: F64,
+    delivered: I64, dropped: I64, lost: I64, q_max: float, qd_max: float, settle_after_s: float, band: float,
+    contact_env: bool, err: F64, work: F64, out: F64,
+) -> None:  # fmt: skip
+    """The numbers of ``_COLUMNS`` for one run, into ``out`` (``err``, ``work``: scratch of the run's
+    length). The formulas of teleop/shared/core/summary.py (summarize, summarize_sim) and of the
+    metrics in teleop/analysis/sweep.py, in their order of operations."""
+    n = q_m.shape[0]
+    nan = math.nan
+    diverged_j = -1
+    for j in range(n):
+        e = _row_norm(q_m, q_s, j)
+        err[j] = e
+        work[j] = e * e
+        if diverged_j < 0 and not math.isfinite(e):
+            diverged_j = j
+    out[0] = math.sqrt(_np_sum(work, 0, n) / n)
+    out[1] = _np_max(err, 0, n)
+    out[2] = err[n - 1]
+    out[3] = _np_min(energy)
+    out[4] = energy[n - 1]
+    out[5] = generated[n - 1]
+    out[6], out[7], out[8] = delivered[n - 1], dropped[n - 1], lost[n - 1]
+    diverged_t = diverged_j * dt if diverged_j >= 0 else -1.0
+    for j in range(n):  # the live sites' bounds (summarize_sim)
+        outside = False
+        for i in range(q_m.shape[1]):
+            if not (abs(q_m[j, i]) <= q_max) or not (abs(qd_m[j, i]) <= qd_max):
+                outside = True
+            if not (abs(q_s[j, i]) <= q_max) or not (abs(qd_s[j, i]) <= qd_max):
+                outside = True
+        if outside:
+            t_out = j * dt
+            if diverged_t < 0 or t_out < diverged_t:
+                diverged_t = t_out
+            break
+    out[9] = diverged_t
+    # input_end_s: the tick after the last one whose F_h differs from the final F_h.
+    last_changed = -1
+    for j in range(n - 1, -1, -1):
+        for i in range(f_h.shape[1]):
+            if f_h[j, i] != f_h[n - 1, i]:
+                last_changed = j
+                break
+        if last_changed >= 0:
+            break
+    t_in = 0.0 if last_changed < 0 else min(last_changed + 1, n - 1) * dt
+    out[10] = t_in
+    # window_error over t ≥ t_in + settle_after_s (t ascending: a tail of the run).
+    t_from = t_in + settle_after_s
+    i0 = n
+    if math.isfinite(t_from):
+        for j in range(n):
+            if j * dt >= t_from:
+                i0 = j
+                break
+    if i0 < n:
+        out[11] = math.sqrt(_np_sum(work, i0, n - i0) / (n - i0))
+        out[12] = _np_max(err, i0, n)
+    else:
+        out[11], out[12] = nan, nan
+    # settling_time_s from t_in (searchsorted, left).
+    i0 = n
+    for j in range(n):
+        if j * dt >= t_in:
+            i0 = j
+            break
+    settle = nan
+    finite = i0 < n
+    for j in range(i0, n):
+        if not math.isfinite(err[j]):
+            finite = False
+            break
+    if finite:
+        limit = band * _np_max(err, i0, n)
+        last = -1
+        for j in range(n - 1, i0 - 1, -1):
+            if err[j] > limit:
+                last = j - i0
+                break
+        if last < 0:
+            settle = 0.0
+        elif last != n - i0 - 1:
+            settle = (i0 + last + 1) * dt - t_in
+    out[13] = settle
+    # Force tracking over the contact ticks (F_e ≠ 0), with an environment only.
+    out[14], out[15], out[16] = nan, nan, 0.0
+    if contact_env:
+        n_c = 0
+        d_max = 0.0
+        for j in range(n):
+            touch = False
+            for i in range(f_e.shape[1]):
+                if f_e[j, i] != 0.0:
+                    touch = True
+            if touch:
+                d = _row_norm(f_h, f_e, j)
+                work[n_c] = d * d
+                if n_c == 0 or (not math.isnan(d_max) and (d > d_max or math.isnan(d))):
+                    d_max = d  # NaN-propagating, as ndarray.max
+                n_c += 1
+        if n_c > 0:
+            out[14] = math.sqrt(_np_sum(work, 0, n_c) / n_c)
+            out[15] = d_max
+            out[16] = n_c / n
+
+
+# ---------------------------------------------------------------- the compiled call
+
+
+@njit
+def _run_block(
+    lo: int, hi: int, model: int, dt: float, pm: F64, ps: F64, ctrl: F64, env_kind: I64, env_p: F64, added: F64,
+    hold: B8, grace: I64, watchdog: I64, x0: F64, bounds: F64, contact: B8, settle_after_s: float, band: float,
+    f_h: list[F64], fh_of: I64, fac: list[F64], new_at: list[I64], arrive: list[I64], dlv: list[B8], ms_of: I64,
+    sm_of: I64, out: F64,
+) -> None:  # fmt: skip
+    """Scenarios [lo, hi) one after the other, through one set of work buffers."""
+    n = f_h[0].shape[0]
+    nj = x0.shape[2]
+    m = f_h[0].shape[1]
+    # What the metrics read, and the sent waves (the receivers read the delayed packets back):
+    q_m, qd_m, u_m = np.empty((n, nj)), np.empty((n, nj)), np.empty((n, nj))
+    q_s, qd_s, v_s = np.empty((n, nj)), np.empty((n, nj)), np.empty((n, nj))
+    f_e = np.empty((n, m))
+    # The kernel's other outputs go to sinks: views of one row with stride 0 along the ticks, so a
+    # run writes them over and over at one place instead of through megabytes of memory. (The port
+    # energy the ledger computes from two of them is therefore meaningless here, and unused.)
+    sink = np.empty((1, nj))
+    sink_i, sink_1 = np.empty(1, dtype=np.int64), np.empty(1)
+    s2 = np.lib.stride_tricks.as_strided(sink, shape=(n, nj), strides=(0, 8))
+    seq = np.lib.stride_tricks.as_strided(sink_i, shape=(n,), strides=(0,))
+    st = np.lib.stride_tricks.as_strided(sink_1, shape=(n,), strides=(0,))
+    r_m = tau_m = v_m = r_s = tau_s = u_s = s2
+    seq_m = seq_s = seq
+    st_m = st_s = st
+    energy, generated, ports = np.empty(n), np.empty(n), np.empty(n)
+    delivered, dropped, lost = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+    err, work = np.empty(n), np.empty(n)
+    xs = np.empty((6, nj))
+    ks = np.empty(4, dtype=np.int64)
+    for i in range(lo, hi):
+        xs[:, :] = x0[i]
+        ks[0], ks[1], ks[2], ks[3] = -1, -1, 0, 0
+        a, b = ms_of[i], sm_of[i]
+        fh = f_h[fh_of[i]]
+        args_ms, args_sm = fac[a], fac[b]
+        if model == robots.MASS:
+            loop_mass(
+                pm[i], ps[i], ctrl[i, 0], ctrl[i, 1], ctrl[i, 2], ctrl[i, 3], dt, fh, env_kind[i], env_p[i], added[i],
+                args_ms, new_at[a], args_sm, new_at[b], hold[i], grace[i], watchdog[i], 0, n, xs, ks,
+                q_m, qd_m, r_m, tau_m, u_m, v_m, seq_m, q_s, qd_s, r_s, tau_s, v_s, u_s, seq_s, f_e, st_m, st_s,
+            )  # fmt: skip
+        else:
+            loop_2r(
+                pm[i], ps[i], ctrl[i, 0], ctrl[i, 1], ctrl[i, 2], ctrl[i, 3], dt, fh, env_kind[i], env_p[i], added[i],
+                args_ms, new_at[a], args_sm, new_at[b], hold[i], grace[i], watchdog[i], 0, n, xs, ks,
+                q_m, qd_m, r_m, tau_m, u_m, v_m, seq_m, q_s, qd_s, r_s, tau_s, v_s, u_s, seq_s, f_e, st_m, st_s,
+            )  # fmt: skip
+        _ledgers(
+            dt, u_m, v_s, u_s, v_m, args_ms, arrive[a], dlv[a], args_sm, arrive[b], dlv[b],
+            energy, generated, ports, delivered, dropped, lost,
+        )  # fmt: skip
+        _metrics(
+            dt, q_m, qd_m, q_s, qd_s, fh, f_e, energy, generated, delivered, dropped, lost, bounds[i, 0],
+            bounds[i, 1], settle_after_s, band, contact[i], err, work, out[i],
+        )  # fmt: skip
+
+
+@njit
+def _many_serial(
+    model: int, dt: float, pm: F64, ps: F64, ctrl: F64, env_kind: I64, env_p: F64, added: F64, hold: B8,
+    grace: I64, watchdog: I64, x0: F64, bounds: F64, contact: B8, settle_after_s: float, band: float,
+    f_h: list[F64], fh_of: I64, fac: list[F64], new_at: list[I64], arrive: list[I64], dlv: list[B8], ms_of: I64,
+    sm_of: I64, out: F64,
+) -> None:  # fmt: skip
+    """Every scenario, on this thread."""
+    _run_block(
+        0, out.shape[0], model, dt, pm, ps, ctrl, env_kind, env_p, added, hold, grace, watchdog, x0, bounds,
+        contact, settle_after_s, band, f_h, fh_of, fac, new_at, arrive, dlv, ms_of, sm_of, out,
+    )  # fmt: skip
+
+
+@njit_parallel
+def _many_parallel(
+    n_blocks: int, model: int, dt: float, pm: F64, ps: F64, ctrl: F64, env_kind: I64, env_p: F64, added: F64,
+    hold: B8, grace: I64, watchdog: I64, x0: F64, bounds: F64, contact: B8, settle_after_s: float, band: float,
+    f_h: list[F64], fh_of: I64, fac: list[F64], new_at: list[I64], arrive: list[I64], dlv: list[B8], ms_of: I64,
+    sm_of: I64, out: F64,
+) -> None:  # fmt: skip
+    """The scenarios in ``n_blocks`` consecutive blocks, the blocks on numba's threads."""
+    n_s = out.shape[0]
+    for k in prange(n_blocks):
+        _run_block(
+            k * n_s // n_blocks, (k + 1) * n_s // n_blocks, model, dt, pm, ps, ctrl, env_kind, env_p, added, hold,
+            grace, watchdog, x0, bounds, contact, settle_after_s, band, f_h, fh_of, fac, new_at, arrive, dlv,
+            ms_of, sm_of, out,
+        )  # fmt: skip
+
+
+# ---------------------------------------------------------------- the Python side
+
+
+def _unique(keys: list[object]) -> tuple[list[int], list[int]]:
+    """(index of each key's first occurrence among the distinct keys, the position of each key in
+    that list)."""
+    first: dict[object, int] = {}
+    order: list[int] = []
+    of = []
+    for i, k in enumerate(keys):
+        if k not in first:
+            first[k] = len(order)
+            order.append(i)
+        of.append(first[k])
+    return order, of
+
+
+def simulate_many(
+    scenarios: Sequence[Scenario],
+    parallel: bool = False,
+    live_rules: bool = False,
+    settle_after_s: float = 5.0,
+    settle_band: float = 0.05,
+    threads: int | None = None,
+) -> list[PointResult]:
+    """Run ``scenarios`` (equal run length, rate and robot model) and reduce each to its
+    :class:`PointResult`, in one compiled call; ``parallel``: the scenarios in blocks on numba's
+    threads (``threads`` of them, default all). ``live_rules`` as in
+    :func:`teleop.shared.core.sim.simulate`; ``settle_after_s`` and ``settle_band`` as in
+    ``teleop sweep`` (``docs/sweep.md``). The numbers equal those computed from
+    :func:`teleop.shared.core.sim.simulate`'s arrays. A scenario set that differs in length, rate or
+    model is a :class:`ValueError`."""
+    if not scenarios:
+        return []
+    s0 = scenarios[0]
+    shape = (s0.run.n_ticks, s0.run.dt_s, s0.master.robot.model, s0.slave.robot.model)
+    for k, s in enumerate(scenarios):
+        if (s.run.n_ticks, s.run.dt_s, s.master.robot.model, s.slave.robot.model) != shape:
+            raise ValueError(
+                f"simulate_many: scenario {k} has {s.run.n_ticks} ticks at {s.run.rate_hz:g} Hz with "
+                f"{s.master.robot.model}/{s.slave.robot.model}; scenario 0 has {shape[0]} at {s0.run.rate_hz:g} Hz "
+                f"with {shape[2]}/{shape[3]}: a batch needs them equal"
+            )
+    n, dt = s0.run.n_ticks, s0.run.dt_s
+    n_s = len(scenarios)
+    t: F64 = np.arange(n, dtype=np.float64) * dt
+
+    # The operator's force and the channel's decisions, once per distinct setting.
+    fh_order, fh_of = _unique([(s.operator, s.base_dir) for s in scenarios])
+    f_h = typed_list([np.ascontiguousarray(OperatorForce(scenarios[i].operator, scenarios[i].base_dir)(t))
+                      for i in fh_order])  # fmt: skip
+
+    def channel_key(s: Scenario, direction: int) -> object:
+        return (s.channel, s.run.seed, s.run.rate_hz, n, direction if not same_both_ways(s) else -1)
+
+    keys = [channel_key(s, d) for s in scenarios for d in (TO_SLAVE, TO_MASTER)]
+    tr_order, tr_of = _unique(keys)
+    traces = [_trace(scenarios[i // 2], (TO_SLAVE, TO_MASTER)[i % 2]) for i in tr_order]
+    fac = typed_list([tr.factor for tr in traces])
+    new_at = typed_list([tr.new_at for tr in traces])
+    arrive = typed_list([tr.arrive for tr in traces])
+    dlv = typed_list([tr.delivered for tr in traces])
+    ms_of = np.array(tr_of[0::2], dtype=np.int64)
+    sm_of = np.array(tr_of[1::2], dtype=np.int64)
+
+    pm = np.stack([robots.params(s.master.robot) for s in scenarios])
+    ps = np.stack([robots.params(s.slave.robot) for s in scenarios])
+    ctrl = np.array([(s.control.lam, s.control.b, s.control.k_m, s.control.k_s) for s in scenarios])
+    envs = [environment_params(s.environment) for s in scenarios]
+    env_kind = np.array([k for k, _ in envs], dtype=np.int64)
+    env_p = np.zeros((n_s, max(len(p) for _, p in envs)))
+    for i, (_, p) in enumerate(envs):
+        env_p[i, : len(p)] = p
+    added = np.array([s.environment.mass if s.environment.kind == "msd" else 0.0 for s in scenarios])
+    hold = np.array([s.channel.on_missing == "hold" for s in scenarios])
+    grace = np.array([s.live.grace_ticks if live_rules else 0 for s in scenarios], dtype=np.int64)
+    watchdog = np.array([watchdog_ticks(s) if live_rules else 0 for s in scenarios], dtype=np.int64)
+    x0 = np.zeros((n_s, 6, len(s0.master.q0)))
+    for i, s in enumerate(scenarios):
+        x0[i, 0], x0[i, 1], x0[i, 2], x0[i, 3] = s.master.q0, s.master.qd0, s.slave.q0, s.slave.qd0
+    bounds = np.array([(s.live.q_max, s.live.qd_max) for s in scenarios])
+    contact = np.array([env_kind[i] != ENV_FREE for i in range(n_s)])
+    out = np.empty((n_s, _N_COLUMNS))
+    model = robots.MASS if s0.master.robot.model == "mass" else robots.PLANAR2R
+    args = (
+        model, dt, pm, ps, ctrl, env_kind, env_p, added, hold, grace, watchdog, x0, bounds, contact,
+        float(settle_after_s), float(settle_band), f_h, np.array(fh_of, dtype=np.int64), fac, new_at, arrive, dlv,
+        ms_of, sm_of, out,
+    )  # fmt: skip
+    if parallel:
+        _parallel(args, n_s, threads)
+    else:
+        _many_serial(*args)
+    return [_point(s, out[i], n, dt) for i, s in enumerate(scenarios)]
+
+
+def _trace(s: Scenario, direction: int) -> ChannelTrace:
+    """:func:`teleop.shared.core.sim.channel_trace`; where both directions decide alike
+    (:func:`teleop.shared.core.sim.same_both_ways`: every packet delivered, after the same constant
+    delay d) its timing is written down at once: packet k arrives at k + d, the packet new at tick j is
+    j − d (what :func:`teleop.shared.core.link.new_packet_per_tick` finds for such a link)."""
+    if not same_both_ways(s):
+        return channel_trace(s, direction)
+    n = s.run.n_ticks
+    seq = np.arange(n, dtype=np.int64)
+    factor, delivered, level = LossStage(s.channel.loss, s.run.seed, direction).decide(seq, seq * s.run.dt_s)
+    d = int(arrival_ticks(s.channel, s.run.seed, direction, seq[:1], s.run.rate_hz)[0])  # packet 0 arrives at d
+    new_at = np.where(seq >= d, seq - d, -1)
+    return ChannelTrace(factor=factor, level=level, delivered=delivered, arrive=seq + d, new_at=new_at)
+
+
+def _parallel(args: tuple[Any, ...], n_s: int, threads: int | None) -> None:
+    """:func:`_many_parallel` on ``threads`` threads (default: numba's), one block of scenarios each."""
+    blocks = max(1, min(threads or os.cpu_count() or 1, n_s))
+    on_threads(threads, _many_parallel, blocks, *args)
+
+
+def _point(s: Scenario, row: F64, n: int, dt: float) -> PointResult:
+    """A row of the compiled call as the summary and metrics :func:`simulate_many` returns."""
+    v = dict(zip(_COLUMNS, row.tolist(), strict=True))
+    delivered, dropped, lost = int(v["delivered"]), int(v["dropped"]), int(v["lost"])
+    total = delivered + dropped
+    summary = Summary(
+        duration_s=float((n - 1) * dt - 0.0) if n else 0.0,
+        ticks=n,
+        rms_error=v["rms_error"],
+        max_error=v["max_error"],
+        final_error=v["final_error"],
+        energy_min=v["energy_min"],
+        energy_final=v["energy_final"],
+        generated=v["generated"],
+        delivered=delivered,
+        dropped=dropped,
+        drop_fraction=dropped / total if total else 0.0,
+        lost=lost,
+        lost_fraction=lost / total if total else 0.0,
+        diverged_t=v["diverged_t"],
+    )
+    return PointResult(
+        summary=summary,
+        input_end_s=v["input_end_s"],
+        settled_rms_error=v["settled_rms_error"],
+        settled_max_error=v["settled_max_error"],
+        settling_time_s=v["settling_time_s"],
+        force_rms_error=v["force_rms_error"],
+        force_max_error=v["force_max_error"],
+        contact_fraction=v["contact_fraction"],
+    )
