@@ -310,22 +310,19 @@ def _run_block(
     q_m, qd_m, u_m = np.empty((n, nj)), np.empty((n, nj)), np.empty((n, nj))
     q_s, qd_s, v_s = np.empty((n, nj)), np.empty((n, nj)), np.empty((n, nj))
     f_e = np.empty((n, m))
-    # The kernel's other outputs go to sinks: views of one row with stride 0 along the ticks, so a
-    # run writes them over and over at one place instead of through megabytes of memory. (The port
-    # energy the ledger computes from two of them is therefore meaningless here, and unused.)
-    sink = np.empty((1, nj))
-    sink_i, sink_1 = np.empty(1, dtype=np.int64), np.empty(1)
-    s2 = np.lib.stride_tricks.as_strided(sink, shape=(n, nj), strides=(0, 8))
-    seq = np.lib.stride_tricks.as_strided(sink_i, shape=(n,), strides=(0,))
-    st = np.lib.stride_tricks.as_strided(sink_1, shape=(n,), strides=(0,))
-    r_m = tau_m = v_m = r_s = tau_s = u_s = s2
-    seq_m = seq_s = seq
-    st_m = st_s = st
+    # The kernel's other outputs: written, not read. Full C-contiguous buffers, allocated once per
+    # block, so the kernels are called with the very types simulate() calls them with and run as
+    # their one compiled (and cached) version, not a second one for strided arrays.
+    r_m, tau_m, v_m = np.empty((n, nj)), np.empty((n, nj)), np.empty((n, nj))
+    r_s, tau_s, u_s = np.empty((n, nj)), np.empty((n, nj)), np.empty((n, nj))
+    seq_m, seq_s = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+    st_m, st_s = np.empty(n), np.empty(n)
     energy, generated, ports = np.empty(n), np.empty(n), np.empty(n)
     delivered, dropped, lost = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
     err, work = np.empty(n), np.empty(n)
     xs = np.empty((6, nj))
     ks = np.empty(4, dtype=np.int64)
+    first = np.int64(0)  # not the literal 0: the kernels' signature stays simulate()'s (one compiled version)
     for i in range(lo, hi):
         xs[:, :] = x0[i]
         ks[0], ks[1], ks[2], ks[3] = -1, -1, 0, 0
@@ -335,13 +332,13 @@ def _run_block(
         if model == robots.MASS:
             loop_mass(
                 pm[i], ps[i], ctrl[i, 0], ctrl[i, 1], ctrl[i, 2], ctrl[i, 3], dt, fh, env_kind[i], env_p[i], added[i],
-                args_ms, new_at[a], args_sm, new_at[b], hold[i], grace[i], watchdog[i], 0, n, xs, ks,
+                args_ms, new_at[a], args_sm, new_at[b], hold[i], grace[i], watchdog[i], first, n, xs, ks,
                 q_m, qd_m, r_m, tau_m, u_m, v_m, seq_m, q_s, qd_s, r_s, tau_s, v_s, u_s, seq_s, f_e, st_m, st_s,
             )  # fmt: skip
         else:
             loop_2r(
                 pm[i], ps[i], ctrl[i, 0], ctrl[i, 1], ctrl[i, 2], ctrl[i, 3], dt, fh, env_kind[i], env_p[i], added[i],
-                args_ms, new_at[a], args_sm, new_at[b], hold[i], grace[i], watchdog[i], 0, n, xs, ks,
+                args_ms, new_at[a], args_sm, new_at[b], hold[i], grace[i], watchdog[i], first, n, xs, ks,
                 q_m, qd_m, r_m, tau_m, u_m, v_m, seq_m, q_s, qd_s, r_s, tau_s, v_s, u_s, seq_s, f_e, st_m, st_s,
             )  # fmt: skip
         _ledgers(

@@ -242,13 +242,6 @@ def same_both_ways(s: Scenario) -> bool:
     return ch.loss.apply == "scale" and ch.loss.model in ("none", *PERIODIC_FORMS) and ch.jitter_s == 0.0
 
 
-def _frozen(tr: ChannelTrace) -> ChannelTrace:
-    """``tr`` with its arrays read-only (one trace held for both directions)."""
-    for a in (tr.factor, tr.level, tr.delivered, tr.arrive, tr.new_at):
-        a.setflags(write=False)
-    return tr
-
-
 def watchdog_ticks(s: Scenario) -> int:
     """The live watchdog in ticks: the peer is gone at the tick that has seen no new packet for this
     many ticks (the live site measures ``watchdog_ms`` from the newest packet's arrival, about one
@@ -461,7 +454,7 @@ def _simulate(
     env_kind, env_p = environment_params(s.environment)
     added = s.environment.mass if s.environment.kind == "msd" else 0.0
     if not reference and same_both_ways(s):
-        ms = sm = _frozen(channel_trace(s, TO_SLAVE))
+        ms = sm = channel_trace(s, TO_SLAVE)  # one trace for both directions: nothing writes it
     else:
         ms = channel_trace(s, TO_SLAVE)
         sm = channel_trace(s, TO_MASTER)
