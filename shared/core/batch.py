@@ -322,7 +322,7 @@ def _run_block(
     err, work = np.empty(n), np.empty(n)
     xs = np.empty((6, nj))
     ks = np.empty(4, dtype=np.int64)
-    first = np.int64(0)  # not the literal 0: the kernels' signature stays simulate()'s (one compiled version)
+    first: Any = np.int64(0)  # not the literal 0: the kernels' signature stays simulate()'s (one compiled version)
     for i in range(lo, hi):
         xs[:, :] = x0[i]
         ks[0], ks[1], ks[2], ks[3] = -1, -1, 0, 0
