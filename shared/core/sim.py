@@ -316,6 +316,7 @@ def _ledgers(
     e = g = w = 0.0
     n_del = n_drop = n_lost = 0
     for j in range(n):
+        e_u, e_v = _wave_energy_row(u_m, j, 1.0, h), _wave_energy_row(v_s, j, 1.0, h)  # packet j's energy in
         # Book packet j of each direction at its release tick arrive − 1 (as _ledger does): its
         # energy out, what its factor generated (max(0, L² − 1)·e_in, NaN-propagating like
         # np.maximum; adding 0·e_in for a finite e_in changes no bin, all are ≥ +0.0), one delivery.
@@ -325,32 +326,25 @@ def _ledgers(
             f = f_ms[j]
             out_ms[at] += _wave_energy_row(u_m, j, f, h)
             gl = f * f - 1.0
-            e_in = _wave_energy_row(u_m, j, 1.0, h)
             if gl > 0.0 or math.isnan(gl):
-                gen_ms[at] += gl * e_in
-            elif not math.isfinite(e_in):
-                gen_ms[at] += 0.0 * e_in
+                gen_ms[at] += gl * e_u
+            elif not math.isfinite(e_u):
+                gen_ms[at] += 0.0 * e_u
             del_n_ms[at] += 1
         if del_sm[j] and arr_sm[j] - 1 < n:
             at = min(max(arr_sm[j] - 1, 0), n - 1) & (r_sm - 1)
             f = f_sm[j]
             out_sm[at] += _wave_energy_row(v_s, j, f, h)
             gl = f * f - 1.0
-            e_in = _wave_energy_row(v_s, j, 1.0, h)
             if gl > 0.0 or math.isnan(gl):
-                gen_sm[at] += gl * e_in
-            elif not math.isfinite(e_in):
-                gen_sm[at] += 0.0 * e_in
+                gen_sm[at] += gl * e_v
+            elif not math.isfinite(e_v):
+                gen_sm[at] += 0.0 * e_v
             del_n_sm[at] += 1
         a, b = j & (r_ms - 1), j & (r_sm - 1)
-        de = _wave_energy_row(u_m, j, 1.0, h) + _wave_energy_row(v_s, j, 1.0, h) - out_ms[a] - out_sm[b]
+        de = e_u + e_v - out_ms[a] - out_sm[b]
         dg = gen_ms[a] + gen_sm[b]
-        dw = (
-            _wave_energy_row(u_m, j, 1.0, h)
-            + _wave_energy_row(v_s, j, 1.0, h)
-            - _wave_energy_row(u_s, j, 1.0, h)
-            - _wave_energy_row(v_m, j, 1.0, h)
-        )
+        dw = e_u + e_v - _wave_energy_row(u_s, j, 1.0, h) - _wave_energy_row(v_m, j, 1.0, h)
         if j == 0:  # numpy's cumsum starts from the first term, not from 0.0 + it
             e, g, w = de, dg, dw
         else:
