@@ -22,8 +22,9 @@ if TYPE_CHECKING:
     from tests.live_util import UpRun
 
 # No per-example deadline: the first call of a numba-compiled function loads (or compiles) it, which
-# takes far longer than any later example and would be reported as a flaky deadline.
-settings.register_profile("teleop", deadline=None)
+# takes far longer than any later example and would be reported as a flaky deadline. Derandomized:
+# every run draws the same examples, so CI's verdict on a commit does not depend on the draw.
+settings.register_profile("teleop", deadline=None, derandomize=True)
 settings.load_profile("teleop")
 
 # The test process adopts every orphan of the processes it starts (PR_SET_CHILD_SUBREAPER), so a
