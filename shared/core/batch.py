@@ -1,26 +1,27 @@
-"""Batch simulation: many scenarios that differ only in numbers, in one compiled call (optionally on
-all cores), reduced to the metrics of a sweep point.
+"""Batch simulation: many scenarios that differ only in numbers, optionally on all cores, reduced to
+the metrics of a sweep point.
 
 :func:`simulate_many` takes scenarios of the same length, rate and robot model (b, λ, K, masses, loss
 rate, period, delay, environment, operator, seeds may all differ). Python prepares the channel's
 per-packet decisions (:func:`teleop.shared.core.sim.channel_trace`) and the operator's force once for
-each distinct setting; the compiled call then runs every scenario through the simulator's own kernel
-(:func:`teleop.shared.core.sim.loop_kernel`: the same bits as :func:`teleop.shared.core.sim.simulate`)
-and its ledger, and reduces the run in place to the numbers ``teleop sweep`` keeps
-(``teleop/analysis/sweep.py:point_metrics``): :func:`teleop.shared.core.summary.summarize_sim` and
-the window, settling and force metrics. The reductions repeat numpy's (its pairwise summation
-included), so each number equals the one computed from :func:`teleop.shared.core.sim.simulate`'s
-arrays (``tests/test_sim_kernels.py``). The per-tick arrays live only in work buffers, one set per
-thread, reused from scenario to scenario.
-"""
+each distinct setting; then, per scenario, three compiled calls: the simulator's own kernel
+(:func:`teleop.shared.core.sim.loop_kernel`, with the argument types :func:`teleop.shared.core.sim.simulate`
+passes, so the same compiled version and the same bits), its ledger, and the reduction to the numbers
+``teleop sweep`` keeps (``teleop/analysis/sweep.py:point_metrics``):
+:func:`teleop.shared.core.summary.summarize_sim` and the window, settling and force metrics. The
+reductions repeat numpy's (its pairwise summation included), so each number equals the one computed
+from :func:`teleop.shared.core.sim.simulate`'s arrays (``tests/test_sim_kernels.py``). The per-tick
+arrays live only in work buffers, one set per block of scenarios, reused from scenario to scenario;
+``parallel`` runs the blocks on threads (the compiled calls release the GIL). Nothing compiles for
+the batch beyond the metrics: the kernels are the simulator's."""
 
 from __future__ import annotations
 
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -28,11 +29,10 @@ from numpy.typing import NDArray
 from teleop.shared.core import robots
 from teleop.shared.core.config import Scenario
 from teleop.shared.core.forces import OperatorForce
-from teleop.shared.core.jit import njit, njit_inline, njit_parallel, on_threads, prange, typed_list
-from teleop.shared.core.kernels import loop_2r, loop_mass
+from teleop.shared.core.jit import njit, njit_inline
 from teleop.shared.core.link import arrival_ticks
 from teleop.shared.core.loss import TO_MASTER, TO_SLAVE, LossStage
-from teleop.shared.core.sim import ChannelTrace, _ledgers, channel_trace, same_both_ways, watchdog_ticks
+from teleop.shared.core.sim import ChannelTrace, _ledgers, channel_trace, loop_kernel, same_both_ways, watchdog_ticks
 from teleop.shared.core.step import ENV_FREE, environment_params
 from teleop.shared.core.summary import Summary
 
@@ -292,93 +292,75 @@ def _metrics(
             out[16] = n_c / n
 
 
-# ---------------------------------------------------------------- the compiled call
+# ---------------------------------------------------------------- one block of scenarios
 
 
-@njit
-def _run_block(
-    lo: int, hi: int, model: int, dt: float, pm: F64, ps: F64, ctrl: F64, env_kind: I64, env_p: F64, added: F64,
-    hold: B8, grace: I64, watchdog: I64, x0: F64, bounds: F64, contact: B8, settle_after_s: float, band: float,
-    f_h: list[F64], fh_of: I64, fac: list[F64], new_at: list[I64], arrive: list[I64], dlv: list[B8], ms_of: I64,
-    sm_of: I64, out: F64,
-) -> None:  # fmt: skip
-    """Scenarios [lo, hi) one after the other, through one set of work buffers."""
-    n = f_h[0].shape[0]
-    nj = x0.shape[2]
-    m = f_h[0].shape[1]
-    # What the metrics read, and the sent waves (the receivers read the delayed packets back):
-    q_m, qd_m, u_m = np.empty((n, nj)), np.empty((n, nj)), np.empty((n, nj))
-    q_s, qd_s, v_s = np.empty((n, nj)), np.empty((n, nj)), np.empty((n, nj))
-    f_e = np.empty((n, m))
-    # The kernel's other outputs: written, not read. Full C-contiguous buffers, allocated once per
-    # block, so the kernels are called with the very types simulate() calls them with and run as
-    # their one compiled (and cached) version, not a second one for strided arrays.
-    r_m, tau_m, v_m = np.empty((n, nj)), np.empty((n, nj)), np.empty((n, nj))
-    r_s, tau_s, u_s = np.empty((n, nj)), np.empty((n, nj)), np.empty((n, nj))
+@dataclass
+class _Inputs:
+    """What every scenario of a batch reads: one row (or index) per scenario, and the distinct
+    operator forces and channel traces those rows point at."""
+
+    kernel: Callable[..., None]
+    dt: float
+    pm: F64
+    ps: F64
+    ctrl: F64
+    env_kind: I64
+    env_p: F64
+    added: F64
+    hold: B8
+    grace: I64
+    watchdog: I64
+    x0: F64
+    bounds: F64
+    contact: B8
+    settle_after_s: float
+    band: float
+    f_h: list[F64]
+    fh_of: list[int]
+    traces: list[ChannelTrace]
+    ms_of: list[int]
+    sm_of: list[int]
+    out: F64
+
+
+def _run_block(p: _Inputs, lo: int, hi: int) -> None:
+    """Scenarios [lo, hi) one after the other, through one set of work buffers: the kernel
+    :func:`teleop.shared.core.sim.simulate` calls (with the very argument types it passes, so the one
+    compiled and cached version runs), the ledger and the metrics. Each of the three compiled calls
+    releases the GIL, so blocks on threads run in parallel."""
+    n = p.f_h[0].shape[0]
+    nj = p.x0.shape[2]
+    m = p.f_h[0].shape[1]
+    q_m, qd_m, r_m, tau_m, u_m, v_m, q_s, qd_s, r_s, tau_s, v_s, u_s = (np.empty((n, nj)) for _ in range(12))
     seq_m, seq_s = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+    f_e = np.empty((n, m))
     st_m, st_s = np.empty(n), np.empty(n)
     energy, generated, ports = np.empty(n), np.empty(n), np.empty(n)
-    delivered, dropped, lost = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+    delivered, dropped, lost = (np.empty(n, dtype=np.int64) for _ in range(3))
     err, work = np.empty(n), np.empty(n)
     xs = np.empty((6, nj))
     ks = np.empty(4, dtype=np.int64)
-    first: Any = np.int64(0)  # not the literal 0: the kernels' signature stays simulate()'s (one compiled version)
     for i in range(lo, hi):
-        xs[:, :] = x0[i]
-        ks[0], ks[1], ks[2], ks[3] = -1, -1, 0, 0
-        a, b = ms_of[i], sm_of[i]
-        fh = f_h[fh_of[i]]
-        args_ms, args_sm = fac[a], fac[b]
-        if model == robots.MASS:
-            loop_mass(
-                pm[i], ps[i], ctrl[i, 0], ctrl[i, 1], ctrl[i, 2], ctrl[i, 3], dt, fh, env_kind[i], env_p[i], added[i],
-                args_ms, new_at[a], args_sm, new_at[b], hold[i], grace[i], watchdog[i], first, n, xs, ks,
-                q_m, qd_m, r_m, tau_m, u_m, v_m, seq_m, q_s, qd_s, r_s, tau_s, v_s, u_s, seq_s, f_e, st_m, st_s,
-            )  # fmt: skip
-        else:
-            loop_2r(
-                pm[i], ps[i], ctrl[i, 0], ctrl[i, 1], ctrl[i, 2], ctrl[i, 3], dt, fh, env_kind[i], env_p[i], added[i],
-                args_ms, new_at[a], args_sm, new_at[b], hold[i], grace[i], watchdog[i], first, n, xs, ks,
-                q_m, qd_m, r_m, tau_m, u_m, v_m, seq_m, q_s, qd_s, r_s, tau_s, v_s, u_s, seq_s, f_e, st_m, st_s,
-            )  # fmt: skip
+        xs[:, :] = p.x0[i]
+        ks[:] = (-1, -1, 0, 0)
+        ms, sm = p.traces[p.ms_of[i]], p.traces[p.sm_of[i]]
+        fh = p.f_h[p.fh_of[i]]
+        c = p.ctrl[i]
+        p.kernel(
+            p.pm[i], p.ps[i], float(c[0]), float(c[1]), float(c[2]), float(c[3]), p.dt, fh, int(p.env_kind[i]),
+            p.env_p[i], float(p.added[i]), ms.factor, ms.new_at, sm.factor, sm.new_at, bool(p.hold[i]),
+            int(p.grace[i]), int(p.watchdog[i]), 0, n, xs, ks,
+            q_m, qd_m, r_m, tau_m, u_m, v_m, seq_m, q_s, qd_s, r_s, tau_s, v_s, u_s, seq_s, f_e, st_m, st_s,
+        )  # fmt: skip
         _ledgers(
-            dt, u_m, v_s, u_s, v_m, args_ms, arrive[a], dlv[a], args_sm, arrive[b], dlv[b],
+            p.dt, u_m, v_s, u_s, v_m, ms.factor, ms.arrive, ms.delivered, sm.factor, sm.arrive, sm.delivered,
             energy, generated, ports, delivered, dropped, lost,
         )  # fmt: skip
         _metrics(
-            dt, q_m, qd_m, q_s, qd_s, fh, f_e, energy, generated, delivered, dropped, lost, bounds[i, 0],
-            bounds[i, 1], settle_after_s, band, contact[i], err, work, out[i],
-        )  # fmt: skip
-
-
-@njit
-def _many_serial(
-    model: int, dt: float, pm: F64, ps: F64, ctrl: F64, env_kind: I64, env_p: F64, added: F64, hold: B8,
-    grace: I64, watchdog: I64, x0: F64, bounds: F64, contact: B8, settle_after_s: float, band: float,
-    f_h: list[F64], fh_of: I64, fac: list[F64], new_at: list[I64], arrive: list[I64], dlv: list[B8], ms_of: I64,
-    sm_of: I64, out: F64,
-) -> None:  # fmt: skip
-    """Every scenario, on this thread."""
-    _run_block(
-        0, out.shape[0], model, dt, pm, ps, ctrl, env_kind, env_p, added, hold, grace, watchdog, x0, bounds,
-        contact, settle_after_s, band, f_h, fh_of, fac, new_at, arrive, dlv, ms_of, sm_of, out,
-    )  # fmt: skip
-
-
-@njit_parallel
-def _many_parallel(
-    n_blocks: int, model: int, dt: float, pm: F64, ps: F64, ctrl: F64, env_kind: I64, env_p: F64, added: F64,
-    hold: B8, grace: I64, watchdog: I64, x0: F64, bounds: F64, contact: B8, settle_after_s: float, band: float,
-    f_h: list[F64], fh_of: I64, fac: list[F64], new_at: list[I64], arrive: list[I64], dlv: list[B8], ms_of: I64,
-    sm_of: I64, out: F64,
-) -> None:  # fmt: skip
-    """The scenarios in ``n_blocks`` consecutive blocks, the blocks on numba's threads."""
-    n_s = out.shape[0]
-    for k in prange(n_blocks):
-        _run_block(
-            k * n_s // n_blocks, (k + 1) * n_s // n_blocks, model, dt, pm, ps, ctrl, env_kind, env_p, added, hold,
-            grace, watchdog, x0, bounds, contact, settle_after_s, band, f_h, fh_of, fac, new_at, arrive, dlv,
-            ms_of, sm_of, out,
+            p.dt, q_m, qd_m, q_s, qd_s, fh, f_e, energy, generated, delivered, dropped, lost,
+            float(p.bounds[i, 0]), float(p.bounds[i, 1]), p.settle_after_s, p.band, bool(p.contact[i]), err, work,
+            p.out[i],
         )  # fmt: skip
 
 
@@ -408,8 +390,8 @@ def simulate_many(
     threads: int | None = None,
 ) -> list[PointResult]:
     """Run ``scenarios`` (equal run length, rate and robot model) and reduce each to its
-    :class:`PointResult`, in one compiled call; ``parallel``: the scenarios in blocks on numba's
-    threads (``threads`` of them, default all). ``live_rules`` as in
+    :class:`PointResult`; ``parallel``: the scenarios in blocks on ``threads`` threads (default: one
+    per core). ``live_rules`` as in
     :func:`teleop.shared.core.sim.simulate`; ``settle_after_s`` and ``settle_band`` as in
     ``teleop sweep`` (``docs/sweep.md``). The numbers equal those computed from
     :func:`teleop.shared.core.sim.simulate`'s arrays. A scenario set that differs in length, rate or
@@ -431,8 +413,7 @@ def simulate_many(
 
     # The operator's force and the channel's decisions, once per distinct setting.
     fh_order, fh_of = _unique([(s.operator, s.base_dir) for s in scenarios])
-    f_h = typed_list([np.ascontiguousarray(OperatorForce(scenarios[i].operator, scenarios[i].base_dir)(t))
-                      for i in fh_order])  # fmt: skip
+    f_h = [np.ascontiguousarray(OperatorForce(scenarios[i].operator, scenarios[i].base_dir)(t)) for i in fh_order]
 
     def channel_key(s: Scenario, direction: int) -> object:
         return (s.channel, s.run.seed, s.run.rate_hz, n, direction if not same_both_ways(s) else -1)
@@ -440,41 +421,49 @@ def simulate_many(
     keys = [channel_key(s, d) for s in scenarios for d in (TO_SLAVE, TO_MASTER)]
     tr_order, tr_of = _unique(keys)
     traces = [_trace(scenarios[i // 2], (TO_SLAVE, TO_MASTER)[i % 2]) for i in tr_order]
-    fac = typed_list([tr.factor for tr in traces])
-    new_at = typed_list([tr.new_at for tr in traces])
-    arrive = typed_list([tr.arrive for tr in traces])
-    dlv = typed_list([tr.delivered for tr in traces])
-    ms_of = np.array(tr_of[0::2], dtype=np.int64)
-    sm_of = np.array(tr_of[1::2], dtype=np.int64)
 
-    pm = np.stack([robots.params(s.master.robot) for s in scenarios])
-    ps = np.stack([robots.params(s.slave.robot) for s in scenarios])
-    ctrl = np.array([(s.control.lam, s.control.b, s.control.k_m, s.control.k_s) for s in scenarios])
     envs = [environment_params(s.environment) for s in scenarios]
-    env_kind = np.array([k for k, _ in envs], dtype=np.int64)
     env_p = np.zeros((n_s, max(len(p) for _, p in envs)))
     for i, (_, p) in enumerate(envs):
         env_p[i, : len(p)] = p
-    added = np.array([s.environment.mass if s.environment.kind == "msd" else 0.0 for s in scenarios])
-    hold = np.array([s.channel.on_missing == "hold" for s in scenarios])
-    grace = np.array([s.live.grace_ticks if live_rules else 0 for s in scenarios], dtype=np.int64)
-    watchdog = np.array([watchdog_ticks(s) if live_rules else 0 for s in scenarios], dtype=np.int64)
     x0 = np.zeros((n_s, 6, len(s0.master.q0)))
     for i, s in enumerate(scenarios):
         x0[i, 0], x0[i, 1], x0[i, 2], x0[i, 3] = s.master.q0, s.master.qd0, s.slave.q0, s.slave.qd0
-    bounds = np.array([(s.live.q_max, s.live.qd_max) for s in scenarios])
-    contact = np.array([env_kind[i] != ENV_FREE for i in range(n_s)])
+    pm = np.stack([robots.params(s.master.robot) for s in scenarios])
+    ps = np.stack([robots.params(s.slave.robot) for s in scenarios])
     out = np.empty((n_s, _N_COLUMNS))
-    model = robots.MASS if s0.master.robot.model == "mass" else robots.PLANAR2R
-    args = (
-        model, dt, pm, ps, ctrl, env_kind, env_p, added, hold, grace, watchdog, x0, bounds, contact,
-        float(settle_after_s), float(settle_band), f_h, np.array(fh_of, dtype=np.int64), fac, new_at, arrive, dlv,
-        ms_of, sm_of, out,
-    )  # fmt: skip
-    if parallel:
-        _parallel(args, n_s, threads)
+    inputs = _Inputs(
+        kernel=loop_kernel(pm[0], ps[0]),
+        dt=dt,
+        pm=pm,
+        ps=ps,
+        ctrl=np.array([(s.control.lam, s.control.b, s.control.k_m, s.control.k_s) for s in scenarios]),
+        env_kind=np.array([k for k, _ in envs], dtype=np.int64),
+        env_p=env_p,
+        added=np.array([s.environment.mass if s.environment.kind == "msd" else 0.0 for s in scenarios]),
+        hold=np.array([s.channel.on_missing == "hold" for s in scenarios]),
+        grace=np.array([s.live.grace_ticks if live_rules else 0 for s in scenarios], dtype=np.int64),
+        watchdog=np.array([watchdog_ticks(s) if live_rules else 0 for s in scenarios], dtype=np.int64),
+        x0=x0,
+        bounds=np.array([(s.live.q_max, s.live.qd_max) for s in scenarios]),
+        contact=np.array([envs[i][0] != ENV_FREE for i in range(n_s)]),
+        settle_after_s=float(settle_after_s),
+        band=float(settle_band),
+        f_h=f_h,
+        fh_of=fh_of,
+        traces=traces,
+        ms_of=tr_of[0::2],
+        sm_of=tr_of[1::2],
+        out=out,
+    )
+    blocks = max(1, min(threads or os.cpu_count() or 1, n_s)) if parallel else 1
+    if blocks == 1:
+        _run_block(inputs, 0, n_s)
     else:
-        _many_serial(*args)
+        with ThreadPoolExecutor(blocks, thread_name_prefix="simulate_many") as pool:
+            bounds = [(k * n_s // blocks, (k + 1) * n_s // blocks) for k in range(blocks)]
+            for f in [pool.submit(_run_block, inputs, lo, hi) for lo, hi in bounds]:
+                f.result()
     return [_point(s, out[i], n, dt) for i, s in enumerate(scenarios)]
 
 
@@ -491,12 +480,6 @@ def _trace(s: Scenario, direction: int) -> ChannelTrace:
     d = int(arrival_ticks(s.channel, s.run.seed, direction, seq[:1], s.run.rate_hz)[0])  # packet 0 arrives at d
     new_at = np.where(seq >= d, seq - d, -1)
     return ChannelTrace(factor=factor, level=level, delivered=delivered, arrive=seq + d, new_at=new_at)
-
-
-def _parallel(args: tuple[Any, ...], n_s: int, threads: int | None) -> None:
-    """:func:`_many_parallel` on ``threads`` threads (default: numba's), one block of scenarios each."""
-    blocks = max(1, min(threads or os.cpu_count() or 1, n_s))
-    on_threads(threads, _many_parallel, blocks, *args)
 
 
 def _point(s: Scenario, row: F64, n: int, dt: float) -> PointResult:

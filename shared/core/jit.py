@@ -24,10 +24,6 @@ __all__ = [
     "cache_key",
     "njit",
     "njit_inline",
-    "njit_parallel",
-    "on_threads",
-    "prange",
-    "typed_list",
 ]
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -64,21 +60,9 @@ if not JIT_ENABLED:
     def njit_inline(fn: F) -> F:
         return fn
 
-    def njit_parallel(fn: F) -> F:
-        return fn
-
-    prange = range
-
-    def typed_list(items: list[Any]) -> Any:
-        return list(items)
-
-    def on_threads(threads: int | None, fn: Callable[..., Any], *args: Any) -> Any:
-        return fn(*args)
-
 else:
     _set_cache_dir()  # before numba reads its configuration
     from numba import njit as _njit
-    from numba import prange as prange  # re-exported: the compiled code's parallel range
 
     def njit(fn: F) -> F:
         return cast(F, _njit(cache=True, nogil=True)(fn))
@@ -88,27 +72,3 @@ else:
         call to a separate compiled function passes every array argument with reference counting,
         which costs more than a small helper's own work."""
         return cast(F, _njit(cache=True, nogil=True, inline="always")(fn))
-
-    def njit_parallel(fn: F) -> F:
-        """A function whose ``prange`` loops run on numba's thread pool."""
-        return cast(F, _njit(cache=True, nogil=True, parallel=True)(fn))
-
-    def typed_list(items: list[Any]) -> Any:
-        """``items`` (arrays of one type) as a list compiled code can index, without copying them."""
-        from numba.typed import List
-
-        out = List()
-        for x in items:
-            out.append(x)
-        return out
-
-    def on_threads(threads: int | None, fn: Callable[..., Any], *args: Any) -> Any:
-        """``fn(*args)`` with numba's thread pool limited to ``threads`` (None: all of it)."""
-        import numba
-
-        before = numba.get_num_threads()
-        numba.set_num_threads(max(1, min(threads or before, numba.config.NUMBA_NUM_THREADS)))  # type: ignore[attr-defined]
-        try:
-            return fn(*args)
-        finally:
-            numba.set_num_threads(before)

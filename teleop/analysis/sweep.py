@@ -618,7 +618,7 @@ def run_chunk(
     """Simulate the points of one chunk and return their rows (``stop``: checked between points; the
     rows done so far are returned). Runs in a worker process (local pool or Dask): importable by
     name, arguments picklable. ``batch`` (the local backend): the points of equal length, rate and
-    model run together in one compiled call (:func:`teleop.shared.core.batch.simulate_many`, the same
+    model run together in one batch (:func:`teleop.shared.core.batch.simulate_many`, the same
     numbers), ``stop`` checked between such groups."""
     if batch:
         return _run_chunk_batch(spec, points, stop)
