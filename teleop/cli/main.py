@@ -14,6 +14,7 @@ import signal
 import sys
 from typing import NoReturn
 
+from teleop.cli import interrupted
 from teleop.shared.core.config import ConfigError
 from teleop.shared.core.errors import UserError
 from teleop.shared.runtime.parent import PARENT_DEATH_SIGNAL
@@ -99,10 +100,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-# Commands that run until stopped: for them SIGINT means "stop", and a stop is a success (exit 0).
-RUNNING_COMMANDS = frozenset({"master", "slave", "channel", "record", "router", "dashboard", "up"})
-
-
 PATH_DESTS = ("log", "out", "zenoh_config", "scenario")  # argparse dests that name files
 
 
@@ -138,13 +135,7 @@ def main(argv: list[str] | None = None) -> int:
         mute_stream(sys.stdout)
         return 128 + signal.SIGPIPE  # as a tool killed by SIGPIPE (Python ignores the signal)
     except KeyboardInterrupt:
-        # Ctrl-C before the command had set up its own stop handling (still importing or warming
-        # up: nothing was opened yet, or its ``finally`` blocks ran): a rig process stopped, as asked.
-        command = args.command if args is not None else (sys.argv[1:2] or [""])[0]
-        if command in RUNNING_COMMANDS:
-            return 0
-        print(f"teleop {command}: interrupted (SIGINT)", file=sys.stderr)
-        return 130
+        return interrupted(args.command if args is not None else (sys.argv[1:2] or [""])[0])
     return rc
 
 
