@@ -113,7 +113,7 @@ def one_run(kind: str, args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
     argv = [
         sys.executable,
         "-m",
-        "teleop.cli.main",
+        "teleop.cli",
         "up",
         args.scenario,
         "--duration",

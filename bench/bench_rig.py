@@ -193,7 +193,7 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
     tmp = Path(args.workdir) / rig
     tmp.mkdir(parents=True, exist_ok=True)
     log = tmp / "rig.mcap"
-    teleop = [sys.executable, "-m", "teleop.cli.main"]
+    teleop = [sys.executable, "-m", "teleop.cli"]
     up_argv = [
         *teleop,
         "up",

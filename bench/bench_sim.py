@@ -275,7 +275,7 @@ def measure_once(duration_s: float, tmp: Path, stream: bool, cli: bool) -> dict[
     if cli:
         t0 = time.perf_counter()
         subprocess.run(
-            [sys.executable, "-m", "teleop.cli.main", "sim", str(SCENARIO), "--log", str(path), "--duration",
+            [sys.executable, "-m", "teleop.cli", "sim", str(SCENARIO), "--log", str(path), "--duration",
              str(duration_s)],
             check=True, stdout=subprocess.DEVNULL, start_new_session=True,
         )  # fmt: skip

@@ -21,7 +21,7 @@ from teleop.shared.log.mcaplog import iter_json
 from teleop.shared.runtime.ports import free_port
 
 REPO = Path(__file__).resolve().parents[1]
-TELEOP = [sys.executable, "-m", "teleop.cli.main"]
+TELEOP = [sys.executable, "-m", "teleop.cli"]
 
 
 def endpoint() -> str:

@@ -185,7 +185,7 @@ def router_argv(config: str | Path, python: str | None = None) -> list[str]:
 
     py = python or sys.executable
     if "router" in COMMANDS:
-        return [py, "-m", "teleop.cli.main", "router", "--zenoh-config", str(config)]
+        return [py, "-m", "teleop.cli", "router", "--zenoh-config", str(config)]
     return [py, "-c", _ROUTER_PY, str(config)]
 
 

@@ -57,7 +57,7 @@ def test_null_relay_forwards_as_it_came(tmp_path: Path, null: bool) -> None:
     got: list[bytes] = []
     rate = 200.0
     epoch = Epoch(time.time_ns(), rate, 1)
-    argv = [sys.executable, "-m", "teleop.cli.main", "channel", "paper_loss2", f"--set=run.rate_hz={rate:g}"]
+    argv = [sys.executable, "-m", "teleop.cli", "channel", "paper_loss2", f"--set=run.rate_hz={rate:g}"]
     argv += ["--set=channel.loss.model=bernoulli", "--set=channel.loss.p=0.5"]  # L = 0 for half, at any t
     with zenoh.open(conf) as z:
         z.declare_queryable(f"teleop/{name}/epoch", lambda q: q.reply(q.key_expr, epoch.to_bytes()))

@@ -347,7 +347,7 @@ def test_a_closed_stdout_ends_a_command_quietly() -> None:
     import sys
 
     env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}  # buffered, as in a plain shell
-    argv = [sys.executable, "-m", "teleop.cli.main", "sim", "paper_loss2", "--duration", "1"]
+    argv = [sys.executable, "-m", "teleop.cli", "sim", "paper_loss2", "--duration", "1"]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, env=env)
     assert proc.stdout is not None and proc.stderr is not None
     proc.stdout.close()  # before it prints its summary

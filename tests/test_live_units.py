@@ -235,7 +235,7 @@ def test_the_relay_refuses_at_start_a_loss_form_it_cannot_evaluate_in_time(tmp_p
         Settings(apply_overrides(load_raw(p), ["channel.loss.terms=501"]), str(p.parent))
     assert LIVE_TERMS_HZ // 1000 == 500
     res = subprocess.run(
-        [sys.executable, "-m", "teleop.cli.main", "channel", "forms_fourier", "--set", "channel.loss.terms=10000",
+        [sys.executable, "-m", "teleop.cli", "channel", "forms_fourier", "--set", "channel.loss.terms=10000",
          "--listen", "tcp/127.0.0.1:1"],
         capture_output=True, text=True, timeout=60, cwd=REPO, check=False,
     )  # fmt: skip

@@ -26,7 +26,7 @@ def _null_receive(
 
 def _install() -> None:
     argv = getattr(sys, "orig_argv", sys.argv)
-    if "teleop.cli.main" not in argv or "channel" not in argv:
+    if not {"teleop.cli", "teleop.cli.main"} & set(argv) or "channel" not in argv:
         return
     sys.path.insert(0, os.getcwd())  # as ``-m`` will: the repository the rig runs from
     from teleop.channel.relay import RelayCore

@@ -16,6 +16,10 @@ def interrupted(command: str) -> int:
     """The exit status of a Ctrl-C before ``command`` had set up its own stop handling (still
     importing or warming up: nothing was opened yet, or its ``finally`` blocks ran): 0 for a rig
     process, stopped as asked; otherwise 130 and one line."""
+    # CPython (3.11) notes a KeyboardInterrupt that escapes code run from a string (``exec`` of a
+    # dataclass's generated methods, during an import) and then exits by SIGINT even though it was
+    # handled; running a string resets that note.
+    exec("None")
     if command == "up" and sys.stderr is not None:  # it had started no child yet
         sys.stderr.write("[up] done; no log written (stopped before the rig started)\n")
     if command in RUNNING_COMMANDS:

@@ -137,7 +137,3 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         return interrupted(args.command if args is not None else (sys.argv[1:2] or [""])[0])
     return rc
-
-
-if __name__ == "__main__":
-    sys.exit(main())

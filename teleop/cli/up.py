@@ -221,7 +221,7 @@ def run(args: argparse.Namespace) -> int:
     if writer is not None:  # another recorder's live file: its recording must stay whole
         raise UserError(f"--log {log}: is being written by {writer}; choose another file")
 
-    py = [sys.executable, "-m", "teleop.cli.main"]
+    py = [sys.executable, "-m", "teleop.cli"]
     common = ["--rig", rig] + (["--zenoh-config", args.zenoh_config] if args.zenoh_config else [])
     sets = [f"--set={x}" for x in args.set]
     router_ep = args.router or args.router_listen or free_endpoint()
