@@ -4,7 +4,8 @@ master's role.
 - It receives on ``channel/to_master`` and couples as the master side (gain k_m, docs/design.md §1),
   its robot free of any environment.
 - It founds or joins the rig's time axis: the running rig's epoch if anyone serves one, else a new one
-  ``--start-delay`` ahead (:func:`teleop.shared.runtime.epoch.resolve_master_epoch`), announced at 1 Hz.
+  ``--start-delay`` ahead (:func:`teleop.shared.runtime.epoch.resolve_master_epoch`), announced at 1 Hz;
+  with ``--wait-for``, only once those processes are alive (``teleop up`` starts the master with them).
 - Its external force is the operator's F_h (:class:`teleop.master_site.operator.OperatorInput`), the
   force its state reports; it takes every operator command, within the scenario's ``[operator]`` limits.
 - It serves the resolved scenario with its provenance on ``teleop/<rig>/scenario``
@@ -13,6 +14,7 @@ master's role.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -24,7 +26,7 @@ from teleop.shared.core.config import Scenario, scenario_toml
 from teleop.shared.core.step import ENV_FREE, environment_params
 from teleop.shared.log.provenance import provenance_fields
 from teleop.shared.runtime.bus import Bus
-from teleop.shared.runtime.epoch import Epoch, EpochService, resolve_master_epoch
+from teleop.shared.runtime.epoch import Epoch, EpochService, resolve_master_epoch, wait_for_roles
 from teleop.shared.runtime.events import Events, say
 from teleop.shared.runtime.live_site import SiteModel
 from teleop.shared.runtime.scenario_topic import ScenarioService, scenario_message
@@ -37,14 +39,18 @@ F64 = NDArray[np.float64]
 
 class MasterSite:
     """The master's role in the site loop. ``scenario_name`` and ``overrides`` (``--set``) are what the
-    scenario's provenance names; ``start_delay_s``: how far ahead a new rig's epoch lies."""
+    scenario's provenance names; ``start_delay_s``: how far ahead a new rig's epoch lies;
+    ``wait_for``: the roles that must be alive on the bus before the master takes an epoch."""
 
     role = "master"
     rx_key = "channel/to_master"
     command_kinds = KINDS
 
-    def __init__(self, s: Scenario, scenario_name: str, overrides: list[str], start_delay_s: float) -> None:
+    def __init__(
+        self, s: Scenario, scenario_name: str, overrides: list[str], start_delay_s: float, wait_for: Sequence[str] = ()
+    ) -> None:
         self.scenario = s
+        self.wait_for = tuple(wait_for)
         self.scenario_name = scenario_name
         self.overrides = list(overrides)
         self.start_delay_s = start_delay_s
@@ -58,9 +64,12 @@ class MasterSite:
         self.model.warm_up()
         self.operator.warm_up()
 
-    def join(self, bus: Bus, stop: StopFlag, events: Events, quiet: bool) -> EpochService:
-        """The running rig's epoch or a new one, announced from now on; the scenario put and served."""
+    def join(self, bus: Bus, stop: StopFlag, events: Events, quiet: bool) -> EpochService | None:
+        """The running rig's epoch or a new one, announced from now on; the scenario put and served
+        (None: stopped while waiting for ``wait_for``)."""
         s = self.scenario
+        if not wait_for_roles(bus, self.wait_for, stop, None if quiet else lambda m: say(self.role, m)):
+            return None
         epoch, reused = resolve_master_epoch(bus, s.run.rate_hz, self.model.n, self.start_delay_s)
         if not quiet:
             say(self.role, ("joined the running rig" if reused else "new rig") + f", epoch_ns {epoch.epoch_ns}")

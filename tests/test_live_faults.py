@@ -485,6 +485,38 @@ def test_a_slave_without_a_master_says_so_on_the_bus(tmp_path: Path) -> None:
         assert waiting[0]["source"] == "slave" and waiting[0]["detail"]["waited_s"] >= 3.0, quiet
 
 
+def test_a_master_told_to_wait_starts_no_rig_until_those_are_alive(tmp_path: Path) -> None:
+    """``teleop master --wait-for channel,slave`` (what ``teleop up`` passes, with the recorder): it
+    says what it waits for and takes no epoch until both are alive; then the rig starts and couples."""
+    router = endpoint()
+    name = rig_name("wf")
+    with rig(tmp_path) as r:
+        router_p = r.start("router", "router", "--listen", router)
+        wait_until(lambda: "listening" in router_p.stderr() or not router_p.alive(), 60, "the router", 0.2)
+        master = r.start("master", "master", "paper_loss2", "--rig", name, "--connect", router,
+                         "--wait-for", "channel,slave")  # fmt: skip
+        wait_for_text(master, "waiting for channel, slave before starting the rig", 60, "the master's waiting line")
+        slave = r.start("slave", "slave", "paper_loss2", "--rig", name, "--connect", router)
+        wait_for_text(slave, "ready", 60, "the slave")
+        time.sleep(6.0)  # more than the 5 s after which the master says again what it still waits for
+        assert "waiting for channel before starting the rig" in master.stderr(), master.stderr()
+        assert "epoch_ns" not in master.stderr(), master.stderr()
+        chan = r.start("channel", "channel", "paper_loss2", "--rig", name, "--connect", router)
+        wait_for_text(master, "new rig, epoch_ns", 60, "the master's epoch once the relay is alive")
+        wait_for_text(master, "peer ok", 60, "the master coupled")
+        assert all(p.stop(signal.SIGINT, 30) == 0 for p in (master, slave, chan))
+
+
+def test_wait_for_takes_only_the_processes_a_master_can_wait_for() -> None:
+    proc = subprocess.run([*TELEOP, "master", "paper_loss2", "--wait-for", "slave,dashboard"], capture_output=True,
+                          text=True, timeout=60)  # fmt: skip
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        "teleop master: error: argument --wait-for: 'slave,dashboard': not a list of recorder, channel, slave "
+        "(see teleop master --help)"
+    ], proc.stderr
+
+
 def _one_ended(procs: list[Proc]) -> bool:
     return any(not p.alive() for p in procs)
 

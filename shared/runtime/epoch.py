@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -118,6 +119,25 @@ def _pick(epochs: list[Epoch]) -> Epoch:
     """The epoch most processes follow (ties: the newest)."""
     votes = Counter(epochs)
     return max(votes, key=lambda e: (votes[e], e.epoch_ns))
+
+
+def wait_for_roles(
+    bus: Bus, roles: Sequence[str], stop: StopFlag, report: Callable[[str], None] | None, report_every_s: float = 5.0
+) -> bool:
+    """Block until each of ``roles`` has a live ``alive/<role>`` token on the bus (True), or until
+    ``stop`` (False). ``report`` is told what is still missing, at once and every ``report_every_s``."""
+    missing = list(roles)
+    said = -report_every_s
+    while True:
+        missing = [r for r in missing if not bus.running(r, 0.25)]
+        if not missing:
+            return True
+        now = time.monotonic()
+        if report is not None and now - said >= report_every_s:
+            report(f"waiting for {', '.join(missing)} before starting the rig")
+            said = now
+        if stop.wait(0.05):
+            return False
 
 
 def resolve_master_epoch(

@@ -18,4 +18,5 @@ def run(args: argparse.Namespace) -> int:
     from teleop.shared.runtime.live_site import load_live_scenario, run_site
 
     s = load_live_scenario(args.scenario, list(args.set))
-    return run_site(run_settings(args), MasterSite(s, str(args.scenario), list(args.set), args.start_delay))
+    site = MasterSite(s, str(args.scenario), list(args.set), args.start_delay, args.wait_for)
+    return run_site(run_settings(args), site)

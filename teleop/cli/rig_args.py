@@ -65,6 +65,18 @@ def add_process_arguments(p: argparse.ArgumentParser, what: str) -> None:
     p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
 
 
+WAITABLE_ROLES = ("recorder", "channel", "slave")
+
+
+def _roles(text: str) -> tuple[str, ...]:
+    """``--wait-for``: a comma-separated list of WAITABLE_ROLES."""
+    roles = tuple(r.strip() for r in text.split(",") if r.strip())
+    bad = [r for r in roles if r not in WAITABLE_ROLES]
+    if bad or not roles:
+        raise argparse.ArgumentTypeError(f"{text!r}: not a list of {', '.join(WAITABLE_ROLES)}")
+    return roles
+
+
 def add_site_arguments(p: argparse.ArgumentParser, role: str) -> None:
     """``teleop master|slave``."""
     add_scenario_arguments(p, "run.rate_hz=500")
@@ -81,6 +93,14 @@ def add_site_arguments(p: argparse.ArgumentParser, role: str) -> None:
             default=1.0,
             metavar="S",
             help="a new rig starts S seconds after the master announces it (default 1)",
+        )
+        p.add_argument(
+            "--wait-for",
+            type=_roles,
+            default=(),
+            metavar="ROLES",
+            help="start the rig only once these processes are alive on the bus (comma-separated, of "
+            "recorder, channel, slave; teleop up starts the master with the others and passes all three)",
         )
     p.add_argument(
         "--spin-us",

@@ -1,12 +1,14 @@
 """``teleop up [SCENARIO] [--duration S] [--log PATH] [--no-dashboard] [--port N]``: the whole live rig.
 
-Starts a router, the recorder, the relay, the slave, the dashboard (when ``teleop dashboard`` exists)
-and then the master, each as its own OS process in its own session, on 127.0.0.1 with free ports.
+Starts a router, then the recorder, the relay, the slave, the master and the dashboard (when
+``teleop dashboard`` exists) together, each as its own OS process in its own session, on 127.0.0.1
+with free ports.
 Every process listens on its own endpoint and connects to the router (discovery) and to every other
 process directly, so the 1 kHz data path is peer to peer and the router stays out of it.
 
-The master is started last, once the others are alive on the bus (their liveliness tokens), so the
-rig's t = 0 (announced by the master, :mod:`teleop.shared.runtime.epoch`) finds everyone ticking. With
+The master takes the rig's epoch only once the others are alive on the bus (their liveliness
+tokens; its ``--wait-for``), so the rig's t = 0 (announced by the master,
+:mod:`teleop.shared.runtime.epoch`) finds everyone ticking. With
 ``--duration`` the sites and the relay stop themselves at rig time S; Ctrl-C (SIGINT) or SIGTERM
 stops everything: sites, relay and dashboard first, then the recorder (it writes what is still
 arriving, for at most its ``--drain-s``, then finishes its file), then the router. The exit status is
@@ -230,9 +232,9 @@ def run(args: argparse.Namespace) -> int:
         from teleop.shared.runtime.ports import reserve_port
 
         reserve_port(router_port)  # the others' ports must differ
-    # The master starts seconds after the others: it listens on a port the kernel picks when it opens
-    # (a port chosen now could be taken by then) and connects to everyone; nobody needs its address.
-    ep = {r: free_endpoint() for r in ("channel", "slave", "recorder")} | {"master": "tcp/127.0.0.1:0"}
+    # Everyone starts at once; the master takes the rig's epoch only once the others are alive
+    # (--wait-for), so the first tick has a relay, a slave and a recorder.
+    ep = {r: free_endpoint() for r in ("channel", "slave", "recorder", "master")}
     dur = ["--duration", repr(args.duration)] if args.duration is not None else []
     rt = ["--rt-priority", str(args.rt_priority)]
     spin = ["--spin-us", repr(args.spin_us)] if args.spin_us is not None else []
@@ -242,7 +244,7 @@ def run(args: argparse.Namespace) -> int:
         each pair is linked as soon as the second of the two opens, so no link appears mid-run)."""
         out = ["--listen", ep[role], "--connect", router_ep]
         for other, e in ep.items():
-            if other not in (role, "master"):
+            if other != role:
                 out += ["--connect", e]
         return out
 
@@ -257,7 +259,10 @@ def run(args: argparse.Namespace) -> int:
         if _dashboard_takes("--scenario"):
             argv += ["--scenario", str(scen)]
         children["dashboard"] = Child("dashboard", argv)
-    children["master"] = Child("master", [*py, "master", str(scen), *sets, *dur, *rt, *spin, *common, *bus("master")])
+    wait_for = ["--wait-for", "recorder,channel,slave"]
+    children["master"] = Child(
+        "master", [*py, "master", str(scen), *sets, *dur, *rt, *spin, *wait_for, *common, *bus("master")]
+    )
 
     say(
         "up",
@@ -285,14 +290,10 @@ def run(args: argparse.Namespace) -> int:
                     f"rig {rig!r} is already running on {router_ep} ({', '.join(busy)}); stop it, or use another --rig"
                 )
         say("up", f"router {router_ep} (connect other tools here, e.g. teleop dashboard --connect {router_ep})")
-        for role in ("recorder", "channel", "slave", "dashboard"):
+        for role in ("recorder", "channel", "slave", "master", "dashboard"):
             if role in children:
                 children[role].start()
-        _wait_alive(children, alive, ("recorder", "channel", "slave"), args.start_timeout, stop, failed)
-        if stop:
-            raise _Abort("")
-        children["master"].start()
-        _wait_alive(children, alive, ("master",), args.start_timeout, stop, failed)
+        _wait_alive(children, alive, ("recorder", "channel", "slave", "master"), args.start_timeout, stop, failed)
         if stop:
             raise _Abort("")
         started = True
