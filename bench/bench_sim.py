@@ -60,7 +60,7 @@ TARGETS = {
     "mass_nolog.vs_floor": (">=", 1.0 / 7.0),
     "planar2r_nolog.steps_per_s": (">=", 500_000.0),
     "batch.scenario_steps_per_s": (">=", 20_000_000.0),
-    "mass_log.total_s": ("<", 5.0),
+    "mass_log.total_s": ("<", 1.0),  # 60 s at 1 kHz with its full log, end to end in process
 }
 BATCH_SCENARIOS = 64
 
