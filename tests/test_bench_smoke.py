@@ -1,5 +1,6 @@
 """bench/bench_sim.py runs (``--quick``: tiny runs, pure Python so no numba cache is needed) and
-writes its results file; its Mann–Whitney p-value is right. No timing is asserted."""
+writes its results file; its Mann–Whitney p-value is right; bench/bench_tick.py times every part of
+a tick and puts that arrive. No timing is asserted."""
 
 from __future__ import annotations
 
@@ -100,3 +101,33 @@ def test_recorder_quick_run_writes_results(tmp_path: Path) -> None:
     assert result["comparisons"]["recorder_vs_floor"]["ratio"] > 0
     assert result["config"]["quick"] is True
     assert len(result["load_average"]["before"]) == 3
+
+
+@pytest.mark.live
+def test_tick_bench_quick_run_measures_every_part_and_real_puts(tmp_path: Path) -> None:
+    """bench/bench_tick.py --quick: every part of the tick is timed, the floor is measured, and the puts
+    it times reach their subscribers over real Zenoh sessions on loopback. No timing is asserted."""
+    out = tmp_path / "tick.json"
+    proc = subprocess.Popen(
+        [sys.executable, str(REPO / "bench" / "bench_tick.py"), "--quick", "--out", str(out)], cwd=REPO,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+    )  # fmt: skip
+    try:
+        stdout, stderr = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 0, stderr
+    result = json.loads(out.read_text())
+    parts = result["tick_parts_us"]
+    assert set(parts) == {"offer", "take", "force", "step", "wave_encode", "state_encode", "work"}
+    assert all(v["p50_us"] > 0 and v["p99_us"] >= v["p50_us"] for v in parts.values()), parts
+    assert parts["work"]["p50_us"] >= parts["step"]["p50_us"]
+    assert result["floor_us_per_tick"] > 0
+    puts = result["put_us"]
+    assert [puts[k]["subscribers"] for k in ("0", "1", "2")] == [0, 1, 2]
+    assert puts["0"]["received_fraction"] == []
+    for k in ("1", "2"):  # a put that reached nobody would time nothing real
+        assert all(f > 0.9 for f in puts[k]["received_fraction"]), puts[k]
+    assert "work / floor" in stdout
