@@ -38,6 +38,7 @@ __all__ = [
     "environment_params",
     "receive",
     "site_control",
+    "site_step",
     "site_tick",
     "stored_energy",
 ]
@@ -146,6 +147,30 @@ def site_tick(
         tau_in[i] = tau[i] + tau_in[i]
     q_next, qd_next = integrate(p, q, qd, tau_in, added_mass, dt, env_kind, env_p)
     return tau, wave_out, r, q_next, qd_next
+
+
+@njit
+def site_step(
+    p: Vec,
+    q: Vec,
+    qd: Vec,
+    rx_wave: Vec,
+    f_task: Vec,
+    added_mass: float,
+    lam: float,
+    b: float,
+    k: float,
+    is_master: bool,
+    dt: float,
+    env_kind: int,
+    env_p: Vec,
+) -> tuple[Vec, Vec, Vec, Vec, Vec, Vec, float]:
+    """A live site's tick in one compiled call: :func:`site_tick`, and at the tick's state (q, q̇) the
+    end effector's x = fk(q) and the stored energy ½ rᵀ M(q) r. Returns (τ, outgoing wave, r, x,
+    q_next, q̇_next, stored)."""
+    tau, wave_out, r, q_next, qd_next = site_tick(p, q, qd, rx_wave, f_task, added_mass, lam, b, k, is_master, dt,
+                                                  env_kind, env_p)  # fmt: skip
+    return tau, wave_out, r, forward(p, q), q_next, qd_next, stored_energy(p, q, r)
 
 
 @njit

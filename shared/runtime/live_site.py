@@ -13,7 +13,8 @@ simulator's loop does for its site, with the same functions (:mod:`teleop.shared
 2. the external force (:meth:`Site.force`): the operator's F_h on the master; the slave's environment
    −Jᵀ F_e acts inside the integration, and the state reports F_e from
    :func:`teleop.shared.core.step.slave_env_force` (:meth:`Site.reported_force`);
-3. :func:`teleop.shared.core.step.site_tick` → τ, the outgoing wave, r, and the state at t + dt;
+3. :func:`teleop.shared.core.step.site_step` (one compiled call) → τ, the outgoing wave, r, x, the stored
+   energy and the state at t + dt;
 4. publish the wave packet ``{seq: k, t, wave}`` first (it is on the critical path), then the state
    (docs/design.md §5 plus ``late_us``, ``rx_age_us``, ``rx_seq``, ``peer``).
 
@@ -53,7 +54,7 @@ from teleop.shared.core import robots
 from teleop.shared.core.commands import BadCommand, parse_command
 from teleop.shared.core.config import LiveCfg, Scenario, SiteCfg
 from teleop.shared.core.messages import BadPacket, SiteState, WavePacket, check_wave, encode, max_payload_bytes
-from teleop.shared.core.step import receive, site_tick, slave_env_force, stored_energy
+from teleop.shared.core.step import receive, site_step, slave_env_force
 from teleop.shared.runtime.bus import Bus
 from teleop.shared.runtime.epoch import Epoch, EpochService, check_not_past
 from teleop.shared.runtime.events import Events, say
@@ -198,12 +199,10 @@ class SiteModel:
         """(τ, outgoing wave, r, x, stored) at the current state; then the state advances by dt.
         ``f_task``: the master's F_h, held over the tick; the slave's environment is evaluated inside
         the integration (:func:`teleop.shared.core.step.integrate`), so its ``f_task`` is zero."""
-        tau, wave, r, q_n, qd_n = site_tick(
+        tau, wave, r, x, q_n, qd_n, stored = site_step(
             self.p, self.q, self.qd, rx_wave, f_task, self.added, self.lam, self.b, self.k, self.master_side,
             self.dt, self.env_kind, self.env_p,
         )  # fmt: skip
-        x = robots.forward(self.p, self.q)
-        stored = float(stored_energy(self.p, self.q, r))
         self.q, self.qd = q_n, qd_n
         return tau, wave, r, x, stored
 
