@@ -93,13 +93,13 @@ def tick_parts(n_ticks: int) -> dict[str, dict[str, float]]:
     return {p: _pct(v) for p, v in times.items()}
 
 
-def floor_us_per_tick() -> float:
-    """µs a tick of the same 1-DOF law in a plain compiled loop (``bench/sim_floor.py``), 60 s."""
+def floor_us_per_tick(duration_s: float) -> float:
+    """µs a tick of the same 1-DOF law in a plain compiled loop (``bench/sim_floor.py``)."""
     import sim_floor
 
     from teleop.shared.core.config import load_scenario
 
-    s = load_scenario(REPO / "teleop" / "scenarios" / "paper_loss2.toml", ["run.duration_s=60"])
+    s = load_scenario(REPO / "teleop" / "scenarios" / "paper_loss2.toml", [f"run.duration_s={duration_s}"])
     return 1e6 / sim_floor.floor_steps_per_s(s)
 
 
@@ -155,7 +155,7 @@ def main() -> int:
     n = 300 if args.quick else args.ticks
     load_before = os.getloadavg()[0]
     parts = tick_parts(n)
-    floor = floor_us_per_tick()
+    floor = floor_us_per_tick(1.0 if args.quick else 60.0)
     puts = {str(k): put_floor(min(n, 5000), k) for k in (0, 1, 2)}
     result: dict[str, Any] = {
         "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),

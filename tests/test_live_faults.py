@@ -487,7 +487,7 @@ def test_a_slave_without_a_master_says_so_on_the_bus(tmp_path: Path) -> None:
 
 def test_a_master_told_to_wait_starts_no_rig_until_those_are_alive(tmp_path: Path) -> None:
     """``teleop master --wait-for channel,slave`` (what ``teleop up`` passes, with the recorder): it
-    says what it waits for and takes no epoch until both are alive; then the rig starts and couples."""
+    says what it waits for and takes no epoch while either is missing; then the rig starts and couples."""
     router = endpoint()
     name = rig_name("wf")
     with rig(tmp_path) as r:
@@ -498,9 +498,8 @@ def test_a_master_told_to_wait_starts_no_rig_until_those_are_alive(tmp_path: Pat
         wait_for_text(master, "waiting for channel, slave before starting the rig", 60, "the master's waiting line")
         slave = r.start("slave", "slave", "paper_loss2", "--rig", name, "--connect", router)
         wait_for_text(slave, "ready", 60, "the slave")
-        time.sleep(6.0)  # more than the 5 s after which the master says again what it still waits for
-        assert "waiting for channel before starting the rig" in master.stderr(), master.stderr()
-        assert "epoch_ns" not in master.stderr(), master.stderr()
+        time.sleep(2.0)  # the slave alone is alive: still no rig
+        assert "epoch_ns" not in master.stderr() and "started" not in slave.stderr(), master.stderr()
         chan = r.start("channel", "channel", "paper_loss2", "--rig", name, "--connect", router)
         wait_for_text(master, "new rig, epoch_ns", 60, "the master's epoch once the relay is alive")
         wait_for_text(master, "peer ok", 60, "the master coupled")

@@ -259,7 +259,9 @@ def run(args: argparse.Namespace) -> int:
         if _dashboard_takes("--scenario"):
             argv += ["--scenario", str(scen)]
         children["dashboard"] = Child("dashboard", argv)
-    wait_for = ["--wait-for", "recorder,channel,slave"]
+    # Once they are alive, the others hear the new epoch within milliseconds (≈ 60 ms measured on a
+    # loaded 2-core host), so the master's 1 s default start delay is shortened.
+    wait_for = ["--wait-for", "recorder,channel,slave", "--start-delay", "0.5"]
     children["master"] = Child(
         "master", [*py, "master", str(scen), *sets, *dur, *rt, *spin, *wait_for, *common, *bus("master")]
     )
