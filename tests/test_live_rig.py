@@ -199,9 +199,9 @@ def test_delayed_packets_go_out_on_their_tick(delayed_up_run: UpRun) -> None:
     assert_agrees(agreement)
 
 
-@pytest.mark.parametrize("after_s", [0.1, 0.4, 2.5])
+@pytest.mark.parametrize("after_s", [0.15, 0.4, 2.5])
 def test_ctrl_c_while_up_is_starting_is_a_clean_stop(tmp_path: Path, after_s: float) -> None:
-    """SIGINT to ``up`` while it is still importing (0.1 s: no child yet) or while its children are
+    """SIGINT to ``up`` while it is still importing (0.15 s: no child yet) or while its children are
     (their own signal handling not yet in place): every process stops, none reports a failure or a
     traceback, exit 0, and up says whether a log was written."""
     import time
