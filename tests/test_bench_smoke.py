@@ -27,21 +27,27 @@ def _bench_module() -> ModuleType:
     return mod
 
 
-@pytest.mark.live
-def test_quick_run_writes_results(tmp_path: Path) -> None:
-    out = tmp_path / "sim.json"
-    env = dict(os.environ, TELEOP_NO_JIT="1")
+def _run_quick(script: Path, out: Path, env: dict[str, str] | None, timeout_s: float) -> tuple[int, str, str]:
+    """``script --quick --out OUT`` as a child in its own session (killed with it if it hangs):
+    (exit status, stdout, stderr)."""
     proc = subprocess.Popen(
-        [sys.executable, str(BENCH), "--quick", "--out", str(out)], cwd=REPO, env=env, stdout=subprocess.PIPE,
+        [sys.executable, str(script), "--quick", "--out", str(out)], cwd=REPO, env=env, stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, text=True, start_new_session=True,
     )  # fmt: skip
     try:
-        stdout, stderr = proc.communicate(timeout=120)
+        stdout, stderr = proc.communicate(timeout=timeout_s)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-    assert proc.returncode == 0, stderr
+    return proc.returncode, stdout, stderr
+
+
+@pytest.mark.live
+def test_quick_run_writes_results(tmp_path: Path) -> None:
+    out = tmp_path / "sim.json"
+    rc, stdout, stderr = _run_quick(BENCH, out, dict(os.environ, TELEOP_NO_JIT="1"), 120)
+    assert rc == 0, stderr
     assert "mass_log.total_s" in stdout
     result = json.loads(out.read_text())
     metrics = result["metrics"]
@@ -108,17 +114,8 @@ def test_tick_bench_quick_run_measures_every_part_and_real_puts(tmp_path: Path) 
     """bench/bench_tick.py --quick: every part of the tick is timed, the floor is measured, and the puts
     it times reach their subscribers over real Zenoh sessions on loopback. No timing is asserted."""
     out = tmp_path / "tick.json"
-    proc = subprocess.Popen(
-        [sys.executable, str(REPO / "bench" / "bench_tick.py"), "--quick", "--out", str(out)], cwd=REPO,
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-    )  # fmt: skip
-    try:
-        stdout, stderr = proc.communicate(timeout=180)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    assert proc.returncode == 0, stderr
+    rc, stdout, stderr = _run_quick(REPO / "bench" / "bench_tick.py", out, None, 180)
+    assert rc == 0, stderr
     result = json.loads(out.read_text())
     parts = result["tick_parts_us"]
     assert set(parts) == {"offer", "take", "force", "step", "wave_encode", "state_encode", "work"}
