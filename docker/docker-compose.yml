@@ -63,6 +63,7 @@ services:
       - --rig=${TELEOP_RIG:-demo}
       - --mode=client
       - --connect=tcp/router:7447
+      - --wait-for=recorder,channel,slave  # t = 0 once the others are alive, as teleop up starts it
     healthcheck:
       test: ["CMD", "python", "/usr/local/lib/teleop/healthcheck.py", "--connect=tcp/router:7447",
              "--rig=${TELEOP_RIG:-demo}", "master"]
