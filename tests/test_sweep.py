@@ -323,7 +323,7 @@ def _wait_parts(out: Path, proc: subprocess.Popen[str], timeout_s: float = 120.0
 @pytest.mark.live
 def test_ctrl_c_keeps_finished_points_and_resume_runs_the_rest(tmp_path: Path) -> None:
     out = tmp_path / "resume"
-    args = ["sweep", "paper_loss2", "--set", "run.duration_s=30", "--grid", "channel.loss.rate=0.01:0.3:40",
+    args = ["sweep", "paper_loss2", "--set", "run.duration_s=300", "--grid", "channel.loss.rate=0.01:0.3:40",
             "--out", str(out), "--jobs", "2", "--chunk", "1"]  # fmt: skip
     p = subprocess.Popen([TELEOP, *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          start_new_session=True)  # fmt: skip
