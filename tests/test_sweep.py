@@ -422,7 +422,7 @@ def test_dask_cluster_gives_the_identical_table(grid_dir: Path, dask_cluster: tu
 @pytest.mark.live
 def test_killing_a_worker_mid_sweep_still_completes_it(tmp_path: Path, dask_cluster: tuple[str, list[Proc]]) -> None:
     address, procs = dask_cluster
-    grid = ["--set", "run.duration_s=30", "--grid", "channel.loss.rate=0.01:0.3:8", "--grid",
+    grid = ["--set", "run.duration_s=300", "--grid", "channel.loss.rate=0.01:0.3:8", "--grid",
             "channel.loss.model=pulse,fejer,fourier"]  # fmt: skip
     local = teleop("sweep", "paper_loss2", *grid, "--out", str(tmp_path / "local"), "--jobs", "2", "--no-plot")
     assert local.returncode == 0, local.stderr
