@@ -195,14 +195,21 @@ def run(p: F64, q: F64, qd: F64, dt: float, steps: int, tau: F64 | None = None) 
 @settings(max_examples=6)
 @given(arm(with_gravity=False), state(), st.booleans())
 def test_free_arm_conserves_energy(p_no_g: F64, x: tuple[F64, F64], with_gravity: bool) -> None:
-    """Uncontrolled, frictionless: mechanical energy is constant up to RK4 error over 3 s at dt = 1 ms."""
+    """Uncontrolled, frictionless: mechanical energy is constant up to RK4 error over 3 s at dt = 1 ms.
+    That error is small, or (a fast, chaotic swing) it is RK4's: halving dt divides it by about 16
+    (at least 8 asked). A wrong M, C or g makes the energy drift whatever dt is."""
     p = p_no_g.copy()
     p[6] = 9.81 if with_gravity else 0.0
     q0, qd0 = x
     e0 = mechanical_energy(p, q0, qd0)
-    q, qd, _ = run(p, q0, qd0, 1e-3, 3000)
     scale = 1.0 + abs(e0) + float(np.sum(p[4:6] * (p[2] + p[3]))) * p[6]
-    assert abs(mechanical_energy(p, q, qd) - e0) <= 1e-7 * scale
+    q, qd, _ = run(p, q0, qd0, 1e-3, 3000)
+    drift = abs(mechanical_energy(p, q, qd) - e0)
+    if drift <= 1e-7 * scale:
+        return
+    q, qd, _ = run(p, q0, qd0, 5e-4, 6000)
+    drift_half = abs(mechanical_energy(p, q, qd) - e0)
+    assert drift <= 1e-4 * scale and drift_half <= drift / 8.0, (drift, drift_half, scale)
 
 
 def test_work_energy_balance_with_torque() -> None:
