@@ -461,8 +461,8 @@ def simulate_many(
         _run_block(inputs, 0, n_s)
     else:
         with ThreadPoolExecutor(blocks, thread_name_prefix="simulate_many") as pool:
-            bounds = [(k * n_s // blocks, (k + 1) * n_s // blocks) for k in range(blocks)]
-            for f in [pool.submit(_run_block, inputs, lo, hi) for lo, hi in bounds]:
+            spans = [(k * n_s // blocks, (k + 1) * n_s // blocks) for k in range(blocks)]
+            for f in [pool.submit(_run_block, inputs, lo, hi) for lo, hi in spans]:
                 f.result()
     return [_point(s, out[i], n, dt) for i, s in enumerate(scenarios)]
 

@@ -43,6 +43,7 @@ from teleop.shared.core.numbers import finite_float
 from teleop.shared.runtime.bus import Bus
 from teleop.shared.runtime.events import Events, say
 from teleop.shared.runtime.pubsub import Publisher, RingQueryable, RingSubscriber
+from teleop.shared.runtime.rig_watch import watch_tokens
 from teleop.shared.runtime.signals import StopFlag
 
 __all__ = [
@@ -126,18 +127,22 @@ def wait_for_roles(
 ) -> bool:
     """Block until each of ``roles`` has a live ``alive/<role>`` token on the bus (True), or until
     ``stop`` (False). ``report`` is told what is still missing, at once and every ``report_every_s``."""
-    missing = list(roles)
-    said = -report_every_s
-    while True:
-        missing = [r for r in missing if not bus.running(r, 0.25)]
-        if not missing:
-            return True
-        now = time.monotonic()
-        if report is not None and now - said >= report_every_s:
-            report(f"waiting for {', '.join(missing)} before starting the rig")
-            said = now
-        if stop.wait(0.05):
-            return False
+    if not roles:
+        return True
+    alive: set[str] = set()
+    sub = watch_tokens(bus.session, bus.key("alive/*"), lambda role, up: alive.add(role) if up else alive.discard(role))
+    try:
+        said = -report_every_s
+        while missing := [r for r in roles if r not in alive]:
+            now = time.monotonic()
+            if report is not None and now - said >= report_every_s:
+                report(f"waiting for {', '.join(missing)} before starting the rig")
+                said = now
+            if stop.wait(0.05):
+                return False
+        return True
+    finally:
+        sub.undeclare()
 
 
 def resolve_master_epoch(
