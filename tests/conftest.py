@@ -34,6 +34,14 @@ if sys.platform == "linux":
         ctypes.CDLL(None, use_errno=True).prctl(36, 1, 0, 0, 0)
 
 
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """A test that reads the session's shared rig (``delayed_up_run``) runs with the ``rig`` tests,
+    so the rig is started once, in the phase that runs them alone (scripts/test.sh)."""
+    for item in items:
+        if "delayed_up_run" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.rig)
+
+
 def _left_behind() -> list[psutil.Process]:
     out = []
     for p in psutil.Process().children(recursive=True):

@@ -45,6 +45,7 @@ from tests.live_util import Proc, Rig, endpoint, payloads, read_log, rig_name, w
 CHROMIUM = Path("/usr/bin/chromium")
 pytestmark = [
     pytest.mark.live,
+    pytest.mark.rig,
     pytest.mark.browser,
     pytest.mark.skipif(
         not CHROMIUM.exists(),

@@ -28,7 +28,7 @@ from tests.live_util import (
     wait_until,
 )
 
-pytestmark = pytest.mark.live
+pytestmark = [pytest.mark.live, pytest.mark.rig]
 
 RATE_HZ = 500
 BIG = b"1" + b"0" * 400  # a JSON integer no float holds: float() of it raises OverflowError

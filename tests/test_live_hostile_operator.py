@@ -28,7 +28,7 @@ from tests.live_util import (
     wait_until,
 )
 
-pytestmark = pytest.mark.live
+pytestmark = [pytest.mark.live, pytest.mark.rig]
 
 RATE_HZ = 500
 MB8 = 8 * 1024 * 1024

@@ -34,7 +34,7 @@ from tests.live_util import (
     wait_until,
 )
 
-pytestmark = pytest.mark.live
+pytestmark = [pytest.mark.live, pytest.mark.rig]
 
 
 def _up(r: Rig, proc: str, name: str, log: Path, *extra: str, sets: Sequence[str] = ()) -> Proc:

@@ -76,6 +76,7 @@ _why = netns_unavailable()
 pytestmark = [
     pytest.mark.netns,
     pytest.mark.live,
+    pytest.mark.rig,
     pytest.mark.skipif(_why is not None, reason=f"network namespaces unavailable: {_why}"),
 ]
 

@@ -39,7 +39,7 @@ from tests.live_util import (
     wait_until,
 )
 
-pytestmark = pytest.mark.live
+pytestmark = [pytest.mark.live, pytest.mark.rig]
 
 RATE_HZ = 500
 SITE_TOPICS = ("master/state", "slave/state", "master/wave", "slave/wave")
