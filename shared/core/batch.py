@@ -12,7 +12,8 @@ passes, so the same compiled version and the same bits), its ledger, and the red
 reductions repeat numpy's (its pairwise summation included), so each number equals the one computed
 from :func:`teleop.shared.core.sim.simulate`'s arrays (``tests/test_sim_kernels.py``). The per-tick
 arrays live only in work buffers, one set per block of scenarios, reused from scenario to scenario;
-``parallel`` runs the blocks on threads (the compiled calls release the GIL). Nothing compiles for
+``parallel`` runs the blocks, and before them the channel's decisions, on threads (the compiled
+calls release the GIL, and so do numpy's loops). Nothing compiles for
 the batch beyond the metrics: the kernels are the simulator's."""
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import math
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
 from dataclasses import dataclass
 
 import numpy as np
@@ -407,6 +409,21 @@ def simulate_many(
                 f"{s.master.robot.model}/{s.slave.robot.model}; scenario 0 has {shape[0]} at {s0.run.rate_hz:g} Hz "
                 f"with {shape[2]}/{shape[3]}: a batch needs them equal"
             )
+    blocks = max(1, min(threads or os.cpu_count() or 1, len(scenarios))) if parallel else 1
+    with ThreadPoolExecutor(blocks, thread_name_prefix="simulate_many") if blocks > 1 else nullcontext() as pool:
+        return _simulate_many(scenarios, pool, blocks, live_rules, settle_after_s, settle_band)
+
+
+def _simulate_many(
+    scenarios: Sequence[Scenario],
+    pool: ThreadPoolExecutor | None,
+    blocks: int,
+    live_rules: bool,
+    settle_after_s: float,
+    settle_band: float,
+) -> list[PointResult]:
+    """:func:`simulate_many` on ``blocks`` blocks of scenarios, run on ``pool`` (None: here)."""
+    s0 = scenarios[0]
     n, dt = s0.run.n_ticks, s0.run.dt_s
     n_s = len(scenarios)
     t: F64 = np.arange(n, dtype=np.float64) * dt
@@ -418,9 +435,13 @@ def simulate_many(
     def channel_key(s: Scenario, direction: int) -> object:
         return (s.channel, s.run.seed, s.run.rate_hz, n, direction if not same_both_ways(s) else -1)
 
+    def trace(i: int) -> ChannelTrace:
+        return _trace(scenarios[i // 2], (TO_SLAVE, TO_MASTER)[i % 2])
+
     keys = [channel_key(s, d) for s in scenarios for d in (TO_SLAVE, TO_MASTER)]
     tr_order, tr_of = _unique(keys)
-    traces = [_trace(scenarios[i // 2], (TO_SLAVE, TO_MASTER)[i % 2]) for i in tr_order]
+    # numpy's loops release the GIL too: the channel's decisions are made on the threads as well.
+    traces = list(pool.map(trace, tr_order) if pool is not None else map(trace, tr_order))
 
     envs = [environment_params(s.environment) for s in scenarios]
     env_p = np.zeros((n_s, max(len(p) for _, p in envs)))
@@ -456,14 +477,12 @@ def simulate_many(
         sm_of=tr_of[1::2],
         out=out,
     )
-    blocks = max(1, min(threads or os.cpu_count() or 1, n_s)) if parallel else 1
-    if blocks == 1:
+    if pool is None:
         _run_block(inputs, 0, n_s)
     else:
-        with ThreadPoolExecutor(blocks, thread_name_prefix="simulate_many") as pool:
-            spans = [(k * n_s // blocks, (k + 1) * n_s // blocks) for k in range(blocks)]
-            for f in [pool.submit(_run_block, inputs, lo, hi) for lo, hi in spans]:
-                f.result()
+        spans = [(k * n_s // blocks, (k + 1) * n_s // blocks) for k in range(blocks)]
+        for f in [pool.submit(_run_block, inputs, lo, hi) for lo, hi in spans]:
+            f.result()
     return [_point(s, out[i], n, dt) for i, s in enumerate(scenarios)]
 
 
