@@ -14,9 +14,10 @@ import pytest
 from teleop.master_site.site import MasterSite
 from teleop.scenarios import path as scenario_path
 from teleop.shared.core.config import Scenario, load_scenario
+from teleop.shared.core.messages import WavePacket, encode
 from teleop.shared.core.sim import simulate
 from teleop.shared.runtime import live_site
-from teleop.shared.runtime.live_site import Site
+from teleop.shared.runtime.live_site import Receiver, Site
 from teleop.slave_site.site import SlaveSite
 
 REPO = Path(__file__).resolve().parent.parent
@@ -99,32 +100,40 @@ def test_each_site_answers_the_protocol() -> None:
 @pytest.mark.parametrize("sets", [UNEQUAL, ARMS], ids=["mass", "planar2r"])
 def test_the_two_roles_step_as_the_simulator_does(sets: list[str]) -> None:
     """The master's and the slave's objects, stepped in lockstep as the simulator couples them (no loss,
-    each packet used one tick after it was made), give the simulator's trajectories bit for bit: q, τ,
-    the waves, x, the stored energy and the force each state reports (F_h, F_e with the added mass)."""
+    each packet used one tick after it was made) through their live path (a :class:`Receiver` fed the
+    peer's encoded wave packet, ``Receiver.take``, then ``SiteModel.step``, as ``SiteLoop.run`` ticks),
+    give the simulator's trajectories bit for bit: q, τ, the waves, x, the stored energy and the force
+    each state reports (F_h, F_e with the added mass)."""
     s = _scenario(*sets)
     res = simulate(s)
     master, slave = _sites(s)
     ticks = res.t.shape[0]
     n = master.model.n
+    dt = s.run.dt_s
+    hold = s.channel.on_missing == "hold"
+    rx = {tag: Receiver(n, dt, s.live.grace_ticks, hold, s.live.watchdog_ms, 10) for tag in "ms"}
     got: dict[str, list[np.ndarray]] = {k: [] for k in ("q_m", "q_s", "tau_m", "tau_s", "u_m", "v_s")}
     got |= {k: [] for k in ("f_h", "f_e", "x_m", "x_s", "stored_m", "stored_s")}
-    w_m, w_s = np.zeros(n), np.zeros(n)  # nothing received at tick 0
+    sent: dict[str, bytes] = {}  # nothing received at tick 0: the peer is not there yet, the wave is zero
     for k in range(ticks):
-        t = k * s.run.dt_s
+        t, now_ns = k * dt, k * 1_000_000
         out = {}
-        for site, w, tag in ((master, w_m, "m"), (slave, w_s, "s")):
+        for site, tag, peer in ((master, "m", "s"), (slave, "s", "m")):
+            if peer in sent:
+                assert rx[tag].offer(sent[peer], k, now_ns)
             f_task = site.force(k, t)
             q, qd = site.model.q, site.model.qd
+            used, _t, w, peer_ok = rx[tag].take(k, now_ns)
+            assert used == k - 1 and peer_ok == (k > 0)
             tau, wave, _r, x, stored = site.model.step(w, f_task)
-            out[tag] = wave
+            out[tag] = encode(WavePacket(k, t, wave.tolist()))
+            got["u_m" if tag == "m" else "v_s"].append(wave)
             got[f"q_{tag}"].append(q)
             got[f"tau_{tag}"].append(tau)
             got[f"x_{tag}"].append(x)
             got[f"stored_{tag}"].append(np.array(stored))
             got["f_h" if tag == "m" else "f_e"].append(site.reported_force(f_task, q, qd, tau))
-        got["u_m"].append(out["m"])
-        got["v_s"].append(out["s"])
-        w_m, w_s = out["s"], out["m"]
+        sent = out
     for name, rows in got.items():
         want = getattr(res, name)
         differs = (np.array(rows).reshape(want.shape) != want).reshape(ticks, -1).any(axis=1)
