@@ -100,6 +100,12 @@ def probe(args: argparse.Namespace) -> int:
     return 0
 
 
+def _step(seq: np.ndarray) -> int:
+    """Ticks between consecutive states (the smallest rise; 0 for fewer than two)."""
+    d = np.diff(seq)
+    return int(d[d > 0].min()) if d.size and (d > 0).any() else 0
+
+
 def _pct(a: np.ndarray, q: float) -> float:
     return round(float(np.percentile(a, q)), 1) if a.size else float("nan")
 
@@ -299,7 +305,8 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
             "late_max_us": round(float(a.max()), 1) if a.size else float("nan"),
             "misses": int(np.sum(a >= 1000.0)),
             "misses_per_10k": round(1e4 * float(np.mean(a >= 1000.0)), 2) if a.size else float("nan"),
-            "seq_gaps": int(np.sum(np.diff(seq) - 1)) if seq.size > 1 else 0,
+            # states every `step` ticks (live.state_hz): a gap is a missing multiple of it
+            "seq_gaps": int(np.sum(np.diff(seq) // step - 1)) if (step := _step(seq)) else 0,
             "skipped_ticks": skipped[site],
             "tick_to_wave_sent_p50_us": (stopped.get(site) or {}).get("wave_sent_p50_us"),
             "tick_to_wave_sent_p99_us": (stopped.get(site) or {}).get("wave_sent_p99_us"),
@@ -318,7 +325,8 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
             sites[site]["tick_to_wave_sent_p50_us"] = own.get("wave_sent_p50_us")
             sites[site]["tick_to_wave_sent_p99_us"] = own.get("wave_sent_p99_us")
     for site in sites:
-        sites[site]["log_fraction"] = round(sites[site]["ticks"] / expected, 3) if expected > 0 else None
+        every = _step(np.array(sorted(seqs[site]))) or 1  # the state's ticks (live.state_hz)
+        sites[site]["log_fraction"] = round(sites[site]["ticks"] * every / expected, 3) if expected > 0 else None
     lat: dict[str, Any] = {"first_hop_from_log": _first_hop(log, rig, t0_ns, t1_ns)}
     if probe is not None:
         rows = json.loads((tmp / "probe.json").read_text())

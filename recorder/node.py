@@ -167,6 +167,7 @@ class Recorder:
         self.epoch_ns: int | None = None  # the rig's, once an announcement went by (for rig time)
         self.rate_hz: float | None = None
         self.last_tick: dict[str, tuple[int, int]] = {}  # tick topic → (last seq, its send stamp)
+        self.tick_step: dict[str, int] = {}  # tick topic → ticks between its messages (_next_tick)
         self.stopped_t: dict[str, float] = {}  # site → rig time of its `stopped` event
         self.silent: dict[str, tuple[int, int]] = {}  # tick topic → (last seq, ticks due after it): see tail()
         self.foxglove = fx.LiveDeriver()  # the derived /foxglove/* topics (docs/foxglove.md)
@@ -252,7 +253,7 @@ class Recorder:
                 if type(seq) is int:  # an integer (not a bool, not a float): the tick's number
                     last_tick = self.last_tick.get(topic)
                     if last_tick is None or seq > last_tick[0]:
-                        self.last_tick[topic] = (seq, pub_ns or log_ns)
+                        self._next_tick(topic, seq, pub_ns or log_ns, last_tick)
             t = head.t
             epoch_ns = self.epoch_ns
             if epoch_ns is not None and type(t) is float and -1e9 < t < 1e9:  # _stamp_ns, inline
@@ -357,7 +358,14 @@ class Recorder:
             return
         last = self.last_tick.get(topic)
         if last is None or seq > last[0]:
-            self.last_tick[topic] = (seq, sent_ns)
+            self._next_tick(topic, seq, sent_ns, last)
+
+    def _next_tick(self, topic: str, seq: int, sent_ns: int, last: tuple[int, int] | None) -> None:
+        """A tick topic's newest seq; its step is the smallest rise between two that came one after
+        the other (1 for waves; ``live.state_every`` ticks for states, :class:`teleop.shared.core.config.LiveCfg`)."""
+        self.last_tick[topic] = (seq, sent_ns)
+        if last is not None and seq - last[0] < self.tick_step.get(topic, 1 << 62):
+            self.tick_step[topic] = seq - last[0]
 
     def _event(self, data: bytes) -> None:
         try:
@@ -369,14 +377,17 @@ class Recorder:
 
     def tail(self, now_ns: int, silent_s: float = SILENT_S) -> None:
         """At the stop: the ticks a site put after the last one that arrived. A site's ``stopped``
-        event gives its last tick: the ticks after the last one seen are lost, exactly (no later
-        counter shows such a gap). Without it, a tick topic that was silent for ``silent_s`` before
-        the stop while the rig's clock ran on went silent with its end unknown (``silent``: the last
-        seq and the ticks due up to now, an upper bound)."""
+        event gives its last tick: the messages due after the last one seen (every tick, or every
+        ``step`` ticks, :meth:`_next_tick`) are lost, exactly (no later counter shows such a gap).
+        Without it, a tick topic that was silent for ``silent_s`` before the stop while the rig's
+        clock ran on went silent with its end unknown (``silent``: the last seq and the ticks due up
+        to now, an upper bound)."""
         for topic, (seq, sent_ns) in self.last_tick.items():
             site = short_topic(topic).split("/", 1)[0]
+            step = self.tick_step.get(topic, 1)  # a topic put every `step` ticks (states: live.state_hz)
             if site in self.stopped_t and self.rate_hz:
-                k = round(self.stopped_t[site] * self.rate_hz) - (seq + 1)
+                last = round(self.stopped_t[site] * self.rate_hz) - 1  # the site's last tick
+                k = last // step - seq // step
                 if k > 0:
                     self.loss.lost[topic] += k
             elif self.epoch_ns is not None and self.rate_hz and now_ns - sent_ns > silent_s * 1e9:

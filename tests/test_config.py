@@ -348,3 +348,17 @@ def test_an_empty_scenario_gets_each_tables_dataclass_defaults() -> None:
     assert s.run == c.RunCfg() and s.control == c.ControlCfg() and s.operator == c.OperatorCfg()
     assert s.environment == c.EnvironmentCfg() and s.channel == c.ChannelCfg() and s.channel.loss == c.LossCfg()
     assert s.live == c.LiveCfg() and s.master.robot == c.RobotCfg()
+
+
+def test_state_rate_decimates_above_it_and_is_checked(scenario_file: Callable[..., Path]) -> None:
+    """``live.state_hz`` (1000): a state every tick up to 1 kHz, every round(rate / state_hz)-th tick
+    above; a rate of 0 or below is one line naming the key; the old ``state_every`` is an unknown key."""
+    path = scenario_file(GOOD)
+    live = load_scenario(path, []).live
+    assert [live.state_every(r) for r in (250.0, 1000.0, 1500.0, 2000.0, 4000.0)] == [1, 1, 2, 2, 4]
+    assert load_scenario(path, ["live.state_hz=100"]).live.state_every(1000.0) == 10
+    for bad in ("0", "-5", "nan"):
+        with pytest.raises(ConfigError, match=r"live\.state_hz"):
+            load_scenario(path, [f"live.state_hz={bad}"])
+    with pytest.raises(ConfigError, match=r"state_every"):
+        load_scenario(path, ["live.state_every=2"])

@@ -128,3 +128,28 @@ def test_cheap_path_keeps_what_the_full_decode_decided(tmp_path: Path) -> None:
     assert rec.last_tick[f"teleop/{RIG}/slave/state"][0] == 1299
     assert rec.last_tick[f"teleop/{RIG}/master/wave"][0] == 1299
     assert rec.last_tick[f"teleop/{RIG}/slave/wave"][0] == 10**30
+
+
+def test_a_site_stopping_counts_the_missing_states_at_their_rate(tmp_path: Path) -> None:
+    """At 4 kHz with ``live.state_hz`` 1000 a site puts its state every 4th tick: after its
+    ``stopped`` event the recorder counts as lost exactly the waves and the states it put and the
+    recorder never got (here the last 10 ticks), not the ticks that had no state."""
+    enc = msgspec.json.encode
+    epoch_ns = time.time_ns() - 5_000_000_000
+    rec = Recorder(tmp_path / "st.mcap")
+    n_ticks, every, withheld = 4000, 4, 10
+    rec.write(f"teleop/{RIG}/epoch", epoch_ns, enc({"epoch_ns": epoch_ns, "rate_hz": 4000.0, "n_joints": 1}), None)
+    for k in range(n_ticks - withheld):
+        t = k / 4000
+        rec.write(f"teleop/{RIG}/master/wave", epoch_ns, enc({"seq": k, "t": t, "wave": [0.1]}), None)
+        if k % every == 0:
+            state = {"seq": k, "t": t, "q": [0.1], "qd": [0.0], "r": [0.1], "tau": [0.0], "f_ext": [0.0], "x": [0.1],
+                     "stored": 0.0, "late_us": 1.0, "rx_age_us": 250.0, "rx_seq": k - 1, "peer": "ok"}  # fmt: skip
+            rec.write(f"teleop/{RIG}/master/state", epoch_ns, enc(state), None)
+    stopped = {"t": n_ticks / 4000, "source": "master", "event": "stopped", "detail": {"ticks": n_ticks}}
+    rec.write(f"teleop/{RIG}/events", epoch_ns, enc(stopped), None)
+    rec.tail(time.time_ns())
+    rec.close()
+    # ticks 3990..3999 never arrived: 10 waves; states were due at 3992 and 3996
+    assert rec.loss.by_topic() == {"master/wave": withheld, "master/state": 2}
+    assert rec.tick_step == {f"teleop/{RIG}/master/wave": 1, f"teleop/{RIG}/master/state": every}

@@ -182,7 +182,7 @@ class LiveCfg:
     grace_ticks: int = 3
     watchdog_ms: float = 50.0
     stats_hz: float = 100.0
-    state_every: int = 1
+    state_hz: float = 1000.0  # a site's state every round(rate_hz / state_hz)-th tick (every tick up to 1 kHz)
     # Physical bounds of each site's state (the joints' units: m or rad, and per s): beyond them a
     # site reports ``diverged`` and ends. Default (see :func:`default_bounds`): q_max = 1000 × the
     # scenario's length scale (1, or the largest |q0| or |environment.position| if larger); qd_max =
@@ -193,6 +193,11 @@ class LiveCfg:
     def in_bounds(self, q: Any, qd: Any) -> bool:
         """Whether every |q_i| ≤ q_max and |q̇_i| ≤ qd_max (False for NaN)."""
         return all(abs(x) <= self.q_max for x in q) and all(abs(x) <= self.qd_max for x in qd)
+
+    def state_every(self, rate_hz: float) -> int:
+        """A site publishes its state at the ticks k with k mod this = 0: round(rate_hz / state_hz),
+        at least 1 (every tick when ``state_hz`` ≥ the rig's rate). Wave packets go out every tick."""
+        return max(1, round(rate_hz / self.state_hz))
 
 
 @dataclass(frozen=True)
@@ -473,14 +478,14 @@ def parse_scenario(raw: dict[str, Any], base_dir: str = ".") -> Scenario:
         grace_ticks=_int(d, "grace_ticks", "live", LiveCfg.grace_ticks),
         watchdog_ms=_num(d, "watchdog_ms", "live", LiveCfg.watchdog_ms),
         stats_hz=_num(d, "stats_hz", "live", LiveCfg.stats_hz),
-        state_every=_int(d, "state_every", "live", LiveCfg.state_every),
+        state_hz=_num(d, "state_hz", "live", LiveCfg.state_hz),
         q_max=_num(d, "q_max", "live", q_max),
         qd_max=_num(d, "qd_max", "live", qd_max),
     )
     _range("live.grace_ticks", live.grace_ticks, 0, 10000)
     _range("live.watchdog_ms", live.watchdog_ms, 0.0, 600_000.0, lo_open=True)
     _range("live.stats_hz", live.stats_hz, 0.0, 10000.0, lo_open=True)
-    _range("live.state_every", live.state_every, 1, 10000)
+    _range("live.state_hz", live.state_hz, 0.0, 1e6, lo_open=True)
     _range("live.q_max", live.q_max, 0.0, 1e12, lo_open=True)
     _range("live.qd_max", live.qd_max, 0.0, 1e15, lo_open=True)
     for site_name, site in (("master", master), ("slave", slave)):

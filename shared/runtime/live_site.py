@@ -15,7 +15,8 @@ simulator's loop does for its site, with the same functions (:mod:`teleop.shared
    :func:`teleop.shared.core.step.slave_env_force` (:meth:`Site.reported_force`);
 3. :func:`teleop.shared.core.step.site_step` (one compiled call) → τ, the outgoing wave, r, x, the stored
    energy and the state at t + dt;
-4. publish the wave packet ``{seq: k, t, wave}`` first (it is on the critical path), then the state
+4. publish the wave packet ``{seq: k, t, wave}`` first (it is on the critical path), then, at the
+   ticks of ``live.state_hz`` (:meth:`teleop.shared.core.config.LiveCfg.state_every`), the state
    (docs/design.md §5 plus ``late_us``, ``rx_age_us``, ``rx_seq``, ``peer``).
 
 Receiver rules (live only): a payload longer than :func:`teleop.shared.core.messages.max_payload_bytes` (dropped by
@@ -391,7 +392,8 @@ class SiteLoop:
         """Tick until stopped or at ``--duration``."""
         site, model, rx, stats, ticker = self.site, self.model, self.rx, self.stats, self.ticker
         wave_pub, state_pub, rx_sub = self.wave_pub, self.state_pub, self.rx_sub
-        dt, duration, state_every, poll_every = self.dt, self.duration_s, self.live.state_every, self.poll_every
+        dt, duration, poll_every = self.dt, self.duration_s, self.poll_every
+        state_every = self.live.state_every(self.rate_hz)
         k = self.k
         while not stop:
             late_ns = ticker.wait(k, stop)

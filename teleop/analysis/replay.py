@@ -96,8 +96,8 @@ def check_sets(sets: Sequence[str]) -> None:
 
 def per_tick_force(seq: I64, f_ext: F64, n_ticks: int) -> F64:
     """F_h at every tick 0..n_ticks − 1 from the (seq, f_ext) samples of the master's states: each
-    sample holds until the next (ticks the recorder lost, or ``live.state_every`` > 1), 0 before the
-    first; non-finite samples are skipped."""
+    sample holds until the next (ticks the recorder lost, or ``live.state_hz`` below the rate), 0
+    before the first; non-finite samples are skipped."""
     f = np.asarray(f_ext, dtype=np.float64).reshape(len(seq), -1)
     seq = np.asarray(seq, dtype=np.int64)
     ok = (seq >= 0) & (seq < n_ticks) & np.all(np.isfinite(f), axis=1)
