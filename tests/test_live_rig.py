@@ -118,11 +118,13 @@ def _drop_check(log: dict, name: str, overrides: list[str], duration: float) -> 
 
 def test_two_rigs_and_drop_decisions(tmp_path: Path) -> None:
     """Rig A (bernoulli drop, 10 %) and rig B (the demo) on one router: each log holds only its rig,
-    A drops exactly the simulator's packets, B drops none; B is stopped by SIGINT to ``teleop up``."""
+    A drops exactly the simulator's packets, B drops none; B is stopped by SIGINT to ``teleop up``.
+    B puts its states at half its rate (``live.state_hz``): every wave, every second state, and its
+    recorder counts nothing lost at the stop (``up`` exits 0, not 3)."""
     a, b = rig_name("a"), rig_name("b")
     router = endpoint()
     sets_a = ['channel.loss.model="bernoulli"', 'channel.loss.apply="drop"', "channel.loss.p=0.1", "run.rate_hz=250"]
-    sets_b = ["run.rate_hz=250", "slave.q0=[0.25]"]
+    sets_b = ["run.rate_hz=250", "slave.q0=[0.25]", "live.state_hz=125"]
     log_a, log_b = tmp_path / "a.mcap", tmp_path / "b.mcap"
     duration = 8.0
     with rig(tmp_path) as r:
@@ -152,7 +154,10 @@ def test_two_rigs_and_drop_decisions(tmp_path: Path) -> None:
     assert stats_b[-1]["dropped"] == 0
     q_s0 = payloads(lb, f"teleop/{b}/slave/state")[0]
     assert q_s0["seq"] == 0 and q_s0["q"] == [0.25]
-    assert seq_gaps(payloads(lb, f"teleop/{b}/master/state")) == 0
+    for site in ("master", "slave"):
+        state_seqs = [m["seq"] for m in payloads(lb, f"teleop/{b}/{site}/state")]
+        assert state_seqs == list(range(0, state_seqs[-1] + 1, 2)), site
+        assert seq_gaps(payloads(lb, f"teleop/{b}/{site}/wave")) == 0, site
 
 
 def test_sim_with_live_rules_predicts_a_hold_window(tmp_path: Path) -> None:
