@@ -2,7 +2,7 @@
 ``--dashboard`` adds the dashboard) at ``--rate-hz``, then, in the same run, the bare-Zenoh baseline
 (``bench_zenoh_baseline.py``) so the stack's latency overhead is a ratio.
 
-    python bench/bench_rig.py [--rates 1000,2000,4000] [--duration 30] [--rt-priority 10|0] [--spin-us 50]
+    python bench/bench_rig.py [--rates 1000,2000,4000] [--repeat 3] [--duration 30] [--rt-priority 10|0] [--spin-us 50]
 
 Measured per rate, over the steady part of the run (rig time 2 s to the end − 1 s):
 
@@ -409,6 +409,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--max-load", type=float, default=0.7, help="refuse to start above this 1-min load")
     p.add_argument("--force", action="store_true")
+    p.add_argument("--repeat", type=int, default=1, help="runs per rate, in one result file (default 1)")
     p.add_argument("--tag", default="", help="suffix of the result files")
     p.add_argument("--workdir", default="/tmp/teleop-bench")
     args = p.parse_args(argv)
@@ -417,23 +418,44 @@ def main(argv: list[str] | None = None) -> int:
     if load > args.max_load and not args.force:
         print(f"load average {load:.2f} > {args.max_load}: the machine is busy; try later or --force", file=sys.stderr)
         return 2
+    if args.repeat < 1:
+        p.error(f"--repeat: at least 1, got {args.repeat}")
     RESULTS.mkdir(exist_ok=True)
     for rate in [float(x) for x in args.rates.split(",")]:
-        res = run_rate(args, rate)
-        name = f"rig_{rate:g}hz{('_' + args.tag) if args.tag else ''}.json"
-        (RESULTS / name).write_text(json.dumps(res, indent=2) + "\n")
-        print(
-            json.dumps(
-                {k: res[k] for k in ("rate_hz", "sites", "latency", "cpu_percent")}
-                | {
-                    "baseline": res["baseline"] and {k: v for k, v in res["baseline"].items() if k.endswith("_us")},
-                    "overhead_ratio_p50": res.get("overhead_ratio_p50"),
-                    "load_before": load,
-                },
-                indent=1,
+        runs = []
+        for _ in range(args.repeat):
+            res = run_rate(args, rate)
+            runs.append(res)
+            print(
+                json.dumps(
+                    {k: res[k] for k in ("rate_hz", "sites", "latency", "cpu_percent")}
+                    | {
+                        "baseline": res["baseline"] and {k: v for k, v in res["baseline"].items() if k.endswith("_us")},
+                        "overhead_ratio_p50": res.get("overhead_ratio_p50"),
+                        "load_before": load,
+                    },
+                    indent=1,
+                )
             )
-        )
+        name = f"rig_{rate:g}hz{('_' + args.tag) if args.tag else ''}.json"
+        out = runs[0] if len(runs) == 1 else {"repeat": len(runs), "runs": runs, "worst": _worst(runs)}
+        (RESULTS / name).write_text(json.dumps(out, indent=2) + "\n")
     return 0
+
+
+def _worst(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Over the runs of one rate, the worst site's misses per 10k ticks (its own count of every tick)
+    and the smallest share of the log kept: the figures a rate is judged by."""
+    misses = [
+        max((r["sites"][s].get("own_summary") or {}).get("misses_per_10k") or 0.0 for s in r["sites"]) for r in runs
+    ]
+    kept = [min(r["sites"][s].get("log_fraction") or 0.0 for s in r["sites"]) for r in runs]
+    return {
+        "misses_per_10k": misses,
+        "log_fraction": kept,
+        "max_misses_per_10k": max(misses),
+        "min_log_fraction": min(kept),
+    }
 
 
 if __name__ == "__main__":
