@@ -362,7 +362,8 @@ class Recorder:
 
     def _next_tick(self, topic: str, seq: int, sent_ns: int, last: tuple[int, int] | None) -> None:
         """A tick topic's newest seq; its step is the smallest rise between two that came one after
-        the other (1 for waves; ``live.state_every`` ticks for states, :class:`teleop.shared.core.config.LiveCfg`)."""
+        the other (1 for waves; for states, round(rate / ``live.state_hz``):
+        :meth:`teleop.shared.core.config.LiveCfg.state_every`)."""
         self.last_tick[topic] = (seq, sent_ns)
         if last is not None and seq - last[0] < self.tick_step.get(topic, 1 << 62):
             self.tick_step[topic] = seq - last[0]

@@ -13,8 +13,8 @@ reductions repeat numpy's (its pairwise summation included), so each number equa
 from :func:`teleop.shared.core.sim.simulate`'s arrays (``tests/test_sim_kernels.py``). The per-tick
 arrays live only in work buffers, one set per block of scenarios, reused from scenario to scenario;
 ``parallel`` runs the blocks, and before them the channel's decisions, on threads (the compiled
-calls release the GIL, and so do numpy's loops). Nothing compiles for
-the batch beyond the metrics: the kernels are the simulator's."""
+calls release the GIL, and so do numpy's loops). Nothing compiles for the batch beyond the metrics:
+the kernels are the simulator's."""
 
 from __future__ import annotations
 
