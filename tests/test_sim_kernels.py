@@ -94,6 +94,7 @@ def _scenario(model: str, env: str, loss: str, i: int, trace: Path) -> Scenario:
             "channel": {
                 "delay_s": (0.0, 0.01, 0.05)[i % 3],
                 "jitter_s": 0.01 if i % 5 == 4 else 0.0,
+                "reorder": i % 10 == 9,  # half of the jittered runs let a packet overtake another
                 "on_missing": "hold" if i % 2 else "zero",
                 "loss": LOSS[loss] | {"apply": "drop" if (i // 2) % 2 else "scale"},
             },
@@ -126,12 +127,15 @@ def _equal(a: SimResult, b: SimResult) -> list[str]:
 
 def test_the_kernels_equal_the_reference_loop_bit_for_bit(trace: Path) -> None:
     """Every combination of model × environment × loss model, each with both receiver rules; the
-    other settings (apply, on_missing, operator, delay, jitter, K ≠ b, gravity) cycle through them."""
+    other settings (apply, on_missing, operator, delay, jitter, reordering, K ≠ b, gravity) cycle
+    through them."""
     cases = _cases(trace)
     seen = {(s.master.robot.model, s.channel.on_missing, s.channel.loss.apply, s.operator.kind) for _, s, _ in cases}
     assert {m for m, *_ in seen} == {"mass", "planar2r"}
     assert {o for *_, o in seen} == set(OPERATORS)
     assert {(h, a) for _, h, a, _ in seen} == {(h, a) for h in ("zero", "hold") for a in ("scale", "drop")}
+    jittered = {s.channel.reorder for _, s, _ in cases if s.channel.jitter_s > 0}
+    assert jittered == {False, True}  # jitter in FIFO order and with reordering
     bad = []
     for name, s, live in cases:
         fast, ref = simulate(s, live_rules=live), simulate_reference(s, live_rules=live)
