@@ -295,9 +295,11 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
             skipped[msg["source"]] += int(msg["detail"]["count"])
         elif parts[-1] == "events" and msg.get("event") == "stopped":
             stopped[msg.get("source", "?")] = msg.get("detail")
+    steps: dict[str, int] = {}  # ticks between a site's states (live.state_hz; 0: fewer than two)
     for site, values in late.items():
         a = np.array(values)
         seq = np.array(sorted(seqs[site]))
+        step = steps[site] = _step(seq)
         sites[site] = {
             "ticks": int(a.size),
             "late_p50_us": _pct(a, 50),
@@ -306,7 +308,7 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
             "misses": int(np.sum(a >= 1000.0)),
             "misses_per_10k": round(1e4 * float(np.mean(a >= 1000.0)), 2) if a.size else float("nan"),
             # states every `step` ticks (live.state_hz): a gap is a missing multiple of it
-            "seq_gaps": int(np.sum(np.diff(seq) // step - 1)) if (step := _step(seq)) else 0,
+            "seq_gaps": int(np.sum(np.diff(seq) // step - 1)) if step else 0,
             "skipped_ticks": skipped[site],
             "tick_to_wave_sent_p50_us": (stopped.get(site) or {}).get("wave_sent_p50_us"),
             "tick_to_wave_sent_p99_us": (stopped.get(site) or {}).get("wave_sent_p99_us"),
@@ -325,7 +327,7 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
             sites[site]["tick_to_wave_sent_p50_us"] = own.get("wave_sent_p50_us")
             sites[site]["tick_to_wave_sent_p99_us"] = own.get("wave_sent_p99_us")
     for site in sites:
-        every = _step(np.array(sorted(seqs[site]))) or 1  # the state's ticks (live.state_hz)
+        every = steps[site] or 1
         sites[site]["log_fraction"] = round(sites[site]["ticks"] * every / expected, 3) if expected > 0 else None
     lat: dict[str, Any] = {"first_hop_from_log": _first_hop(log, rig, t0_ns, t1_ns)}
     if probe is not None:

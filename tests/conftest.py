@@ -34,6 +34,13 @@ if sys.platform == "linux":
         ctypes.CDLL(None, use_errno=True).prctl(36, 1, 0, 0, 0)
 
 
+# pytest-xdist's workers set COLUMNS / LINES (80 × 24); the commands the tests start would take them
+# over their terminal's size (rich cut a path short with "…"). Every phase of scripts/test.sh runs its
+# children with the same environment.
+for _name in ("COLUMNS", "LINES"):
+    os.environ.pop(_name, None)
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """A test that reads the session's shared rig (``delayed_up_run``) runs with the ``rig`` tests,
     so the rig is started once, in the phase that runs them alone (scripts/test.sh)."""

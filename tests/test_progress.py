@@ -22,10 +22,7 @@ pytestmark = pytest.mark.live
 def _on_pty(*args: str, timeout_s: float = 180.0) -> tuple[int, str, bytes]:
     """``teleop ARGS`` with stderr on a pty (stdout a pipe): exit code, stdout, what the pty got."""
     master, slave = pty.openpty()
-    # Wide enough that no path in a line is cut short with "…"; without COLUMNS / LINES (pytest-xdist's
-    # workers set 80 × 24), which rich would take over the terminal's size.
-    termios.tcsetwinsize(slave, (24, 400))
-    env = {k: v for k, v in os.environ.items() if k not in ("COLUMNS", "LINES")}
+    termios.tcsetwinsize(slave, (24, 400))  # wide enough that no path in a line is cut short with "…"
     p = subprocess.Popen(
         [TELEOP, *args],
         cwd=ROOT,
@@ -33,7 +30,6 @@ def _on_pty(*args: str, timeout_s: float = 180.0) -> tuple[int, str, bytes]:
         stdout=subprocess.PIPE,
         stderr=slave,
         start_new_session=True,
-        env=env,
     )
     os.close(slave)
     got = b""
