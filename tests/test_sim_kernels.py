@@ -6,6 +6,7 @@ the batch simulator (teleop/shared/core/batch.py) against simulate() + the sweep
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from pathlib import Path
@@ -215,6 +216,53 @@ def test_simulate_many_equals_simulate_and_the_sweep_metrics(model: str, paralle
             if diff:
                 bad.append(f"scenario {k} ({s.environment.kind}, {s.channel.loss.model}, live {live}): {diff}")
         assert not bad, "\n".join(bad)
+
+
+def _edited(res: SimResult, **arrays: tuple[tuple[int, int], float]) -> SimResult:
+    """``res`` with single values replaced: name=((tick, joint), value); 1-D arrays ignore the joint."""
+    changes = {}
+    for name, (at, value) in arrays.items():
+        a = getattr(res, name).copy()
+        a[at if a.ndim == 2 else at[0]] = value
+        changes[name] = a
+    return dataclasses.replace(res, **changes)
+
+
+@pytest.mark.parametrize(
+    "edit",
+    [
+        {},
+        {"q_m": ((500, 0), math.nan)},  # a NaN error after t_in + settle_after_s: no max, no settling
+        {"q_s": ((100, 0), math.nan)},  # a NaN before the windows: the maxima from them stay finite
+        {"q_m": ((450, 0), math.inf)},  # +inf: the maximum, diverged, no settling time
+        {"qd_s": ((300, 0), 99.0)},  # outside the live sites' bounds before any divergence
+        {"energy": ((200, 0), math.nan), "f_e": ((400, 0), math.nan)},  # NaN minimum and force maximum
+        {"energy": ((0, 0), -0.0), "f_e": ((250, 0), 0.0)},  # a signed zero first; a tick off contact
+    ],
+    ids=["clean", "nan-late", "nan-early", "inf", "out-of-bounds", "nan-energy-force", "zeros"],
+)
+@pytest.mark.parametrize("band", [SETTLE_BAND, 0.9])
+def test_the_batch_metrics_follow_numpy_on_edge_values(edit: dict[str, Any], band: float, trace: Path) -> None:
+    """The compiled metrics of :func:`simulate_many` on a run whose arrays hold NaN, ±inf, a value
+    outside the live bounds or a signed zero give the row the sweep's numpy code computes (valid
+    scenarios do not diverge within the covering set's 1.5 s, so these values are written in)."""
+    from teleop.analysis.sweep import point_metrics
+    from teleop.shared.core import batch
+
+    s = _scenario("mass", "msd", "none", 1, trace)
+    res = _edited(simulate(s), **edit)
+    n = res.q_m.shape[0]
+    out = np.empty(len(batch._COLUMNS))
+    err, work, work_c = np.empty(n), np.empty(n), np.empty(n)
+    batch._metrics(
+        s.run.dt_s, res.q_m, res.qd_m, res.q_s, res.qd_s, np.ascontiguousarray(res.f_h), res.f_e, res.energy,
+        res.generated, res.delivered, res.dropped, res.lost, s.live.q_max, s.live.qd_max, SETTLE_AFTER_S, band,
+        True, err, work, work_c, out,
+    )  # fmt: skip
+    want = point_metrics(res, SETTLE_AFTER_S, band)
+    assert not _same(want, _batch_row(batch._point(s, out, n, s.run.dt_s)))
+    if edit == {} and band == 0.9:
+        assert math.isfinite(want["settling_time_s"])  # the settling search found a tick
 
 
 def test_simulate_many_refuses_a_mixed_batch(trace: Path) -> None:

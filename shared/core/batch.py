@@ -4,7 +4,7 @@ the metrics of a sweep point.
 :func:`simulate_many` takes scenarios of the same length, rate and robot model (b, λ, K, masses, loss
 rate, period, delay, environment, operator, seeds may all differ). Python prepares the channel's
 per-packet decisions (:func:`teleop.shared.core.sim.channel_trace`) and the operator's force once for
-each distinct setting; then, per scenario, three compiled calls: the simulator's own kernel
+each distinct setting (the periodic forms' τ once per period and phase); then, per scenario, three compiled calls: the simulator's own kernel
 (:func:`teleop.shared.core.sim.loop_kernel`, with the argument types :func:`teleop.shared.core.sim.simulate`
 passes, so the same compiled version and the same bits), its ledger, and the reduction to the numbers
 ``teleop sweep`` keeps (``teleop/analysis/sweep.py:point_metrics``):
@@ -33,7 +33,7 @@ from teleop.shared.core.config import Scenario
 from teleop.shared.core.forces import OperatorForce
 from teleop.shared.core.jit import njit, njit_inline
 from teleop.shared.core.link import arrival_ticks
-from teleop.shared.core.loss import TO_MASTER, TO_SLAVE, LossStage
+from teleop.shared.core.loss import PERIODIC_FORMS, TO_MASTER, TO_SLAVE, LossStage, periodic_tau
 from teleop.shared.core.sim import ChannelTrace, _ledgers, channel_trace, loop_kernel, same_both_ways, watchdog_ticks
 from teleop.shared.core.step import ENV_FREE, environment_params
 from teleop.shared.core.summary import Summary
@@ -145,43 +145,6 @@ def _np_sum(a: F64, lo: int, n: int) -> float:
     return 0.0 + _pairwise(a, lo, n)
 
 
-@njit_inline
-def _np_max(a: F64, lo: int, hi: int) -> float:
-    """``a[lo:hi].max()``: NaN if any element is NaN."""
-    m = a[lo]
-    for j in range(lo + 1, hi):
-        x = a[j]
-        if math.isnan(m):
-            break
-        if x > m or math.isnan(x):
-            m = x
-    return m
-
-
-@njit_inline
-def _np_min(a: F64) -> float:
-    """``a.min()``: NaN if any element is NaN."""
-    m = a[0]
-    for j in range(1, a.shape[0]):
-        x = a[j]
-        if math.isnan(m):
-            break
-        if x < m or math.isnan(x):
-            m = x
-    return m
-
-
-@njit_inline
-def _row_norm(a: F64, b: F64, j: int) -> float:
-    """|a[j] − b[j]| as ``np.linalg.norm(a − b, axis=-1)`` computes it."""
-    d = a[j, 0] - b[j, 0]
-    s = d * d
-    for i in range(1, a.shape[1]):
-        d = a[j, i] - b[j, i]
-        s += d * d
-    return math.sqrt(s)
-
-
 # ---------------------------------------------------------------- one scenario's metrics
 
 
@@ -189,42 +152,20 @@ def _row_norm(a: F64, b: F64, j: int) -> float:
 def _metrics(
     dt: float, q_m: F64, qd_m: F64, q_s: F64, qd_s: F64, f_h: F64, f_e: F64, energy: F64, generated: F64,
     delivered: I64, dropped: I64, lost: I64, q_max: float, qd_max: float, settle_after_s: float, band: float,
-    contact_env: bool, err: F64, work: F64, out: F64,
+    contact_env: bool, err: F64, work: F64, work_c: F64, out: F64,
 ) -> None:  # fmt: skip
-    """The numbers of ``_COLUMNS`` for one run, into ``out`` (``err``, ``work``: scratch of the run's
-    length). The formulas of teleop/shared/core/summary.py (summarize, summarize_sim) and of the
-    metrics in teleop/analysis/sweep.py, in their order of operations."""
+    """The numbers of ``_COLUMNS`` for one run, into ``out`` (``err``, ``work``, ``work_c``: scratch of
+    the run's length). The formulas of teleop/shared/core/summary.py (summarize, summarize_sim) and of
+    the metrics in teleop/analysis/sweep.py, in their order of operations; one pass over the ticks
+    does every element-wise part, and the pairwise sums and the settling search run after it.
+
+    The maxima and the minimum are ``ndarray.max`` / ``min``: NaN if any element is NaN, else the
+    extreme value (ties keep the first, which no comparison here can tell apart)."""
     n = q_m.shape[0]
+    nj = q_m.shape[1]
     nan = math.nan
-    diverged_j = -1
-    for j in range(n):
-        e = _row_norm(q_m, q_s, j)
-        err[j] = e
-        work[j] = e * e
-        if diverged_j < 0 and not math.isfinite(e):
-            diverged_j = j
-    out[0] = math.sqrt(_np_sum(work, 0, n) / n)
-    out[1] = _np_max(err, 0, n)
-    out[2] = err[n - 1]
-    out[3] = _np_min(energy)
-    out[4] = energy[n - 1]
-    out[5] = generated[n - 1]
-    out[6], out[7], out[8] = delivered[n - 1], dropped[n - 1], lost[n - 1]
-    diverged_t = diverged_j * dt if diverged_j >= 0 else -1.0
-    for j in range(n):  # the live sites' bounds (summarize_sim)
-        outside = False
-        for i in range(q_m.shape[1]):
-            if not (abs(q_m[j, i]) <= q_max) or not (abs(qd_m[j, i]) <= qd_max):
-                outside = True
-            if not (abs(q_s[j, i]) <= q_max) or not (abs(qd_s[j, i]) <= qd_max):
-                outside = True
-        if outside:
-            t_out = j * dt
-            if diverged_t < 0 or t_out < diverged_t:
-                diverged_t = t_out
-            break
-    out[9] = diverged_t
-    # input_end_s: the tick after the last one whose F_h differs from the final F_h.
+    # input_end_s (t_in): the tick after the last one whose F_h differs from the final F_h. It
+    # depends on F_h alone, so the windows that start from it are known before the pass.
     last_changed = -1
     for j in range(n - 1, -1, -1):
         for i in range(f_h.shape[1]):
@@ -234,64 +175,112 @@ def _metrics(
         if last_changed >= 0:
             break
     t_in = 0.0 if last_changed < 0 else min(last_changed + 1, n - 1) * dt
-    out[10] = t_in
-    # window_error over t ≥ t_in + settle_after_s (t ascending: a tail of the run).
     t_from = t_in + settle_after_s
-    i0 = n
+    i_win = n  # window_error over t ≥ t_in + settle_after_s (t ascending: a tail of the run)
     if math.isfinite(t_from):
         for j in range(n):
             if j * dt >= t_from:
-                i0 = j
+                i_win = j
                 break
-    if i0 < n:
-        out[11] = math.sqrt(_np_sum(work, i0, n - i0) / (n - i0))
-        out[12] = _np_max(err, i0, n)
-    else:
-        out[11], out[12] = nan, nan
-    # settling_time_s from t_in (searchsorted, left).
-    i0 = n
+    i_set = n  # settling_time_s from t_in (searchsorted, left)
     for j in range(n):
         if j * dt >= t_in:
-            i0 = j
+            i_set = j
             break
-    settle = nan
-    finite = i0 < n
-    for j in range(i0, n):
-        if not math.isfinite(err[j]):
-            finite = False
-            break
-    if finite:
-        limit = band * _np_max(err, i0, n)
-        last = -1
-        for j in range(n - 1, i0 - 1, -1):
-            if err[j] > limit:
-                last = j - i0
-                break
-        if last < 0:
-            settle = 0.0
-        elif last != n - i0 - 1:
-            settle = (i0 + last + 1) * dt - t_in
-    out[13] = settle
-    # Force tracking over the contact ticks (F_e ≠ 0), with an environment only.
-    out[14], out[15], out[16] = nan, nan, 0.0
-    if contact_env:
-        n_c = 0
-        d_max = 0.0
-        for j in range(n):
+    diverged_j = -1  # the first non-finite error
+    last_bad = -1  # the last non-finite error
+    outside_j = -1  # the first tick outside the live sites' bounds (summarize_sim)
+    mx, mx_win, mx_set = -math.inf, -math.inf, -math.inf
+    nan_all = nan_win = False
+    e_min = energy[0]
+    n_c = 0
+    d_max = 0.0
+    for j in range(n):
+        d = q_m[j, 0] - q_s[j, 0]
+        sq = d * d
+        for i in range(1, nj):
+            d = q_m[j, i] - q_s[j, i]
+            sq += d * d
+        e = math.sqrt(sq)  # |q_m − q_s| as np.linalg.norm(axis=-1)
+        err[j] = e
+        work[j] = e * e
+        if not math.isfinite(e):
+            last_bad = j
+            if diverged_j < 0:
+                diverged_j = j
+        if e != e:  # (a NaN from t_in on leaves no settling time: last_bad)
+            nan_all = True
+            if j >= i_win:
+                nan_win = True
+        else:
+            if e > mx:
+                mx = e
+            if j >= i_win and e > mx_win:
+                mx_win = e
+            if j >= i_set and e > mx_set:
+                mx_set = e
+        x = energy[j]
+        if not math.isnan(e_min) and (x < e_min or math.isnan(x)):
+            e_min = x
+        if outside_j < 0:
+            for i in range(nj):
+                if not (abs(q_m[j, i]) <= q_max) or not (abs(qd_m[j, i]) <= qd_max):
+                    outside_j = j
+                if not (abs(q_s[j, i]) <= q_max) or not (abs(qd_s[j, i]) <= qd_max):
+                    outside_j = j
+        if contact_env:  # force tracking over the contact ticks (F_e ≠ 0)
             touch = False
             for i in range(f_e.shape[1]):
                 if f_e[j, i] != 0.0:
                     touch = True
             if touch:
-                d = _row_norm(f_h, f_e, j)
-                work[n_c] = d * d
-                if n_c == 0 or (not math.isnan(d_max) and (d > d_max or math.isnan(d))):
-                    d_max = d  # NaN-propagating, as ndarray.max
+                dd = f_h[j, 0] - f_e[j, 0]
+                sq = dd * dd
+                for i in range(1, f_e.shape[1]):
+                    dd = f_h[j, i] - f_e[j, i]
+                    sq += dd * dd
+                dc = math.sqrt(sq)
+                work_c[n_c] = dc * dc
+                if n_c == 0 or (not math.isnan(d_max) and (dc > d_max or math.isnan(dc))):
+                    d_max = dc  # NaN-propagating, as ndarray.max
                 n_c += 1
-        if n_c > 0:
-            out[14] = math.sqrt(_np_sum(work, 0, n_c) / n_c)
-            out[15] = d_max
-            out[16] = n_c / n
+    out[0] = math.sqrt(_np_sum(work, 0, n) / n)
+    out[1] = nan if nan_all else mx
+    out[2] = err[n - 1]
+    out[3] = e_min
+    out[4] = energy[n - 1]
+    out[5] = generated[n - 1]
+    out[6], out[7], out[8] = delivered[n - 1], dropped[n - 1], lost[n - 1]
+    diverged_t = diverged_j * dt if diverged_j >= 0 else -1.0
+    if outside_j >= 0:
+        t_out = outside_j * dt
+        if diverged_t < 0 or t_out < diverged_t:
+            diverged_t = t_out
+    out[9] = diverged_t
+    out[10] = t_in
+    if i_win < n:
+        out[11] = math.sqrt(_np_sum(work, i_win, n - i_win) / (n - i_win))
+        out[12] = nan if nan_win else mx_win
+    else:
+        out[11], out[12] = nan, nan
+    settle = nan
+    if i_set < n and last_bad < i_set:  # every error from t_in on is finite
+        limit = band * mx_set
+        last = -1
+        for j in range(n - 1, i_set - 1, -1):
+            if err[j] > limit:
+                last = j - i_set
+                break
+        if last < 0:
+            settle = 0.0
+        elif last != n - i_set - 1:
+            settle = (i_set + last + 1) * dt - t_in
+    out[13] = settle
+    out[14], out[15], out[16] = nan, nan, 0.0
+    if contact_env and n_c > 0:
+        out[14] = math.sqrt(_np_sum(work_c, 0, n_c) / n_c)
+        out[15] = d_max
+        out[16] = n_c / n
 
 
 # ---------------------------------------------------------------- one block of scenarios
@@ -340,7 +329,7 @@ def _run_block(p: _Inputs, lo: int, hi: int) -> None:
     st_m, st_s = np.empty(n), np.empty(n)
     energy, generated, ports = np.empty(n), np.empty(n), np.empty(n)
     delivered, dropped, lost = (np.empty(n, dtype=np.int64) for _ in range(3))
-    err, work = np.empty(n), np.empty(n)
+    err, work, work_c = np.empty(n), np.empty(n), np.empty(n)
     xs = np.empty((6, nj))
     ks = np.empty(4, dtype=np.int64)
     for i in range(lo, hi):
@@ -362,7 +351,7 @@ def _run_block(p: _Inputs, lo: int, hi: int) -> None:
         _metrics(
             p.dt, q_m, qd_m, q_s, qd_s, fh, f_e, energy, generated, delivered, dropped, lost,
             float(p.bounds[i, 0]), float(p.bounds[i, 1]), p.settle_after_s, p.band, bool(p.contact[i]), err, work,
-            p.out[i],
+            work_c, p.out[i],
         )  # fmt: skip
 
 
@@ -432,11 +421,22 @@ def _simulate_many(
     fh_order, fh_of = _unique([(s.operator, s.base_dir) for s in scenarios])
     f_h = [np.ascontiguousarray(OperatorForce(scenarios[i].operator, scenarios[i].base_dir)(t)) for i in fh_order]
 
+    def tau_key(s: Scenario) -> tuple[float, float] | None:
+        loss = s.channel.loss
+        return (loss.period_s, loss.phase_s) if loss.model in PERIODIC_FORMS else None
+
     def channel_key(s: Scenario, direction: int) -> object:
         return (s.channel, s.run.seed, s.run.rate_hz, n, direction if not same_both_ways(s) else -1)
 
+    # τ of the periodic forms, once per distinct period and phase (the loss rate, the form, the
+    # seed and the delay do not change it).
+    periodic = {key for key in map(tau_key, scenarios) if key is not None}
+    taus = {key: periodic_tau(t, *key) for key in periodic}
+
     def trace(i: int) -> ChannelTrace:
-        return _trace(scenarios[i // 2], (TO_SLAVE, TO_MASTER)[i % 2])
+        s = scenarios[i // 2]
+        key = tau_key(s)
+        return _trace(s, (TO_SLAVE, TO_MASTER)[i % 2], None if key is None else taus[key])
 
     keys = [channel_key(s, d) for s in scenarios for d in (TO_SLAVE, TO_MASTER)]
     tr_order, tr_of = _unique(keys)
@@ -486,16 +486,16 @@ def _simulate_many(
     return [_point(s, out[i], n, dt) for i, s in enumerate(scenarios)]
 
 
-def _trace(s: Scenario, direction: int) -> ChannelTrace:
+def _trace(s: Scenario, direction: int, tau: F64 | None) -> ChannelTrace:
     """:func:`teleop.shared.core.sim.channel_trace`; where both directions decide alike
     (:func:`teleop.shared.core.sim.same_both_ways`: every packet delivered, after the same constant
     delay d) its timing is written down at once: packet k arrives at k + d, the packet new at tick j is
     j − d (what :func:`teleop.shared.core.link.new_packet_per_tick` finds for such a link)."""
     if not same_both_ways(s):
-        return channel_trace(s, direction)
+        return channel_trace(s, direction, tau)
     n = s.run.n_ticks
     seq = np.arange(n, dtype=np.int64)
-    factor, delivered, level = LossStage(s.channel.loss, s.run.seed, direction).decide(seq, seq * s.run.dt_s)
+    factor, delivered, level = LossStage(s.channel.loss, s.run.seed, direction).decide(seq, seq * s.run.dt_s, tau)
     d = int(arrival_ticks(s.channel, s.run.seed, direction, seq[:1], s.run.rate_hz)[0])  # packet 0 arrives at d
     new_at = np.where(seq >= d, seq - d, -1)
     return ChannelTrace(factor=factor, level=level, delivered=delivered, arrive=seq + d, new_at=new_at)

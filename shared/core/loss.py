@@ -25,7 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 from teleop.shared.core.config import PERIODIC_FORMS, LossCfg
 from teleop.shared.core.rng import STREAM_DROP, STREAM_GE_LOSS, STREAM_GE_TRANSITION, uniform
 
-__all__ = ["PERIODIC_FORMS", "TO_MASTER", "TO_SLAVE", "LossStage", "loss_form"]
+__all__ = ["PERIODIC_FORMS", "TO_MASTER", "TO_SLAVE", "LossStage", "form_of_tau", "loss_form", "periodic_tau"]
 
 TO_SLAVE = 0
 TO_MASTER = 1
@@ -35,8 +35,18 @@ F64 = NDArray[np.float64]
 
 def loss_form(form: str, t: ArrayLike, period_s: float, rate: float, terms: int = 20, phase_s: float = 0.0) -> F64:
     """L(t) for one of the periodic forms (module docstring); vectorised over t."""
-    t_arr = np.asarray(t, dtype=np.float64)
-    tau = np.mod(t_arr - phase_s, period_s)
+    return form_of_tau(form, periodic_tau(t, period_s, phase_s), period_s, rate, terms)
+
+
+def periodic_tau(t: ArrayLike, period_s: float, phase_s: float = 0.0) -> F64:
+    """τ = (t − phase) mod T, the argument of every periodic form."""
+    tau: F64 = np.mod(np.asarray(t, dtype=np.float64) - phase_s, period_s)
+    return tau
+
+
+def form_of_tau(form: str, tau: F64, period_s: float, rate: float, terms: int = 20) -> F64:
+    """L as a function of τ = :func:`periodic_tau` (what :func:`loss_form` evaluates): scenarios that
+    differ only in the rate or the form share their τ."""
     if form == "pulse":
         # The window is [0, α): on a tick grid, mod() of t = k·dt lands a hair below α at some window
         # ends (10.2 mod 10 = 0.19999…), which made some windows one tick longer than others.
@@ -116,16 +126,19 @@ class LossStage:
         """Whether a decision moves the stage (the Gilbert–Elliott chain); the other models are pure."""
         return self.cfg.model == "gilbert-elliott"
 
-    def decide(self, seq: ArrayLike, t: ArrayLike) -> tuple[F64, NDArray[np.bool_], F64]:
+    def decide(self, seq: ArrayLike, t: ArrayLike, tau: F64 | None = None) -> tuple[F64, NDArray[np.bool_], F64]:
         """(factor applied, delivered, level L) for packets ``seq`` made at rig times ``t``
-        (ascending seq). ``level`` is L(t), or 0/1 for the stochastic models."""
+        (ascending seq). ``level`` is L(t), or 0/1 for the stochastic models. ``tau``: the periodic
+        forms' :func:`periodic_tau` of ``t`` if it is at hand."""
         c = self.cfg
         s = np.atleast_1d(np.asarray(seq, dtype=np.int64))
         tt = np.atleast_1d(np.asarray(t, dtype=np.float64))
         if c.model == "none":
             level = np.ones(s.shape[0])
         elif c.model in PERIODIC_FORMS:
-            level = loss_form(c.model, tt, c.period_s, c.rate, c.terms, c.phase_s)
+            if tau is None:
+                tau = periodic_tau(tt, c.period_s, c.phase_s)
+            level = form_of_tau(c.model, tau, c.period_s, c.rate, c.terms)
         elif c.model == "bernoulli":
             level = np.where(uniform(self.seed, self.direction, STREAM_GE_LOSS, s) < c.p, 0.0, 1.0)
         elif c.model == "gilbert-elliott":

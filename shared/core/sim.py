@@ -220,13 +220,14 @@ def _loop(
     ks[3] = since_s
 
 
-def channel_trace(s: Scenario, direction: int) -> ChannelTrace:
-    """All of one direction's per-packet decisions for the run (the live relay makes the same ones)."""
+def channel_trace(s: Scenario, direction: int, tau: F64 | None = None) -> ChannelTrace:
+    """All of one direction's per-packet decisions for the run (the live relay makes the same ones);
+    ``tau`` as in :meth:`teleop.shared.core.loss.LossStage.decide`."""
     n_ticks = s.run.n_ticks
     seq = np.arange(n_ticks, dtype=np.int64)
     t = seq * s.run.dt_s
     stage = LossStage(s.channel.loss, s.run.seed, direction)
-    factor, delivered, level = stage.decide(seq, t)
+    factor, delivered, level = stage.decide(seq, t, tau)
     arrive = arrival_ticks(s.channel, s.run.seed, direction, seq, s.run.rate_hz)
     if not s.channel.reorder:
         arrive = fifo(arrive, delivered)
