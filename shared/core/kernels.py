@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from teleop.shared.core.jit import njit, njit_inline
 
-__all__ = ["forward_2r", "loop_2r", "loop_mass"]
+__all__ = ["forward_2r", "keep_mass_state", "loop_2r", "loop_mass", "mass_par", "mass_state", "mass_tick"]
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
@@ -157,6 +157,63 @@ def _integrate_mass(
     return q + dt / 6.0 * (sum_v + vk), qd + dt / 6.0 * (sum_a + a)
 
 
+# What mass_tick takes and gives (CPython passes a call of more than 30 arguments as *args, which
+# numba cannot inline; and arrays handed over in a tuple are reference-counted at every tick): the
+# constants, the state carried from tick to tick, the values of one output row.
+MassPar = tuple[float, float, float, float, float, float, float, float, int, Par, float, bool, int, int]
+MassState = tuple[float, float, float, float, float, float, int, int, int, int]
+MassRow = tuple[
+    float, float, float, float, float, float, int, float, float, float, float, float, float, int, float, float, float
+]
+
+
+@njit_inline
+def mass_tick(
+    j: int, par: MassPar, state: MassState, f_h: F64, factor_ms: F64, new_s: I64, factor_sm: F64, new_m: I64,
+    u_m: F64, v_s: F64,
+) -> tuple[MassState, MassRow]:  # fmt: skip
+    """Tick j of :func:`loop_mass`: the state after it and row j of the outputs (:func:`loop_mass`'s
+    output arrays in its order; ``u_m``, ``v_s`` hold the rows before j).
+
+    ``par`` = (m_m, m_s, λ, b, √(2b), K_m, K_s, dt, environment kind, its tuple, added mass, hold,
+    grace, watchdog); ``state`` = (q_m, q̇_m, q_s, q̇_s, the held waves, their seqs, the ticks since
+    a new packet). Inlined, so a batch kernel can run more work in the same loop."""
+    mm, ms, lam, b, s, k_m, k_s, dt, env_kind, env, added_mass, hold, grace, watchdog = par
+    qm, qdm, qs, qds, held_m, held_s, held_seq_m, held_seq_s, since_m, since_s = state
+    k = new_m[j]
+    used_m, w_m, held_seq_m, held_m, since_m = _receive(
+        k, factor_sm[max(k, 0)], v_s[max(k, 0), 0], held_seq_m, held_m, since_m, grace, hold, watchdog
+    )
+    k = new_s[j]
+    used_s, w_s, held_seq_s, held_s, since_s = _receive(
+        k, factor_ms[max(k, 0)], u_m[max(k, 0), 0], held_seq_s, held_s, since_s, grace, hold, watchdog
+    )
+    # Master: site_control (τ̄_m = −F_md), τ + F_h, the exact step of a free mass.
+    r = qdm + lam * qm
+    wave, f_c = _master_wave(r, w_m, s, b, k_m)
+    tau = -lam * (0.0 + mm * qdm) - lam * 0.0 + 0.0
+    tau += -1.0 * f_c
+    tau_in = tau + (0.0 + f_h[j, 0])
+    qm_n, qdm_n = _integrate_mass(mm, qm, qdm, tau_in, 0.0, dt, _ENV_FREE, env)
+    r_m, tau_m, u_m_j = r, tau, wave
+    st_m = 0.5 * (0.0 + r * (mm * r))
+    # Slave: τ̄_s = +F_sd, no task force, the environment inside the integration.
+    r = qds + lam * qs
+    wave, f_c = _slave_wave(r, w_s, s, b, k_s)
+    tau = -lam * (0.0 + ms * qds) - lam * 0.0 + 0.0
+    tau += 1.0 * f_c
+    qs_n, qds_n = _integrate_mass(ms, qs, qds, tau + (0.0 + 0.0), added_mass, dt, env_kind, env)
+    fe = _env_force_1(env_kind, env, qs, 0.0 + qds)
+    if added_mass > 0.0:
+        qdd = _accel_mass_env(ms, qs, qds, tau, added_mass, env_kind, env)
+        fe += added_mass * ((0.0 + 1.0 * qdd) + 0.0)
+    st_s = 0.5 * (0.0 + r * (ms * r))
+    row = (
+        qm, qdm, r_m, tau_m, u_m_j, w_m, used_m, qs, qds, r, tau, wave, w_s, used_s, fe, st_m, st_s,
+    )  # fmt: skip
+    return (qm_n, qdm_n, qs_n, qds_n, held_m, held_s, held_seq_m, held_seq_s, since_m, since_s), row
+
+
 @njit
 def loop_mass(
     pm: F64,
@@ -200,59 +257,39 @@ def loop_mass(
     st_s: F64,
 ) -> None:
     """``sim._loop`` for two ``mass`` sites (n = 1): the same arguments, the same results."""
-    mm, ms = pm[1], ps[1]
-    env = _env_tuple(env_p)
-    s = math.sqrt(2.0 * b)
-    qm, qdm, qs, qds = xs[0, 0], xs[1, 0], xs[2, 0], xs[3, 0]
-    held_m, held_s = xs[4, 0], xs[5, 0]
-    held_seq_m, held_seq_s, since_m, since_s = ks[0], ks[1], ks[2], ks[3]
+    par = mass_par(pm, ps, lam, b, k_m, k_s, dt, env_kind, env_p, added_mass, hold, grace, watchdog)
+    state = mass_state(xs, ks)
     for j in range(lo, hi):
-        k = new_m[j]
-        used_m, w_m, held_seq_m, held_m, since_m = _receive(
-            k, factor_sm[max(k, 0)], v_s[max(k, 0), 0], held_seq_m, held_m, since_m, grace, hold, watchdog
-        )
-        k = new_s[j]
-        used_s, w_s, held_seq_s, held_s, since_s = _receive(
-            k, factor_ms[max(k, 0)], u_m[max(k, 0), 0], held_seq_s, held_s, since_s, grace, hold, watchdog
-        )
-        # Master: site_control (τ̄_m = −F_md), τ + F_h, the exact step of a free mass.
-        r = qdm + lam * qm
-        wave, f_c = _master_wave(r, w_m, s, b, k_m)
-        tau = -lam * (0.0 + mm * qdm) - lam * 0.0 + 0.0
-        tau += -1.0 * f_c
-        tau_in = tau + (0.0 + f_h[j, 0])
-        qm_n, qdm_n = _integrate_mass(mm, qm, qdm, tau_in, 0.0, dt, _ENV_FREE, env)
-        q_m[j, 0] = qm
-        qd_m[j, 0] = qdm
-        r_m[j, 0] = r
-        tau_m[j, 0] = tau
-        u_m[j, 0] = wave
-        v_m[j, 0] = w_m
-        seq_m[j] = used_m
-        st_m[j] = 0.5 * (0.0 + r * (mm * r))
-        # Slave: τ̄_s = +F_sd, no task force, the environment inside the integration.
-        r = qds + lam * qs
-        wave, f_c = _slave_wave(r, w_s, s, b, k_s)
-        tau = -lam * (0.0 + ms * qds) - lam * 0.0 + 0.0
-        tau += 1.0 * f_c
-        qs_n, qds_n = _integrate_mass(ms, qs, qds, tau + (0.0 + 0.0), added_mass, dt, env_kind, env)
-        fe = _env_force_1(env_kind, env, qs, 0.0 + qds)
-        if added_mass > 0.0:
-            qdd = _accel_mass_env(ms, qs, qds, tau, added_mass, env_kind, env)
-            fe += added_mass * ((0.0 + 1.0 * qdd) + 0.0)
-        q_s[j, 0] = qs
-        qd_s[j, 0] = qds
-        r_s[j, 0] = r
-        tau_s[j, 0] = tau
-        v_s[j, 0] = wave
-        u_s[j, 0] = w_s
-        seq_s[j] = used_s
-        st_s[j] = 0.5 * (0.0 + r * (ms * r))
-        f_e[j, 0] = fe
-        qm, qdm, qs, qds = qm_n, qdm_n, qs_n, qds_n
-    xs[0, 0], xs[1, 0], xs[2, 0], xs[3, 0] = qm, qdm, qs, qds
-    xs[4, 0], xs[5, 0] = held_m, held_s
-    ks[0], ks[1], ks[2], ks[3] = held_seq_m, held_seq_s, since_m, since_s
+        state, row = mass_tick(j, par, state, f_h, factor_ms, new_s, factor_sm, new_m, u_m, v_s)
+        q_m[j, 0], qd_m[j, 0], r_m[j, 0], tau_m[j, 0], u_m[j, 0], v_m[j, 0], seq_m[j] = row[:7]
+        q_s[j, 0], qd_s[j, 0], r_s[j, 0], tau_s[j, 0], v_s[j, 0], u_s[j, 0], seq_s[j] = row[7:14]
+        f_e[j, 0], st_m[j], st_s[j] = row[14:]
+    keep_mass_state(state, xs, ks)
+
+
+@njit_inline
+def mass_par(
+    pm: F64, ps: F64, lam: float, b: float, k_m: float, k_s: float, dt: float, env_kind: int, env_p: F64,
+    added_mass: float, hold: bool, grace: int, watchdog: int,
+) -> MassPar:  # fmt: skip
+    """The ``par`` of :func:`mass_tick` from :func:`loop_mass`'s arguments."""
+    return (
+        pm[1], ps[1], lam, b, math.sqrt(2.0 * b), k_m, k_s, dt, env_kind, _env_tuple(env_p), added_mass, hold, grace,
+        watchdog,
+    )  # fmt: skip
+
+
+@njit_inline
+def mass_state(xs: F64, ks: I64) -> MassState:
+    """The ``state`` of :func:`mass_tick` from :func:`loop_mass`'s ``xs``, ``ks``."""
+    return xs[0, 0], xs[1, 0], xs[2, 0], xs[3, 0], xs[4, 0], xs[5, 0], ks[0], ks[1], ks[2], ks[3]
+
+
+@njit_inline
+def keep_mass_state(state: MassState, xs: F64, ks: I64) -> None:
+    """Write :func:`mass_tick`'s ``state`` back into ``xs``, ``ks`` (for the next slice of ticks)."""
+    xs[0, 0], xs[1, 0], xs[2, 0], xs[3, 0], xs[4, 0], xs[5, 0] = state[:6]
+    ks[0], ks[1], ks[2], ks[3] = state[6:]
 
 
 # ---------------------------------------------------------------- planar2r (n = 2)
