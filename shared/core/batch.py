@@ -4,20 +4,21 @@ the metrics of a sweep point.
 :func:`simulate_many` takes scenarios of the same length, rate and robot model (b, λ, K, masses, loss
 rate, period, delay, environment, operator, seeds may all differ). Python prepares the channel's
 per-packet decisions (:func:`teleop.shared.core.sim.channel_trace`) and the operator's force once for
-each distinct setting (the periodic forms' τ once per period and phase); then, per scenario, three compiled calls: the simulator's own kernel
-(:func:`teleop.shared.core.sim.loop_kernel`, with the argument types :func:`teleop.shared.core.sim.simulate`
-passes, so the same compiled version and the same bits), its ledger, and the reduction to the numbers
-``teleop sweep`` keeps (``teleop/analysis/sweep.py:point_metrics``):
-:func:`teleop.shared.core.summary.summarize_sim` and the window, settling and force metrics. The
-reductions repeat numpy's (its pairwise summation included), so each number equals the one computed
-from :func:`teleop.shared.core.sim.simulate`'s arrays (``tests/test_sim_kernels.py``). The per-tick
-arrays live only in work buffers, one set per block of scenarios, reused from scenario to scenario;
-``parallel`` runs the blocks, and before them the channel's decisions, on threads (the compiled
-calls release the GIL, and so do numpy's loops). Nothing compiles for the batch beyond the metrics:
-the kernels are the simulator's."""
+each distinct setting (the periodic forms' τ once per period and phase); then, per scenario, three
+compiled calls: the simulator's own kernel (:func:`teleop.shared.core.sim.loop_kernel`, with the
+argument types :func:`teleop.shared.core.sim.simulate` passes, so the same compiled version and the
+same bits), its ledger, and the reduction to the numbers ``teleop sweep`` keeps
+(``teleop/analysis/sweep.py:point_metrics``): :func:`teleop.shared.core.summary.summarize_sim` and the
+window, settling and force metrics. The reductions repeat numpy's (its pairwise summation included),
+so each number equals the one computed from :func:`teleop.shared.core.sim.simulate`'s arrays
+(``tests/test_sim_kernels.py``). The per-tick arrays live only in work buffers, one set per worker,
+reused from scenario to scenario. ``parallel`` runs the channel's decisions, then the workers (each
+takes the next scenario until none is left), on threads: the compiled calls release the GIL, and so
+do numpy's loops. Nothing compiles for the batch beyond the metrics: the kernels are the simulator's."""
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 from collections.abc import Callable, Sequence
@@ -33,7 +34,7 @@ from teleop.shared.core.config import Scenario
 from teleop.shared.core.forces import OperatorForce
 from teleop.shared.core.jit import njit, njit_inline
 from teleop.shared.core.link import arrival_ticks
-from teleop.shared.core.loss import PERIODIC_FORMS, TO_MASTER, TO_SLAVE, LossStage, periodic_tau
+from teleop.shared.core.loss import PERIODIC_FORMS, TO_MASTER, TO_SLAVE, form_of_tau, periodic_tau
 from teleop.shared.core.sim import ChannelTrace, _ledgers, channel_trace, loop_kernel, same_both_ways, watchdog_ticks
 from teleop.shared.core.step import ENV_FREE, environment_params
 from teleop.shared.core.summary import Summary
@@ -283,7 +284,7 @@ def _metrics(
         out[16] = n_c / n
 
 
-# ---------------------------------------------------------------- one block of scenarios
+# ---------------------------------------------------------------- one worker
 
 
 @dataclass
@@ -315,11 +316,13 @@ class _Inputs:
     out: F64
 
 
-def _run_block(p: _Inputs, lo: int, hi: int) -> None:
-    """Scenarios [lo, hi) one after the other, through one set of work buffers: the kernel
+def _run_worker(p: _Inputs, take: Callable[[], int]) -> None:
+    """Scenarios ``take()`` gives, one after the other until it gives one past the last, through one
+    set of work buffers: the kernel
     :func:`teleop.shared.core.sim.simulate` calls (with the very argument types it passes, so the one
     compiled and cached version runs), the ledger and the metrics. Each of the three compiled calls
-    releases the GIL, so blocks on threads run in parallel."""
+    releases the GIL, so workers on threads run in parallel (and one whose core is busy with
+    something else takes fewer scenarios)."""
     n = p.f_h[0].shape[0]
     nj = p.x0.shape[2]
     m = p.f_h[0].shape[1]
@@ -332,7 +335,8 @@ def _run_block(p: _Inputs, lo: int, hi: int) -> None:
     err, work, work_c = np.empty(n), np.empty(n), np.empty(n)
     xs = np.empty((6, nj))
     ks = np.empty(4, dtype=np.int64)
-    for i in range(lo, hi):
+    n_s = p.x0.shape[0]
+    while (i := take()) < n_s:
         xs[:, :] = p.x0[i]
         ks[:] = (-1, -1, 0, 0)
         ms, sm = p.traces[p.ms_of[i]], p.traces[p.sm_of[i]]
@@ -381,7 +385,7 @@ def simulate_many(
     threads: int | None = None,
 ) -> list[PointResult]:
     """Run ``scenarios`` (equal run length, rate and robot model) and reduce each to its
-    :class:`PointResult`; ``parallel``: the scenarios in blocks on ``threads`` threads (default: one
+    :class:`PointResult`; ``parallel``: the scenarios on ``threads`` threads (default: one
     per core). ``live_rules`` as in
     :func:`teleop.shared.core.sim.simulate`; ``settle_after_s`` and ``settle_band`` as in
     ``teleop sweep`` (``docs/sweep.md``). The numbers equal those computed from
@@ -398,20 +402,20 @@ def simulate_many(
                 f"{s.master.robot.model}/{s.slave.robot.model}; scenario 0 has {shape[0]} at {s0.run.rate_hz:g} Hz "
                 f"with {shape[2]}/{shape[3]}: a batch needs them equal"
             )
-    blocks = max(1, min(threads or os.cpu_count() or 1, len(scenarios))) if parallel else 1
-    with ThreadPoolExecutor(blocks, thread_name_prefix="simulate_many") if blocks > 1 else nullcontext() as pool:
-        return _simulate_many(scenarios, pool, blocks, live_rules, settle_after_s, settle_band)
+    workers = max(1, min(threads or os.cpu_count() or 1, len(scenarios))) if parallel else 1
+    with ThreadPoolExecutor(workers, thread_name_prefix="simulate_many") if workers > 1 else nullcontext() as pool:
+        return _simulate_many(scenarios, pool, workers, live_rules, settle_after_s, settle_band)
 
 
 def _simulate_many(
     scenarios: Sequence[Scenario],
     pool: ThreadPoolExecutor | None,
-    blocks: int,
+    workers: int,
     live_rules: bool,
     settle_after_s: float,
     settle_band: float,
 ) -> list[PointResult]:
-    """:func:`simulate_many` on ``blocks`` blocks of scenarios, run on ``pool`` (None: here)."""
+    """:func:`simulate_many` with ``workers`` workers on ``pool`` (None: one, here)."""
     s0 = scenarios[0]
     n, dt = s0.run.n_ticks, s0.run.dt_s
     n_s = len(scenarios)
@@ -421,23 +425,13 @@ def _simulate_many(
     fh_order, fh_of = _unique([(s.operator, s.base_dir) for s in scenarios])
     f_h = [np.ascontiguousarray(OperatorForce(scenarios[i].operator, scenarios[i].base_dir)(t)) for i in fh_order]
 
-    def tau_key(s: Scenario) -> tuple[float, float] | None:
-        loss = s.channel.loss
-        return (loss.period_s, loss.phase_s) if loss.model in PERIODIC_FORMS else None
-
     def channel_key(s: Scenario, direction: int) -> object:
         return (s.channel, s.run.seed, s.run.rate_hz, n, direction if not same_both_ways(s) else -1)
 
-    # τ of the periodic forms, once per distinct period and phase (the loss rate, the form, the
-    # seed and the delay do not change it).
-    periodic = {key for key in map(tau_key, scenarios) if key is not None}
-    taus = {key: periodic_tau(t, *key) for key in periodic}
-
     def trace(i: int) -> ChannelTrace:
-        s = scenarios[i // 2]
-        key = tau_key(s)
-        return _trace(s, (TO_SLAVE, TO_MASTER)[i % 2], None if key is None else taus[key])
+        return _trace(scenarios[i // 2], (TO_SLAVE, TO_MASTER)[i % 2], grid)
 
+    grid = _Grid.of(scenarios, t)
     keys = [channel_key(s, d) for s in scenarios for d in (TO_SLAVE, TO_MASTER)]
     tr_order, tr_of = _unique(keys)
     # numpy's loops release the GIL too: the channel's decisions are made on the threads as well.
@@ -477,28 +471,70 @@ def _simulate_many(
         sm_of=tr_of[1::2],
         out=out,
     )
+    # The next scenario's index: next() on a count is atomic under the GIL.
+    take = itertools.count().__next__
     if pool is None:
-        _run_block(inputs, 0, n_s)
+        _run_worker(inputs, take)
     else:
-        spans = [(k * n_s // blocks, (k + 1) * n_s // blocks) for k in range(blocks)]
-        for f in [pool.submit(_run_block, inputs, lo, hi) for lo, hi in spans]:
+        for f in [pool.submit(_run_worker, inputs, take) for _ in range(workers)]:
             f.result()
     return [_point(s, out[i], n, dt) for i, s in enumerate(scenarios)]
 
 
-def _trace(s: Scenario, direction: int, tau: F64 | None) -> ChannelTrace:
-    """:func:`teleop.shared.core.sim.channel_trace`; where both directions decide alike
-    (:func:`teleop.shared.core.sim.same_both_ways`: every packet delivered, after the same constant
-    delay d) its timing is written down at once: packet k arrives at k + d, the packet new at tick j is
-    j − d (what :func:`teleop.shared.core.link.new_packet_per_tick` finds for such a link)."""
+@dataclass(frozen=True)
+class _Grid:
+    """What the channel traces of a batch share (read-only): the ticks and their times, τ of the
+    periodic forms per period and phase (the rate, the form, the seed and the delay do not change it),
+    and, per delay in ticks, the timing of a link that delivers every packet after that delay."""
+
+    seq: I64
+    t: F64
+    taus: dict[tuple[float, float], F64]
+    links: dict[int, tuple[I64, I64]]  # d: (arrive, new_at)
+    every: B8  # every packet delivered
+    ones: F64  # L = 1 for every packet
+
+    @staticmethod
+    def of(scenarios: Sequence[Scenario], t: F64) -> _Grid:
+        n = t.shape[0]
+        seq = np.arange(n, dtype=np.int64)
+        periodic = {key for key in map(_tau_key, scenarios) if key is not None}
+        links = {}
+        for d in {_delay_ticks(s) for s in scenarios if same_both_ways(s)}:
+            # Packet k arrives at k + d; the packet new at tick j is j − d (what
+            # teleop.shared.core.link.new_packet_per_tick finds for such a link).
+            links[d] = (seq + d, np.where(seq >= d, seq - d, -1))
+        taus = {key: periodic_tau(t, *key) for key in periodic}
+        return _Grid(seq=seq, t=t, taus=taus, links=links, every=np.ones(n, dtype=bool), ones=np.ones(n))
+
+    def tau(self, s: Scenario) -> F64 | None:
+        key = _tau_key(s)
+        return None if key is None else self.taus[key]
+
+
+def _tau_key(s: Scenario) -> tuple[float, float] | None:
+    loss = s.channel.loss
+    return (loss.period_s, loss.phase_s) if loss.model in PERIODIC_FORMS else None
+
+
+def _delay_ticks(s: Scenario) -> int:
+    """The ticks from a packet's making to its arrival on a link without jitter (packet 0's)."""
+    return int(arrival_ticks(s.channel, s.run.seed, TO_SLAVE, np.zeros(1, dtype=np.int64), s.run.rate_hz)[0])
+
+
+def _trace(s: Scenario, direction: int, grid: _Grid) -> ChannelTrace:
+    """:func:`teleop.shared.core.sim.channel_trace`. Where both directions decide alike
+    (:func:`teleop.shared.core.sim.same_both_ways`: L scales every packet, no draw, the same constant
+    delay) the decisions are :meth:`teleop.shared.core.loss.LossStage.decide`'s for ``scale``
+    (factor = level = L, every packet delivered) with the timing of ``grid``: one array of this
+    scenario's own."""
     if not same_both_ways(s):
-        return channel_trace(s, direction, tau)
-    n = s.run.n_ticks
-    seq = np.arange(n, dtype=np.int64)
-    factor, delivered, level = LossStage(s.channel.loss, s.run.seed, direction).decide(seq, seq * s.run.dt_s, tau)
-    d = int(arrival_ticks(s.channel, s.run.seed, direction, seq[:1], s.run.rate_hz)[0])  # packet 0 arrives at d
-    new_at = np.where(seq >= d, seq - d, -1)
-    return ChannelTrace(factor=factor, level=level, delivered=delivered, arrive=seq + d, new_at=new_at)
+        return channel_trace(s, direction, grid.tau(s))
+    loss = s.channel.loss
+    tau = grid.tau(s)
+    level = grid.ones if tau is None else form_of_tau(loss.model, tau, loss.period_s, loss.rate, loss.terms)
+    arrive, new_at = grid.links[_delay_ticks(s)]
+    return ChannelTrace(factor=level, level=level, delivered=grid.every, arrive=arrive, new_at=new_at)
 
 
 def _point(s: Scenario, row: F64, n: int, dt: float) -> PointResult:
