@@ -29,13 +29,21 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from teleop.shared.core import robots
+from teleop.shared.core import kernels, robots
 from teleop.shared.core.config import Scenario
 from teleop.shared.core.forces import OperatorForce
 from teleop.shared.core.jit import njit, njit_inline
 from teleop.shared.core.link import arrival_ticks
 from teleop.shared.core.loss import PERIODIC_FORMS, TO_MASTER, TO_SLAVE, form_of_tau, periodic_tau
-from teleop.shared.core.sim import ChannelTrace, _ledgers, channel_trace, loop_kernel, same_both_ways, watchdog_ticks
+from teleop.shared.core.sim import (
+    ChannelTrace,
+    _ledgers,
+    _ring_size,
+    channel_trace,
+    loop_kernel,
+    same_both_ways,
+    watchdog_ticks,
+)  # fmt: skip
 from teleop.shared.core.step import ENV_FREE, environment_params
 from teleop.shared.core.summary import Summary
 
@@ -149,24 +157,20 @@ def _np_sum(a: F64, lo: int, n: int) -> float:
 # ---------------------------------------------------------------- one scenario's metrics
 
 
-@njit
-def _metrics(
-    dt: float, q_m: F64, qd_m: F64, q_s: F64, qd_s: F64, f_h: F64, f_e: F64, energy: F64, generated: F64,
-    delivered: I64, dropped: I64, lost: I64, q_max: float, qd_max: float, settle_after_s: float, band: float,
-    contact_env: bool, err: F64, work: F64, work_c: F64, out: F64,
-) -> None:  # fmt: skip
-    """The numbers of ``_COLUMNS`` for one run, into ``out`` (``err``, ``work``, ``work_c``: scratch of
-    the run's length). The formulas of teleop/shared/core/summary.py (summarize, summarize_sim) and of
-    the metrics in teleop/analysis/sweep.py, in their order of operations; one pass over the ticks
-    does every element-wise part, and the pairwise sums and the settling search run after it.
+# The running state of _metrics_tick: first non-finite error, last non-finite error, first tick
+# outside the live bounds, max error (all, from i_win, from i_set; NaN aside), NaN seen (all, from
+# i_win), min energy, contact ticks, max contact force error.
+MetricsState = tuple[int, int, int, float, float, float, bool, bool, float, int, float]
+_METRICS_START: MetricsState = (-1, -1, -1, -math.inf, -math.inf, -math.inf, False, False, math.nan, 0, 0.0)
 
-    The maxima and the minimum are ``ndarray.max`` / ``min``: NaN if any element is NaN, else the
-    extreme value (ties keep the first, which no comparison here can tell apart)."""
-    n = q_m.shape[0]
-    nj = q_m.shape[1]
-    nan = math.nan
-    # input_end_s (t_in): the tick after the last one whose F_h differs from the final F_h. It
-    # depends on F_h alone, so the windows that start from it are known before the pass.
+
+@njit_inline
+def _windows(dt: float, f_h: F64, settle_after_s: float) -> tuple[float, int, int]:
+    """(t_in, i_win, i_set): ``input_end_s`` (the tick after the last one whose F_h differs from the
+    final F_h), the first tick of ``window_error`` (t ≥ t_in + settle_after_s) and of
+    ``settling_time_s`` (t ≥ t_in, searchsorted left); n for none. They depend on F_h alone, so they
+    are known before the pass over the ticks."""
+    n = f_h.shape[0]
     last_changed = -1
     for j in range(n - 1, -1, -1):
         for i in range(f_h.shape[1]):
@@ -177,81 +181,74 @@ def _metrics(
             break
     t_in = 0.0 if last_changed < 0 else min(last_changed + 1, n - 1) * dt
     t_from = t_in + settle_after_s
-    i_win = n  # window_error over t ≥ t_in + settle_after_s (t ascending: a tail of the run)
+    i_win = n
     if math.isfinite(t_from):
         for j in range(n):
             if j * dt >= t_from:
                 i_win = j
                 break
-    i_set = n  # settling_time_s from t_in (searchsorted, left)
+    i_set = n
     for j in range(n):
         if j * dt >= t_in:
             i_set = j
             break
-    diverged_j = -1  # the first non-finite error
-    last_bad = -1  # the last non-finite error
-    outside_j = -1  # the first tick outside the live sites' bounds (summarize_sim)
-    mx, mx_win, mx_set = -math.inf, -math.inf, -math.inf
-    nan_all = nan_win = False
-    e_min = energy[0]
-    n_c = 0
-    d_max = 0.0
-    for j in range(n):
-        d = q_m[j, 0] - q_s[j, 0]
-        sq = d * d
-        for i in range(1, nj):
-            d = q_m[j, i] - q_s[j, i]
-            sq += d * d
-        e = math.sqrt(sq)  # |q_m − q_s| as np.linalg.norm(axis=-1)
-        err[j] = e
-        work[j] = e * e
-        if not math.isfinite(e):
-            last_bad = j
-            if diverged_j < 0:
-                diverged_j = j
-        if e != e:  # (a NaN from t_in on leaves no settling time: last_bad)
-            nan_all = True
-            if j >= i_win:
-                nan_win = True
-        else:
-            if e > mx:
-                mx = e
-            if j >= i_win and e > mx_win:
-                mx_win = e
-            if j >= i_set and e > mx_set:
-                mx_set = e
-        x = energy[j]
-        if not math.isnan(e_min) and (x < e_min or math.isnan(x)):
-            e_min = x
-        if outside_j < 0:
-            for i in range(nj):
-                if not (abs(q_m[j, i]) <= q_max) or not (abs(qd_m[j, i]) <= qd_max):
-                    outside_j = j
-                if not (abs(q_s[j, i]) <= q_max) or not (abs(qd_s[j, i]) <= qd_max):
-                    outside_j = j
-        if contact_env:  # force tracking over the contact ticks (F_e ≠ 0)
-            touch = False
-            for i in range(f_e.shape[1]):
-                if f_e[j, i] != 0.0:
-                    touch = True
-            if touch:
-                dd = f_h[j, 0] - f_e[j, 0]
-                sq = dd * dd
-                for i in range(1, f_e.shape[1]):
-                    dd = f_h[j, i] - f_e[j, i]
-                    sq += dd * dd
-                dc = math.sqrt(sq)
-                work_c[n_c] = dc * dc
-                if n_c == 0 or (not math.isnan(d_max) and (dc > d_max or math.isnan(dc))):
-                    d_max = dc  # NaN-propagating, as ndarray.max
-                n_c += 1
+    return t_in, i_win, i_set
+
+
+@njit_inline
+def _metrics_tick(
+    j: int, e: float, outside: bool, contact: bool, d_c: float, energy: float, i_win: int, i_set: int,
+    st: MetricsState,
+) -> MetricsState:  # fmt: skip
+    """Tick j of the metrics pass, on scalars: the error |q_m − q_s| ``e``, whether a joint is
+    outside the live bounds, whether the tick counts as contact (F_e ≠ 0 with an environment) and
+    its |F_h − F_e| ``d_c``, the ledger's energy. The maxima and the minimum follow ``ndarray.max`` /
+    ``min``: NaN if any element is NaN, else the extreme value (ties keep the first, which no
+    comparison here can tell apart)."""
+    diverged_j, last_bad, outside_j, mx, mx_win, mx_set, nan_all, nan_win, e_min, n_c, d_max = st
+    if not math.isfinite(e):
+        last_bad = j
+        if diverged_j < 0:
+            diverged_j = j
+    if e != e:  # (a NaN from t_in on leaves no settling time: last_bad)
+        nan_all = True
+        if j >= i_win:
+            nan_win = True
+    else:
+        if e > mx:
+            mx = e
+        if j >= i_win and e > mx_win:
+            mx_win = e
+        if j >= i_set and e > mx_set:
+            mx_set = e
+    if j == 0 or (not math.isnan(e_min) and (energy < e_min or math.isnan(energy))):
+        e_min = energy
+    if outside_j < 0 and outside:
+        outside_j = j
+    if contact:
+        if n_c == 0 or (not math.isnan(d_max) and (d_c > d_max or math.isnan(d_c))):
+            d_max = d_c  # NaN-propagating, as ndarray.max
+        n_c += 1
+    return diverged_j, last_bad, outside_j, mx, mx_win, mx_set, nan_all, nan_win, e_min, n_c, d_max
+
+
+@njit
+def _metrics_finish(
+    dt: float, t_in: float, i_win: int, i_set: int, band: float, err: F64, work: F64, work_c: F64, n: int,
+    energy: float, generated: float, delivered: int, dropped: int, lost: int, st: MetricsState, out: F64,
+) -> None:  # fmt: skip
+    """The numbers of ``_COLUMNS`` into ``out`` after the pass (``err``, ``work`` = err², ``work_c``:
+    the contact ticks' |F_h − F_e|², as the pass wrote them; the ledger's totals at the last tick):
+    numpy's pairwise sums, the settling search."""
+    diverged_j, last_bad, outside_j, mx, mx_win, mx_set, nan_all, nan_win, e_min, n_c, d_max = st
+    nan = math.nan
     out[0] = math.sqrt(_np_sum(work, 0, n) / n)
     out[1] = nan if nan_all else mx
     out[2] = err[n - 1]
     out[3] = e_min
-    out[4] = energy[n - 1]
-    out[5] = generated[n - 1]
-    out[6], out[7], out[8] = delivered[n - 1], dropped[n - 1], lost[n - 1]
+    out[4] = energy
+    out[5] = generated
+    out[6], out[7], out[8] = delivered, dropped, lost
     diverged_t = diverged_j * dt if diverged_j >= 0 else -1.0
     if outside_j >= 0:
         t_out = outside_j * dt
@@ -278,10 +275,151 @@ def _metrics(
             settle = (i_set + last + 1) * dt - t_in
     out[13] = settle
     out[14], out[15], out[16] = nan, nan, 0.0
-    if contact_env and n_c > 0:
+    if n_c > 0:
         out[14] = math.sqrt(_np_sum(work_c, 0, n_c) / n_c)
         out[15] = d_max
         out[16] = n_c / n
+
+
+@njit
+def _metrics(
+    dt: float, q_m: F64, qd_m: F64, q_s: F64, qd_s: F64, f_h: F64, f_e: F64, energy: F64, generated: F64,
+    delivered: I64, dropped: I64, lost: I64, q_max: float, qd_max: float, settle_after_s: float, band: float,
+    contact_env: bool, err: F64, work: F64, work_c: F64, out: F64,
+) -> None:  # fmt: skip
+    """The numbers of ``_COLUMNS`` for one run's arrays, into ``out`` (``err``, ``work``, ``work_c``:
+    scratch of the run's length). The formulas of teleop/shared/core/summary.py (summarize,
+    summarize_sim) and of the metrics in teleop/analysis/sweep.py, in their order of operations: one
+    pass over the ticks (:func:`_metrics_tick`), then :func:`_metrics_finish`."""
+    n = q_m.shape[0]
+    nj = q_m.shape[1]
+    t_in, i_win, i_set = _windows(dt, f_h, settle_after_s)
+    st = _METRICS_START
+    for j in range(n):
+        d = q_m[j, 0] - q_s[j, 0]
+        sq = d * d
+        for i in range(1, nj):
+            d = q_m[j, i] - q_s[j, i]
+            sq += d * d
+        e = math.sqrt(sq)  # |q_m − q_s| as np.linalg.norm(axis=-1)
+        err[j] = e
+        work[j] = e * e
+        outside = False
+        for i in range(nj):
+            if not (abs(q_m[j, i]) <= q_max) or not (abs(qd_m[j, i]) <= qd_max):
+                outside = True
+            if not (abs(q_s[j, i]) <= q_max) or not (abs(qd_s[j, i]) <= qd_max):
+                outside = True
+        contact = False
+        d_c = 0.0
+        if contact_env:  # force tracking over the contact ticks (F_e ≠ 0)
+            for i in range(f_e.shape[1]):
+                if f_e[j, i] != 0.0:
+                    contact = True
+            if contact:
+                dd = f_h[j, 0] - f_e[j, 0]
+                sq = dd * dd
+                for i in range(1, f_e.shape[1]):
+                    dd = f_h[j, i] - f_e[j, i]
+                    sq += dd * dd
+                d_c = math.sqrt(sq)
+                work_c[st[9]] = d_c * d_c
+        st = _metrics_tick(j, e, outside, contact, d_c, energy[j], i_win, i_set, st)
+    _metrics_finish(
+        dt, t_in, i_win, i_set, band, err, work, work_c, n, energy[n - 1], generated[n - 1], delivered[n - 1],
+        dropped[n - 1], lost[n - 1], st, out,
+    )  # fmt: skip
+
+
+# ---------------------------------------------------------------- mass: one compiled loop
+
+
+@njit
+def _run_mass(
+    pm: F64, ps: F64, lam: float, b: float, k_m: float, k_s: float, dt: float, f_h: F64, env_kind: int,
+    env_p: F64, added_mass: float, factor_ms: F64, new_s: I64, arr_ms: I64, del_ms: B8, factor_sm: F64, new_m: I64,
+    arr_sm: I64, del_sm: B8, hold: bool, grace: int, watchdog: int, xs: F64, ks: I64, u_m: F64, v_s: F64,
+    q_max: float, qd_max: float, settle_after_s: float, band: float, contact_env: bool, err: F64, work: F64,
+    work_c: F64, out: F64,
+) -> None:  # fmt: skip
+    """One ``mass`` scenario in one loop over the ticks: the simulator's tick
+    (:func:`teleop.shared.core.kernels.mass_tick`, the one :func:`teleop.shared.core.kernels.loop_mass`
+    runs), the channel ledger of ``teleop.shared.core.sim._ledgers`` written out for one joint (its
+    operations in its order; the port energy, which no metric reads, left out) and
+    :func:`_metrics_tick`; then :func:`_metrics_finish`. The ledger and the metrics fill the cycles
+    the tick's chain of dependent operations leaves idle: this loop takes about the kernel's time
+    alone, against kernel + ledger + metrics run one after the other. Only the waves (read back by
+    later ticks) and the metrics' scratch are kept per tick; ``tests/test_sim_kernels.py`` checks
+    every number against :func:`teleop.shared.core.sim.simulate`'s arrays."""
+    n = f_h.shape[0]
+    par = kernels.mass_par(pm, ps, lam, b, k_m, k_s, dt, env_kind, env_p, added_mass, hold, grace, watchdog)
+    state = kernels.mass_state(xs, ks)
+    t_in, i_win, i_set = _windows(dt, f_h, settle_after_s)
+    st = _METRICS_START
+    h = 0.5 * dt
+    r_ms, r_sm = _ring_size(arr_ms, del_ms), _ring_size(arr_sm, del_sm)
+    out_ms, gen_ms, out_sm, gen_sm = np.zeros(r_ms), np.zeros(r_ms), np.zeros(r_sm), np.zeros(r_sm)
+    del_n_ms, del_n_sm = np.zeros(r_ms, dtype=np.int64), np.zeros(r_sm, dtype=np.int64)
+    e = g = 0.0
+    n_del = n_drop = n_lost = 0
+    for j in range(n):
+        state, row = kernels.mass_tick(j, par, state, f_h, factor_ms, new_s, factor_sm, new_m, u_m, v_s)
+        qm, qdm, _r_m, _tau_m, um, _v_m, _seq_m, qs, qds, _r_s, _tau_s, vs, _u_s, _seq_s, fe, _st_m, _st_s = row
+        u_m[j, 0], v_s[j, 0] = um, vs
+        # The ledger: _ledgers with _wave_energy_row of one joint (h · (scale · w)²).
+        x = 1.0 * um
+        e_u = h * (x * x)
+        x = 1.0 * vs
+        e_v = h * (x * x)
+        if del_ms[j] and arr_ms[j] - 1 < n:
+            at = min(max(arr_ms[j] - 1, 0), n - 1) & (r_ms - 1)
+            f = factor_ms[j]
+            x = f * um
+            out_ms[at] += h * (x * x)
+            gl = f * f - 1.0
+            if gl > 0.0 or math.isnan(gl):
+                gen_ms[at] += gl * e_u
+            elif not math.isfinite(e_u):
+                gen_ms[at] += 0.0 * e_u
+            del_n_ms[at] += 1
+        if del_sm[j] and arr_sm[j] - 1 < n:
+            at = min(max(arr_sm[j] - 1, 0), n - 1) & (r_sm - 1)
+            f = factor_sm[j]
+            x = f * vs
+            out_sm[at] += h * (x * x)
+            gl = f * f - 1.0
+            if gl > 0.0 or math.isnan(gl):
+                gen_sm[at] += gl * e_v
+            elif not math.isfinite(e_v):
+                gen_sm[at] += 0.0 * e_v
+            del_n_sm[at] += 1
+        a, c = j & (r_ms - 1), j & (r_sm - 1)
+        de = e_u + e_v - out_ms[a] - out_sm[c]
+        dg = gen_ms[a] + gen_sm[c]
+        if j == 0:
+            e, g = de, dg
+        else:
+            e, g = e + de, g + dg
+        n_del += del_n_ms[a] + del_n_sm[c]
+        n_drop += (not del_ms[j]) + (not del_sm[j])
+        n_lost += ((not del_ms[j]) or factor_ms[j] == 0.0) + ((not del_sm[j]) or factor_sm[j] == 0.0)
+        out_ms[a] = gen_ms[a] = out_sm[c] = gen_sm[c] = 0.0
+        del_n_ms[a] = del_n_sm[c] = 0
+        # The metrics: _metrics for one joint.
+        d = qm - qs
+        err_j = math.sqrt(d * d)
+        err[j] = err_j
+        work[j] = err_j * err_j
+        outside = not (abs(qm) <= q_max) or not (abs(qdm) <= qd_max) or not (abs(qs) <= q_max)
+        outside = outside or not (abs(qds) <= qd_max)
+        contact = contact_env and fe != 0.0
+        d_c = 0.0
+        if contact:
+            d = f_h[j, 0] - fe
+            d_c = math.sqrt(d * d)
+            work_c[st[9]] = d_c * d_c
+        st = _metrics_tick(j, err_j, outside, contact, d_c, e, i_win, i_set, st)
+    _metrics_finish(dt, t_in, i_win, i_set, band, err, work, work_c, n, e, g, n_del, n_drop, n_lost, st, out)
 
 
 # ---------------------------------------------------------------- one worker
@@ -342,6 +480,15 @@ def _run_worker(p: _Inputs, take: Callable[[], int]) -> None:
         ms, sm = p.traces[p.ms_of[i]], p.traces[p.sm_of[i]]
         fh = p.f_h[p.fh_of[i]]
         c = p.ctrl[i]
+        if p.kernel is kernels.loop_mass:
+            _run_mass(
+                p.pm[i], p.ps[i], float(c[0]), float(c[1]), float(c[2]), float(c[3]), p.dt, fh, int(p.env_kind[i]),
+                p.env_p[i], float(p.added[i]), ms.factor, ms.new_at, ms.arrive, ms.delivered, sm.factor, sm.new_at,
+                sm.arrive, sm.delivered, bool(p.hold[i]), int(p.grace[i]), int(p.watchdog[i]), xs, ks, u_m, v_s,
+                float(p.bounds[i, 0]), float(p.bounds[i, 1]), p.settle_after_s, p.band, bool(p.contact[i]), err, work,
+                work_c, p.out[i],
+            )  # fmt: skip
+            continue
         p.kernel(
             p.pm[i], p.ps[i], float(c[0]), float(c[1]), float(c[2]), float(c[3]), p.dt, fh, int(p.env_kind[i]),
             p.env_p[i], float(p.added[i]), ms.factor, ms.new_at, sm.factor, sm.new_at, bool(p.hold[i]),
