@@ -441,17 +441,24 @@ class _Foxglove:
         ticks = self.frames[a:b]
         rig_ns = np.rint(res.t[ticks] * NS).astype(np.int64)
         tf, scene, track = [], [], []
+        # The packets the ghost takes in by the last frame, as Python numbers (one conversion each).
+        fed = self.fed
+        end = int(np.searchsorted(self.release_tick, ticks[-1], side="right")) if len(ticks) else fed
+        pkt = self.order[fed:end]
+        rel_l, t_l = self.release_tick[fed:end].tolist(), res.t[pkt].tolist()
+        w_l = (res.to_slave.factor[pkt, None] * res.u_m[pkt]).tolist()
+        i, n_fed = 0, end - fed
         for k, ns in zip(ticks.tolist(), rig_ns.tolist(), strict=True):
             q_m, q_s = res.q_m[k].tolist(), res.q_s[k].tolist()
             view.start(q_m)
-            while self.fed < len(self.order) and self.release_tick[self.fed] <= k:
-                j = int(self.order[self.fed])
-                view.feed(float(res.t[j]), (res.to_slave.factor[j] * res.u_m[j]).tolist())
-                self.fed += 1
+            while i < n_fed and rel_l[i] <= k:
+                view.feed(t_l[i], w_l[i])
+                i += 1
             wall = self.start_ns + ns
             tf.append(encode(fx.frame_transforms(geo, q_m, q_s, view.q, wall)))
             scene.append(encode(fx.scene_update(geo, q_m, q_s, float(res.to_slave.level[k]), wall)))
             track.append(encode(fx.tracking(float(res.t[k]), q_m, q_s)))
+        self.fed = fed + i
         log_ticks, logs = [], []
         s = res.scenario
         for k, event, detail in (
