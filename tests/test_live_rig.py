@@ -31,6 +31,7 @@ from tests.live_util import (
     rig_name,
     seq_gaps,
     sim_agreement,
+    wait_for_text,
     wait_until,
 )
 
@@ -204,16 +205,20 @@ def test_delayed_packets_go_out_on_their_tick(delayed_up_run: UpRun) -> None:
     assert_agrees(agreement)
 
 
-@pytest.mark.parametrize("after_s", [0.15, 0.4, 2.5])
-def test_ctrl_c_while_up_is_starting_is_a_clean_stop(tmp_path: Path, after_s: float) -> None:
-    """SIGINT to ``up`` while it is still importing (0.15 s: no child yet) or while its children are
-    (their own signal handling not yet in place): every process stops, none reports a failure or a
-    traceback, exit 0, and up says whether a log was written."""
+@pytest.mark.parametrize("after", [0.15, 0.4, "router listening"])
+def test_ctrl_c_while_up_is_starting_is_a_clean_stop(tmp_path: Path, after: float | str) -> None:
+    """SIGINT to ``up`` while it is still importing (0.15 s: no child yet), while its first children
+    are (0.4 s), or as soon as its router listens (the other children just spawned, their own signal
+    handling not yet in place): every process stops, none reports a failure or a traceback, exit 0,
+    and up says whether a log was written."""
     import time
 
     with rig(tmp_path) as r:
         up = _up(r, "up", rig_name("cc"), tmp_path / "cc.mcap")
-        time.sleep(after_s)
+        if isinstance(after, str):
+            wait_for_text(up, after, 60, f"up's {after!r} line")
+        else:
+            time.sleep(after)
         kids = [c.pid for c in psutil.Process(up.pid).children(recursive=True)]
         rc = up.stop(signal.SIGINT, 60)
         wait_until(lambda: _descendants_gone(kids), 20, "every child of up to exit")
