@@ -13,7 +13,8 @@ Measured per rate, over the steady part of the run (rig time 2 s to the end − 
   ``channel/to_slave`` and ``channel/to_master`` (the sites' keys, on the same host) stamps each packet
   on arrival; the relay's attachment carries the origin site's send stamp and its own (same host
   clock), so the path splits into its two hops;
-- CPU per process (psutil, % of one core);
+- CPU per process (psutil, % of one core), and split into its Python threads and Zenoh's runtime
+  threads (by thread name);
 - the baseline's one-way latency (run right after the rig, ``--baseline after``; ``concurrent`` runs it
   alongside, at the rig's scheduling and in phase with it — each bare packet leaves ``--align-offset-us``
   after a tick, when the master puts its wave — which loads the machine with three more 1 kHz
@@ -166,15 +167,43 @@ def _children(pid: int) -> dict[str, psutil.Process]:
     return out
 
 
-def _cpu(procs: dict[str, psutil.Process]) -> dict[str, float]:
+def _thread_name(pid: int, tid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/task/{tid}/comm").read_text().strip()
+    except OSError:  # gone meanwhile
+        return ""
+
+
+def _cpu(procs: dict[str, psutil.Process]) -> dict[str, tuple[float, float]]:
+    """CPU seconds so far of each process: (all its threads, its Python threads). Python's threads
+    (the main one and those zenoh-python runs callbacks on) keep the interpreter's name; Zenoh's
+    runtime names its own (tx-0, rx-0, net-0, acc-0, app-0)."""
     out = {}
     for role, p in procs.items():
         try:
             t = p.cpu_times()
-            out[role] = t.user + t.system
+            main = _thread_name(p.pid, p.pid)
+            py = sum(th.user_time + th.system_time for th in p.threads() if _thread_name(p.pid, th.id) == main)
+            out[role] = (t.user + t.system, py)
         except psutil.Error:
             pass
     return out
+
+
+def _cpu_percent(
+    cpu0: dict[str, tuple[float, float]], cpu1: dict[str, tuple[float, float]], wall_s: float
+) -> tuple[dict[str, float], dict[str, dict[str, float]]]:
+    """% of one core over ``wall_s`` per role: the whole process, and split into its Python threads
+    and Zenoh's."""
+    total: dict[str, float] = {}
+    split: dict[str, dict[str, float]] = {}
+    for r in cpu0:
+        if r not in cpu1:
+            continue
+        all_s, main_s = cpu1[r][0] - cpu0[r][0], cpu1[r][1] - cpu0[r][1]
+        total[r] = round(100.0 * all_s / wall_s, 1)
+        split[r] = {"python": round(100.0 * main_s / wall_s, 1), "zenoh": round(100.0 * (all_s - main_s) / wall_s, 1)}
+    return total, split
 
 
 def _epoch_from(stderr: Path, up: subprocess.Popen[bytes], deadline: float) -> int:
@@ -276,7 +305,7 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
     if args.baseline == "after":
         argv = _baseline_argv(rate, args.duration, base_out, [])
         subprocess.run(argv, cwd=REPO, env=env, check=True, stdout=subprocess.DEVNULL)
-    cpu = {r: round(100.0 * (cpu1[r] - cpu0[r]) / (w1 - w0), 1) for r in cpu0 if r in cpu1}
+    cpu, cpu_split = _cpu_percent(cpu0, cpu1, w1 - w0)
     sites: dict[str, Any] = {}
     late: dict[str, list[float]] = {"master": [], "slave": []}
     seqs: dict[str, list[int]] = {"master": [], "slave": []}
@@ -353,6 +382,7 @@ def run_rate(args: argparse.Namespace, rate: float) -> dict[str, Any]:
         "sites": sites,
         "latency": lat,
         "cpu_percent": cpu,
+        "cpu_split_percent": cpu_split,
         "baseline": base,
         "log_dir": str(tmp),
         "window_ns": [t0_ns, t1_ns],
@@ -430,7 +460,7 @@ def main(argv: list[str] | None = None) -> int:
             runs.append(res)
             print(
                 json.dumps(
-                    {k: res[k] for k in ("rate_hz", "sites", "latency", "cpu_percent")}
+                    {k: res[k] for k in ("rate_hz", "sites", "latency", "cpu_percent", "cpu_split_percent")}
                     | {
                         "baseline": res["baseline"] and {k: v for k, v in res["baseline"].items() if k.endswith("_us")},
                         "overhead_ratio_p50": res.get("overhead_ratio_p50"),

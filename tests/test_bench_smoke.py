@@ -128,3 +128,62 @@ def test_tick_bench_quick_run_measures_every_part_and_real_puts(tmp_path: Path) 
     for k in ("1", "2"):  # a put that reached nobody would time nothing real
         assert all(f > 0.9 for f in puts[k]["received_fraction"]), puts[k]
     assert "work / floor" in stdout
+
+
+@pytest.mark.live
+def test_rig_cpu_split_tells_python_threads_from_zenohs() -> None:
+    """bench_rig's CPU split, on this process: busy Python on a thread of its own counts as Python;
+    Zenoh's runtime threads, sending 20 000 puts to a subscriber session, count as Zenoh."""
+    import threading
+    import time
+
+    import psutil
+    import zenoh
+
+    spec = importlib.util.spec_from_file_location("bench_rig", REPO / "bench" / "bench_rig.py")
+    assert spec is not None and spec.loader is not None
+    rig = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(rig)
+    me = {"me": psutil.Process()}
+
+    spun, done = threading.Event(), threading.Event()
+
+    def spin(s: float) -> None:  # then stays alive (a thread's time leaves psutil's list with it)
+        end = time.thread_time() + s
+        while time.thread_time() < end:
+            pass
+        spun.set()
+        done.wait(10)
+
+    from tests.live_util import endpoint
+
+    ep = endpoint()
+    confs = []
+    for key, value in (("listen/endpoints", ep), ("connect/endpoints", ep)):
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"peer"')
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5(key, json.dumps([value]))
+        confs.append(conf)
+    with zenoh.open(confs[0]) as a, zenoh.open(confs[1]) as b:
+        got = []
+        sub = b.declare_subscriber("bench/cpu", lambda s: got.append(1))
+        time.sleep(0.5)
+        c0, w0 = rig._cpu(me), time.monotonic()
+        t = threading.Thread(target=spin, args=(0.4,))
+        t.start()
+        spun.wait(10)
+        c1, w1 = rig._cpu(me), time.monotonic()
+        done.set()
+        t.join()
+        for _ in range(20_000):
+            a.put("bench/cpu", b"x" * 64)
+        time.sleep(0.5)
+        c2 = rig._cpu(me)
+        sub.undeclare()
+    total, split = rig._cpu_percent(c0, c1, w1 - w0)
+    busy_s = c1["me"][1] - c0["me"][1]
+    assert busy_s >= 0.35, (c0, c1)  # the spinning thread's 0.4 s, as Python
+    assert abs(split["me"]["python"] + split["me"]["zenoh"] - total["me"]) <= 0.2, (total, split)
+    zenoh_s = (c2["me"][0] - c2["me"][1]) - (c1["me"][0] - c1["me"][1])
+    assert got and zenoh_s > 0.01, (len(got), c1, c2)
