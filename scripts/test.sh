@@ -5,10 +5,15 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh --dev
+.venv/bin/python scripts/warm_numba.py &  # numba's compiles once, on the other core while the linters run
+warm=$!
+trap 'kill "$warm" 2>/dev/null || true' EXIT  # and stopped if a check fails first
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
 .venv/bin/mypy
 .venv/bin/lint-imports --no-cache  # the layers of pyproject.toml [tool.importlinter]
+wait "$warm"
+trap - EXIT
 if [ $# -gt 0 ]; then  # a chosen subset (e.g. a file, -k, -m): one run, in this process's order
   exec .venv/bin/python -m pytest -q "$@"
 fi
