@@ -17,8 +17,8 @@ trap - EXIT
 if [ $# -gt 0 ]; then  # a chosen subset (e.g. a file, -k, -m): one run, in this process's order
   exec .venv/bin/python -m pytest -q "$@"
 fi
-# Two phases. Most tests on four workers (they mostly wait on the processes they start, so four keep
+# Two phases. Most tests on three workers (they mostly wait on the processes they start, so three keep
 # the two cores busy); then the tests marked `rig` (a ticking 1 kHz rig whose timing or log they
 # check), one at a time, so no other test's processes share the cores with them.
-.venv/bin/python -m pytest -q -n 4 --dist worksteal -m "not rig"
+.venv/bin/python -m pytest -q -n 3 --dist worksteal -m "not rig"
 .venv/bin/python -m pytest -q -m rig
