@@ -565,6 +565,7 @@ def test_healthy_1khz_run_has_readable_charts_and_figures(bench: Bench) -> None:
         bench.start_up(bench.tmp / "live_1khz.mcap", scenario)
     _wait_text(page, "● live", 90)
     wait_until(lambda: "one tick is 1.00 ms" in _page_text(page), 30, "the page to take the 1 kHz epoch", 0.5)
+    dest = os.environ.get("TELEOP_DASHBOARD_SCREENSHOT")
     with _dragging_hand(bench):
         wait_until(lambda: obs.q("master") > 0.25, 10, "the hand to pull the master")
         wait_until(lambda: obs.q("slave") > 0.1, 10, "the slave to follow through the lossy channel")
@@ -574,12 +575,12 @@ def test_healthy_1khz_run_has_readable_charts_and_figures(bench: Bench) -> None:
             figures = _figures(page)
             unhealthy = figures.unhealthy(1000.0)
             charts_bad = _charts_readable(_charts(page))
-            if (not unhealthy and not charts_bad) or time.monotonic() > deadline:
+            # Healthy is waited for only for the README's picture; the charts are judged either way.
+            if (not charts_bad and (not unhealthy or not dest)) or time.monotonic() > deadline:
                 break
         shot = bench.tmp / "dashboard.png"
         page.screenshot(path=str(shot))
     assert not charts_bad, charts_bad
-    dest = os.environ.get("TELEOP_DASHBOARD_SCREENSHOT")
     if unhealthy:
         msg = f"the page did not read healthy within {HEALTHY_WAIT_S:.0f} s: {', '.join(unhealthy)}"
         assert not dest, f"{msg}; {dest} was not replaced (a loaded machine? run again)"
