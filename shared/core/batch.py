@@ -37,6 +37,7 @@ from teleop.shared.core.link import arrival_ticks
 from teleop.shared.core.loss import PERIODIC_FORMS, TO_MASTER, TO_SLAVE, form_of_tau, periodic_tau
 from teleop.shared.core.sim import (
     ChannelTrace,
+    _book,
     _ledgers,
     _ring_size,
     channel_trace,
@@ -372,26 +373,16 @@ def _run_mass(
         x = 1.0 * vs
         e_v = h * (x * x)
         if del_ms[j] and arr_ms[j] - 1 < n:
-            at = min(max(arr_ms[j] - 1, 0), n - 1) & (r_ms - 1)
-            f = factor_ms[j]
-            x = f * um
+            at, gen = _book(arr_ms[j], n, r_ms, factor_ms[j], e_u)
+            x = factor_ms[j] * um
             out_ms[at] += h * (x * x)
-            gl = f * f - 1.0
-            if gl > 0.0 or math.isnan(gl):
-                gen_ms[at] += gl * e_u
-            elif not math.isfinite(e_u):
-                gen_ms[at] += 0.0 * e_u
+            gen_ms[at] += gen
             del_n_ms[at] += 1
         if del_sm[j] and arr_sm[j] - 1 < n:
-            at = min(max(arr_sm[j] - 1, 0), n - 1) & (r_sm - 1)
-            f = factor_sm[j]
-            x = f * vs
+            at, gen = _book(arr_sm[j], n, r_sm, factor_sm[j], e_v)
+            x = factor_sm[j] * vs
             out_sm[at] += h * (x * x)
-            gl = f * f - 1.0
-            if gl > 0.0 or math.isnan(gl):
-                gen_sm[at] += gl * e_v
-            elif not math.isfinite(e_v):
-                gen_sm[at] += 0.0 * e_v
+            gen_sm[at] += gen
             del_n_sm[at] += 1
         a, c = j & (r_ms - 1), j & (r_sm - 1)
         de = e_u + e_v - out_ms[a] - out_sm[c]

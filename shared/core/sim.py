@@ -280,6 +280,20 @@ def _wave_energy_row(w: F64, k: int, scale: float, h: float) -> float:
     return h * acc
 
 
+@njit_inline
+def _book(arrive: int, n_ticks: int, ring: int, factor: float, e_in: float) -> tuple[int, float]:
+    """Where a released packet is booked — its release tick arrive − 1 (as :func:`_ledger` does), as
+    a bin of a ring of ``ring`` — and what its factor generated: max(0, L² − 1)·e_in, NaN-propagating
+    like np.maximum. It is 0·e_in (NaN for an infinite e_in) where L² ≤ 1: adding +0.0 changes no
+    bin, all are ≥ +0.0. Scalars in and out: an inlined helper that takes the arrays is
+    reference-counted per tick (10× the work)."""
+    at = min(max(arrive - 1, 0), n_ticks - 1) & (ring - 1)
+    gl = factor * factor - 1.0
+    if gl > 0.0 or math.isnan(gl):
+        return at, gl * e_in
+    return at, 0.0 * e_in
+
+
 @njit
 def _ring_size(arrive: I64, delivered: NDArray[np.bool_]) -> int:
     """The length of the rings of :func:`_ledgers`: a power of two (indexed by a mask) above the most
@@ -318,29 +332,17 @@ def _ledgers(
     n_del = n_drop = n_lost = 0
     for j in range(n):
         e_u, e_v = _wave_energy_row(u_m, j, 1.0, h), _wave_energy_row(v_s, j, 1.0, h)  # packet j's energy in
-        # Book packet j of each direction at its release tick arrive − 1 (as _ledger does): its
-        # energy out, what its factor generated (max(0, L² − 1)·e_in, NaN-propagating like
-        # np.maximum; adding 0·e_in for a finite e_in changes no bin, all are ≥ +0.0), one delivery.
-        # Written out twice, not in a helper or over a tuple of the arrays: those cost 10× the work.
+        # Book packet j of each direction at its release tick: its energy out, what its factor
+        # generated, one delivery.
         if del_ms[j] and arr_ms[j] - 1 < n:
-            at = min(max(arr_ms[j] - 1, 0), n - 1) & (r_ms - 1)
-            f = f_ms[j]
-            out_ms[at] += _wave_energy_row(u_m, j, f, h)
-            gl = f * f - 1.0
-            if gl > 0.0 or math.isnan(gl):
-                gen_ms[at] += gl * e_u
-            elif not math.isfinite(e_u):
-                gen_ms[at] += 0.0 * e_u
+            at, gen = _book(arr_ms[j], n, r_ms, f_ms[j], e_u)
+            out_ms[at] += _wave_energy_row(u_m, j, f_ms[j], h)
+            gen_ms[at] += gen
             del_n_ms[at] += 1
         if del_sm[j] and arr_sm[j] - 1 < n:
-            at = min(max(arr_sm[j] - 1, 0), n - 1) & (r_sm - 1)
-            f = f_sm[j]
-            out_sm[at] += _wave_energy_row(v_s, j, f, h)
-            gl = f * f - 1.0
-            if gl > 0.0 or math.isnan(gl):
-                gen_sm[at] += gl * e_v
-            elif not math.isfinite(e_v):
-                gen_sm[at] += 0.0 * e_v
+            at, gen = _book(arr_sm[j], n, r_sm, f_sm[j], e_v)
+            out_sm[at] += _wave_energy_row(v_s, j, f_sm[j], h)
+            gen_sm[at] += gen
             del_n_sm[at] += 1
         a, b = j & (r_ms - 1), j & (r_sm - 1)
         de = e_u + e_v - out_ms[a] - out_sm[b]
