@@ -1,5 +1,5 @@
 """Compile (or load from numba's cache) the simulator's and the sites' compiled code once, before the
-test suite's workers start: four of them compiling the same kernels at once on two cores each wait
+test suite's workers start: several of them compiling the same kernels at once on two cores each wait
 minutes, and a live test's site then misses its start-up deadlines.
 
     .venv/bin/python scripts/warm_numba.py            # both robot models, one child process each
