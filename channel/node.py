@@ -57,6 +57,7 @@ from teleop.shared.core.messages import (
 from teleop.shared.runtime.bus import Bus
 from teleop.shared.runtime.epoch import Epoch, EpochService, EpochWatch, check_not_past, wait_for_epoch
 from teleop.shared.runtime.events import say
+from teleop.shared.runtime.recorder_ack import wait_for_recorder
 from teleop.shared.runtime.session import BusSettings
 from teleop.shared.runtime.signals import StopFlag
 from teleop.shared.runtime.stamps import send_time_ns
@@ -373,6 +374,7 @@ def run(run: RelayRun) -> int:
         k = node.start(epoch, sched)
         node.loop(k, stop)
         node.stopped()
+        wait_for_recorder(bus, "channel")  # its session open until the recorder has its last messages
         return 0
     finally:
         bus.close()

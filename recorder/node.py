@@ -169,6 +169,7 @@ class Recorder:
         self.last_tick: dict[str, tuple[int, int]] = {}  # tick topic → (last seq, its send stamp)
         self.tick_step: dict[str, int] = {}  # tick topic → ticks between its messages (_next_tick)
         self.stopped_t: dict[str, float] = {}  # site → rig time of its `stopped` event
+        self.stopped_seen: set[str] = set()  # every source whose `stopped` event is written (recorder/ack)
         self.silent: dict[str, tuple[int, int]] = {}  # tick topic → (last seq, ticks due after it): see tail()
         self.foxglove = fx.LiveDeriver()  # the derived /foxglove/* topics (docs/foxglove.md)
         self.scenario_fields: dict[str, str] | None = None  # the provenance taken (take_scenario)
@@ -373,6 +374,8 @@ class Recorder:
             ev = self._event_decoder.decode(data)
         except (msgspec.DecodeError, RecursionError):
             return
+        if ev.event == "stopped":
+            self.stopped_seen.add(ev.source)
         if ev.event == "stopped" and ev.source in ("master", "slave") and math.isfinite(ev.t):
             self.stopped_t[ev.source] = ev.t
 

@@ -675,3 +675,49 @@ def test_the_endpoints_a_configuration_connects_to_are_its_modes() -> None:
     assert connect_endpoints(conf("client", per_mode)) == ["tcp/127.0.0.1:7448"]
     assert connect_endpoints(conf("peer", ["tcp/127.0.0.1:7449"])) == ["tcp/127.0.0.1:7449"]
     assert connect_endpoints(zenoh.Config()) == []
+
+
+@pytest.mark.live
+def test_a_stopping_process_waits_for_the_recorders_ack_only_while_a_recorder_is_there() -> None:
+    """``wait_for_recorder``: no recorder on the bus, it returns at once; a recorder that names the
+    source, as soon as it answers; one that answers without it (or not at all), after the limit."""
+    import threading
+    import time
+
+    from teleop.shared.runtime.bus import Bus
+    from teleop.shared.runtime.ports import free_port
+    from teleop.shared.runtime.recorder_ack import KEY, ack_payload, acked, wait_for_recorder
+
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    site = Bus(BusSettings(rig="ack", mode="peer", connect=(), listen=(hub,)), "master")
+    rec = Bus(BusSettings(rig="ack", mode="peer", connect=(hub,), listen=()), "recorder")
+    try:
+        t0 = time.monotonic()
+        assert not wait_for_recorder(site, "master", 5.0) and time.monotonic() - t0 < 4.0  # not the limit
+        q = rec.queryable(KEY)
+        written: set[str] = {"slave"}
+        stop = threading.Event()
+
+        def serve() -> None:
+            while not stop.is_set():
+                q.serve(lambda _: ack_payload(written))
+                time.sleep(0.005)
+
+        server = threading.Thread(target=serve)
+        server.start()
+        try:
+            time.sleep(0.5)  # the queryable known to the site's session
+            t0 = time.monotonic()
+            assert not wait_for_recorder(site, "master", 0.6)  # answered, but not with "master"
+            assert time.monotonic() - t0 >= 0.55
+            written.add("master")
+            t0 = time.monotonic()
+            assert wait_for_recorder(site, "master", 5.0) and time.monotonic() - t0 < 4.0
+        finally:
+            stop.set()
+            server.join()
+    finally:
+        rec.close()
+        site.close()
+    assert acked(ack_payload(["master", "channel"]), "channel") and not acked(b"garbage", "master")
+    assert not acked(b'{"stopped": "master"}', "master") and not acked(b"[1]", "master")

@@ -119,6 +119,40 @@ def test_a_starved_recorder_reports_exactly_what_it_lost(tmp_path: Path) -> None
     assert int(meta["written"]) == sum(len(v) for v in data.values())
 
 
+def test_the_sites_keep_their_session_until_the_recorder_has_their_stopped_event(tmp_path: Path) -> None:
+    """The recorder is stopped (SIGSTOP) just before the rig's end: the sites and the relay say
+    ``stopped`` but keep their sessions open, asking ``recorder/ack`` (a recorder starved of CPU
+    lost their last messages when they closed at once); once it runs again it writes their last
+    ticks and ``stopped`` events, they exit 0 and it loses nothing."""
+    name = rig_name("ack")
+    router = endpoint()
+    log = tmp_path / "ack.mcap"
+    with rig(tmp_path) as r:
+        p = _start_rig(r, name, router, 3.0, [], log)
+        time.sleep(2.5)
+        p["recorder"].send_signal(signal.SIGSTOP)
+        try:
+            for role in ("master", "slave", "channel"):
+                wait_for_text(p[role], "stopped", 30, f"the {role}'s stopped line")
+            time.sleep(1.0)
+            waiting = [role for role in ("master", "slave", "channel") if p[role].alive()]
+        finally:
+            p["recorder"].send_signal(signal.SIGCONT)
+        assert waiting == ["master", "slave", "channel"], r.stderr()[-3000:]
+        for role in ("master", "slave", "channel"):
+            assert p[role].wait(30) == 0, role
+        rc = p["recorder"].stop(signal.SIGINT, 60)
+        assert p["router"].stop(signal.SIGTERM, 30) == 0
+        err = p["recorder"].stderr()
+    assert rc == 0, err[-3000:]
+    data = read_log(log)
+    for source in ("master", "slave", "channel"):
+        assert events(data, name, source, "stopped"), source
+    for site in ("master", "slave"):
+        ticks = events(data, name, site, "stopped")[0]["detail"]["ticks"]
+        assert len(payloads(data, f"teleop/{name}/{site}/state")) == ticks, site
+
+
 def _metadata(path: Path) -> dict[str, dict[str, str]]:
     from mcap.reader import make_reader
 

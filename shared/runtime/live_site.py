@@ -59,6 +59,7 @@ from teleop.shared.core.step import receive, site_step, slave_env_force
 from teleop.shared.runtime.bus import Bus
 from teleop.shared.runtime.epoch import Epoch, EpochService, check_not_past
 from teleop.shared.runtime.events import Events, say
+from teleop.shared.runtime.recorder_ack import wait_for_recorder
 from teleop.shared.runtime.session import BusSettings
 from teleop.shared.runtime.signals import StopFlag
 from teleop.shared.runtime.stamps import send_time_ns
@@ -562,6 +563,7 @@ def run_site(run: RunSettings, site: Site) -> int:
         gc.freeze()  # everything allocated so far is permanent: collections stay short
         loop.run(stop)
         loop.stopped()
+        wait_for_recorder(bus, site.role)  # its session open until the recorder has its last messages
         return 0
     finally:
         bus.close()

@@ -4,12 +4,12 @@ Who may do what on ``teleop/<rig>/...`` (deny by default; the router enforces it
 
 | role | may publish (``channel`` is the relay) | answers queries on | may query |
 |---|---|---|---|
-| ``master`` | ``master/wave``, ``master/state``, ``epoch``, ``events`` | ``epoch`` | |
-| ``slave`` | ``slave/wave``, ``slave/state``, ``events`` | ``epoch`` | |
-| ``channel`` | ``channel/to_slave``, ``channel/to_master``, ``channel/stats``, | ``epoch``, | |
+| ``master`` | ``master/wave``, ``master/state``, ``epoch``, ``events`` | ``epoch`` | ``recorder/ack`` |
+| ``slave`` | ``slave/wave``, ``slave/state``, ``events`` | ``epoch`` | ``recorder/ack`` |
+| ``channel`` | ``channel/to_slave``, ``channel/to_master``, ``channel/stats``, | ``epoch``, | ``recorder/ack`` |
 | | ``channel/settings``, ``events`` | ``channel/set`` | |
 | ``dashboard`` | ``channel/set``, ``operator`` | | ``channel/set`` |
-| ``recorder`` | ``recorder/status``, ``events`` | | |
+| ``recorder`` | ``recorder/status``, ``events`` | ``recorder/ack`` | |
 
 The slave and the relay answer ``epoch`` queries too (shared/runtime/epoch.py: followers serve the epoch, so
 a restarted master rejoins the running rig); only the master puts it. ``channel/set`` is a put or a
@@ -44,6 +44,7 @@ from pathlib import Path
 from typing import Any
 
 from teleop.shared.core.messages import ROLES
+from teleop.shared.runtime.recorder_ack import KEY as ACK
 
 __all__ = [
     "ROLES",
@@ -76,15 +77,19 @@ class Rights:
 def rights(role: str) -> Rights:
     """The rights of one role (the table in the module docstring)."""
     table = {
-        "master": Rights(("master/wave", "master/state", "epoch", "events"), queryable=("epoch",), claim=True),
-        "slave": Rights(("slave/wave", "slave/state", "events"), queryable=("epoch",), claim=True),
+        "master": Rights(
+            ("master/wave", "master/state", "epoch", "events"), queryable=("epoch",), ask=(ACK,), claim=True
+        ),
+        "slave": Rights(("slave/wave", "slave/state", "events"), queryable=("epoch",), ask=(ACK,), claim=True),
         "channel": Rights(
             ("channel/to_slave", "channel/to_master", "channel/stats", "channel/settings", "events"),
             queryable=("epoch", "channel/set"),
+            ask=(ACK,),
             claim=True,
         ),
         "dashboard": Rights(("channel/set", "operator"), ask=("channel/set",)),
-        "recorder": Rights(("recorder/status", "events")),  # its 1 Hz status; "bad payloads" events
+        # its 1 Hz status; "bad payloads" events; which `stopped` events it has (recorder_ack.py)
+        "recorder": Rights(("recorder/status", "events"), queryable=(ACK,)),
     }
     if role not in table:
         raise ValueError(f"unknown role {role!r} (one of {', '.join(ROLES)})")

@@ -30,7 +30,7 @@ if TYPE_CHECKING:
     from teleop.recorder.node import Recorder
     from teleop.shared.runtime.bus import Bus
     from teleop.shared.runtime.events import Events
-    from teleop.shared.runtime.pubsub import Publisher, RingSubscriber
+    from teleop.shared.runtime.pubsub import Publisher, RingQueryable, RingSubscriber
     from teleop.shared.runtime.scenario_topic import ScenarioQuery
     from teleop.shared.runtime.signals import StopFlag
 
@@ -78,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
     from teleop.shared.log.mcaplog import LogBusy, log_writer_of
     from teleop.shared.runtime.bus import Bus
     from teleop.shared.runtime.events import say
+    from teleop.shared.runtime.recorder_ack import KEY as ACK_KEY
     from teleop.shared.runtime.session import BusSettings, check_rig
     from teleop.shared.runtime.signals import StopFlag
 
@@ -110,14 +111,15 @@ def run(args: argparse.Namespace) -> int:
     problem: str | None = None  # the file was deleted, moved or replaced while being written
     try:
         sub = bus.ring("**", args.ring)
+        ack = bus.queryable(ACK_KEY)  # the sources whose `stopped` is written (shared/runtime/recorder_ack.py)
         events = bus.events(quiet=args.quiet)
         status = bus.publisher("recorder/status")
         bus.alive()
         if not args.quiet:
             say("recorder", f"recording teleop/{args.rig}/** to {path}")
         try:
-            problem = _record(rec, sub, stop, events, status, path, bus)
-            _drain(rec, sub, args.drain_s)
+            problem = _record(rec, sub, ack, stop, events, status, path, bus)
+            _drain(rec, sub, ack, args.drain_s)
             rec.tail(time.time_ns())
         except OSError as e:
             failed = e
@@ -168,7 +170,7 @@ def run(args: argparse.Namespace) -> int:
     return EXIT_LOST if lost or rec.silent else 0
 
 
-def _drain(rec: Recorder, sub: RingSubscriber, drain_s: float) -> None:
+def _drain(rec: Recorder, sub: RingSubscriber, ack: RingQueryable, drain_s: float) -> None:
     """After a stop: write what is still arriving until caught up (a message sent after the stop was
     taken; this process sends nothing meanwhile), nothing came for ``DRAIN_IDLE_S``, or ``drain_s``
     passed."""
@@ -179,10 +181,18 @@ def _drain(rec: Recorder, sub: RingSubscriber, drain_s: float) -> None:
     while True:
         if rec.pump(sub.drain()):
             idle_since = time.monotonic()
+        _answer(ack, rec)
         now = time.monotonic()
         if rec.newest_ns >= stop_ns or now - idle_since >= DRAIN_IDLE_S or now >= deadline:
             return
         time.sleep(0.005)
+
+
+def _answer(ack: RingQueryable, rec: Recorder) -> None:
+    """Answer ``recorder/ack`` queries: the sources whose ``stopped`` event is written."""
+    from teleop.shared.runtime.recorder_ack import ack_payload
+
+    ack.serve(lambda q: ack_payload(rec.stopped_seen))
 
 
 class _ScenarioAsk:
@@ -212,7 +222,14 @@ class _ScenarioAsk:
 
 
 def _record(
-    rec: Recorder, sub: RingSubscriber, stop: StopFlag, events: Events, status: Publisher, path: Path, bus: Bus
+    rec: Recorder,
+    sub: RingSubscriber,
+    ack: RingQueryable,
+    stop: StopFlag,
+    events: Events,
+    status: Publisher,
+    path: Path,
+    bus: Bus,
 ) -> str | None:
     """The recording loop, until a stop: drain the ring into the file, status at 1 Hz, bad payloads
     and lost messages as rate-limited events. Returns what happened to the file's path, if anything (checked at 1 Hz:
@@ -223,6 +240,7 @@ def _record(
     ask = _ScenarioAsk(bus)
     while not stop.wait(0.005):
         rec.pump(sub.drain())
+        _answer(ack, rec)
         ask.poll(rec)
         if time.monotonic() >= next_status:  # 1 Hz, for the dashboard: which file, how much
             next_status = time.monotonic() + 1.0
