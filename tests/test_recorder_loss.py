@@ -180,9 +180,10 @@ def _ticks_held(data: dict[str, Any], name: str, lost: dict[str, int]) -> None:
 
 def test_up_lets_a_recorder_that_fell_behind_drain(tmp_path: Path) -> None:
     """The recorder stopped (SIGSTOP) until after the sites have stopped, as a starved one that fell
-    seconds behind: `up` stops the sites, then the recorder, which writes what is still arriving
-    before it finishes the file. Every tick is in the log or counted lost, and a loss is said by
-    both (exit 3). Before, it took what its ring held at that instant and up said `done`, exit 0."""
+    seconds behind: the sites wait for its ack (up to 2 s), `up` then stops the recorder, which writes
+    what is still arriving before it finishes the file. Every tick is in the log or counted lost, and a
+    loss is said by both (exit 3). Before, it took what its ring held at that instant and up said
+    `done`, exit 0."""
     name = rig_name("drain")
     router = endpoint()
     log = tmp_path / "behind.mcap"
@@ -194,7 +195,7 @@ def test_up_lets_a_recorder_that_fell_behind_drain(tmp_path: Path) -> None:
         os.kill(rec_pid, signal.SIGSTOP)
         try:
             wait_for_text(up, "[master] t=4.000 stopped", 60, "the sites' stop")
-            time.sleep(1.0)  # up has signalled the recorder meanwhile: the signal waits for SIGCONT
+            time.sleep(1.0)  # the sites wait for its ack meanwhile (or, past 2 s, up signals it)
         finally:
             os.kill(rec_pid, signal.SIGCONT)
         rc = up.wait(90)
