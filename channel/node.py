@@ -374,7 +374,7 @@ def run(run: RelayRun) -> int:
         k = node.start(epoch, sched)
         node.loop(k, stop)
         node.stopped()
-        wait_for_recorder(bus, "channel")  # its session open until the recorder has its last messages
+        wait_for_recorder(bus)  # its session open until the recorder has its last messages
         return 0
     finally:
         bus.close()

@@ -376,8 +376,8 @@ class Recorder:
             return
         if ev.event == "stopped":
             self.stopped_seen.add(ev.source)
-        if ev.event == "stopped" and ev.source in ("master", "slave") and math.isfinite(ev.t):
-            self.stopped_t[ev.source] = ev.t
+            if ev.source in ("master", "slave") and math.isfinite(ev.t):
+                self.stopped_t[ev.source] = ev.t
 
     def tail(self, now_ns: int, silent_s: float = SILENT_S) -> None:
         """At the stop: the ticks a site put after the last one that arrived. A site's ``stopped``

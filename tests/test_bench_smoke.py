@@ -138,7 +138,6 @@ def test_rig_cpu_split_tells_python_threads_from_zenohs() -> None:
     import time
 
     import psutil
-    import zenoh
 
     spec = importlib.util.spec_from_file_location("bench_rig", REPO / "bench" / "bench_rig.py")
     assert spec is not None and spec.loader is not None
@@ -155,19 +154,16 @@ def test_rig_cpu_split_tells_python_threads_from_zenohs() -> None:
         spun.set()
         done.wait(10)
 
+    from teleop.shared.runtime.bus import Bus
+    from teleop.shared.runtime.session import BusSettings
     from tests.live_util import endpoint
 
     ep = endpoint()
-    confs = []
-    for key, value in (("listen/endpoints", ep), ("connect/endpoints", ep)):
-        conf = zenoh.Config()
-        conf.insert_json5("mode", '"peer"')
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        conf.insert_json5(key, json.dumps([value]))
-        confs.append(conf)
-    with zenoh.open(confs[0]) as a, zenoh.open(confs[1]) as b:
+    a = Bus(BusSettings(rig="cpu", mode="peer", connect=(), listen=(ep,)), "put")
+    b = Bus(BusSettings(rig="cpu", mode="peer", connect=(ep,), listen=()), "sub")
+    try:
         got = []
-        sub = b.declare_subscriber("bench/cpu", lambda s: got.append(1))
+        b.subscribe("x", lambda s: got.append(1))
         time.sleep(0.5)
         c0, w0 = rig._cpu(me), time.monotonic()
         t = threading.Thread(target=spin, args=(0.4,))
@@ -177,10 +173,12 @@ def test_rig_cpu_split_tells_python_threads_from_zenohs() -> None:
         done.set()
         t.join()
         for _ in range(20_000):
-            a.put("bench/cpu", b"x" * 64)
+            a.session.put(a.key("x"), b"x" * 64)
         time.sleep(0.5)
         c2 = rig._cpu(me)
-        sub.undeclare()
+    finally:
+        b.close()
+        a.close()
     total, split = rig._cpu_percent(c0, c1, w1 - w0)
     busy_s = c1["me"][1] - c0["me"][1]
     assert busy_s >= 0.35, (c0, c1)  # the spinning thread's 0.4 s, as Python

@@ -693,7 +693,7 @@ def test_a_stopping_process_waits_for_the_recorders_ack_only_while_a_recorder_is
     rec = Bus(BusSettings(rig="ack", mode="peer", connect=(hub,), listen=()), "recorder")
     try:
         t0 = time.monotonic()
-        assert not wait_for_recorder(site, "master", 5.0) and time.monotonic() - t0 < 4.0  # not the limit
+        assert not wait_for_recorder(site, 5.0) and time.monotonic() - t0 < 4.0  # not the limit
         q = rec.queryable(KEY)
         written: set[str] = {"slave"}
         stop = threading.Event()
@@ -708,11 +708,11 @@ def test_a_stopping_process_waits_for_the_recorders_ack_only_while_a_recorder_is
         try:
             time.sleep(0.5)  # the queryable known to the site's session
             t0 = time.monotonic()
-            assert not wait_for_recorder(site, "master", 0.6)  # answered, but not with "master"
+            assert not wait_for_recorder(site, 0.6)  # answered, but not with "master"
             assert time.monotonic() - t0 >= 0.55
             written.add("master")
             t0 = time.monotonic()
-            assert wait_for_recorder(site, "master", 5.0) and time.monotonic() - t0 < 4.0
+            assert wait_for_recorder(site, 5.0) and time.monotonic() - t0 < 4.0
         finally:
             stop.set()
             server.join()

@@ -563,7 +563,7 @@ def run_site(run: RunSettings, site: Site) -> int:
         gc.freeze()  # everything allocated so far is permanent: collections stay short
         loop.run(stop)
         loop.stopped()
-        wait_for_recorder(bus, site.role)  # its session open until the recorder has its last messages
+        wait_for_recorder(bus)  # its session open until the recorder has its last messages
         return 0
     finally:
         bus.close()

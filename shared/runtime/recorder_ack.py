@@ -39,16 +39,16 @@ def acked(payload: bytes, source: str) -> bool:
     return isinstance(stopped, list) and source in stopped
 
 
-def wait_for_recorder(bus: Bus, source: str, limit_s: float = ACK_WAIT_S) -> bool:
-    """Return once the recorder has written ``source``'s ``stopped`` event (True), at once if no
-    recorder answers queries on the bus (False), or after ``limit_s`` (False)."""
+def wait_for_recorder(bus: Bus, limit_s: float = ACK_WAIT_S) -> bool:
+    """Return once the recorder has written the ``stopped`` event of this bus's role (True), at once
+    if no recorder answers queries on the bus (False), or after ``limit_s`` (False)."""
     deadline = time.monotonic() + limit_s
     key = bus.key(KEY)
     while (left := deadline - time.monotonic()) > 0:
         replies = list(bus.session.get(key, timeout=min(_ASK_S, left)))
         if not replies:  # nothing on the bus answers this key: no recorder
             return False
-        if any(r.ok is not None and acked(r.ok.payload.to_bytes(), source) for r in replies):
+        if any(r.ok is not None and acked(r.ok.payload.to_bytes(), bus.role) for r in replies):
             return True
         time.sleep(0.01)
     return False

@@ -25,6 +25,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from teleop.shared.core.messages import UNSET, RecorderStatus, encode
+from teleop.shared.runtime.recorder_ack import KEY as ACK_KEY
+from teleop.shared.runtime.recorder_ack import ack_payload
 
 if TYPE_CHECKING:
     from teleop.recorder.node import Recorder
@@ -78,7 +80,6 @@ def run(args: argparse.Namespace) -> int:
     from teleop.shared.log.mcaplog import LogBusy, log_writer_of
     from teleop.shared.runtime.bus import Bus
     from teleop.shared.runtime.events import say
-    from teleop.shared.runtime.recorder_ack import KEY as ACK_KEY
     from teleop.shared.runtime.session import BusSettings, check_rig
     from teleop.shared.runtime.signals import StopFlag
 
@@ -190,8 +191,6 @@ def _drain(rec: Recorder, sub: RingSubscriber, ack: RingQueryable, drain_s: floa
 
 def _answer(ack: RingQueryable, rec: Recorder) -> None:
     """Answer ``recorder/ack`` queries: the sources whose ``stopped`` event is written."""
-    from teleop.shared.runtime.recorder_ack import ack_payload
-
     ack.serve(lambda q: ack_payload(rec.stopped_seen))
 
 
